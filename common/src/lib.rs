@@ -1,0 +1,23 @@
+//! erher-common: everything both sides of the system agree on.
+//!
+//! - [`task`]: the five goal-conditioned tasks, their ids, aliases and dimensions;
+//! - [`goal`]: goal distance, sparse reward and success, pure and batched (HER recomputes rewards
+//!   with these, without MuJoCo);
+//! - [`episode`]: one finished episode as actors produce it and the learner stores it;
+//! - [`wire`]: the versioned episode and weights wire format;
+//! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
+//! - [`config`]: run configuration, TOML with unknown keys rejected;
+//! - [`normalizer`]: baselines-style running mean/std for observations and goals;
+//! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector.
+
+pub mod config;
+pub mod episode;
+pub mod goal;
+pub mod normalizer;
+pub mod policy;
+pub mod task;
+pub mod transport;
+pub mod wire;
+
+pub use episode::{Episode, EpisodeKind, EpisodeMeta};
+pub use task::TaskId;
