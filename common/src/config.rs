@@ -1,1 +1,448 @@
-//! (in progress)
+//! Run configuration: TOML with unknown keys rejected, defaults from OpenAI baselines' HER.
+//!
+//! Load with [`Config::from_toml_file`] (or [`Config::from_toml_str`]), apply command-line
+//! overrides, then call [`Config::validate`] once; the validated config is what every part of a
+//! run uses and what is saved into the run folder (`config.toml`).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::task::TaskId;
+
+/// A configuration problem, naming the file and key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("{key}: {message}")]
+    Invalid { key: &'static str, message: String },
+}
+
+/// How hindsight goals are produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HerMode {
+    /// The paper's Algorithm 1: relabel (and rank) while inserting an episode.
+    Insert,
+    /// baselines / SB3: relabel lazily at sample time with probability k/(1+k).
+    Sample,
+}
+
+/// Which Experience Ranking rule filters hindsight goals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RankRule {
+    /// Keep g' only if ‖g' − g_original‖ < threshold (the paper).
+    Paper,
+    /// Drop sampled rows with ‖ag_{t+1} − g_train‖ ≥ threshold (the authors' released code).
+    ReleasedCode,
+    /// Plain HER.
+    None,
+}
+
+/// How the ranking threshold changes over training (the paper's future work).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScheduleKind {
+    Constant,
+    Linear,
+    Exponential,
+}
+
+/// A threshold schedule from `start` to `end` over `env_steps`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdSchedule {
+    pub kind: ScheduleKind,
+    pub start: f64,
+    pub end: f64,
+    pub env_steps: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HerConfig {
+    pub mode: HerMode,
+    /// Number of future goals per transition (baselines' replay_k).
+    pub k: usize,
+    pub rule: RankRule,
+    /// Ranking threshold as a distance in goal units (the paper's −0.3 is 0.3). `None` = plain HER.
+    pub threshold: Option<f64>,
+    /// Optional decaying threshold; overrides `threshold` when set.
+    pub schedule: Option<ThresholdSchedule>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DdpgConfig {
+    pub hidden: usize,
+    pub layers: usize,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Discount; `None` means baselines' `1 − 1/T`.
+    pub gamma: Option<f64>,
+    pub polyak: f64,
+    pub action_l2: f64,
+    pub batch_size: usize,
+    pub max_u: f64,
+    pub clip_obs: f64,
+    pub norm_eps: f64,
+    pub norm_clip: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Replay capacity in environment transitions.
+    pub buffer_size: usize,
+    /// Gradient steps per cycle (baselines' n_batches).
+    pub updates_per_cycle: usize,
+    /// Training episodes per cycle (baselines' rollout_batch_size).
+    pub episodes_per_cycle: usize,
+    /// Cycles per epoch (baselines' n_cycles: 50, 10 for FetchReach).
+    pub cycles_per_epoch: usize,
+    /// Deterministic evaluation episodes per epoch (baselines' n_test_rollouts).
+    pub eval_episodes: usize,
+    /// libtorch threads of the learner.
+    pub threads: usize,
+    /// Probability of a uniformly random action.
+    pub random_eps: f64,
+    /// Gaussian action noise std as a fraction of max_u.
+    pub noise_eps: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct BudgetConfig {
+    pub env_steps: Option<u64>,
+    pub episodes: Option<u64>,
+    pub wall_secs: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorsConfig {
+    /// One in `eval_every` episodes of each actor is a deterministic evaluation episode.
+    pub eval_every: u32,
+    /// The learner broadcasts weights every this many updates.
+    pub weights_every_updates: u64,
+    /// An actor gives up a blocked send after this long and keeps the episode for later.
+    pub send_timeout_ms: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    pub every_minutes: f64,
+    pub keep: usize,
+    pub include_replay: bool,
+}
+
+/// The whole configuration of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub task: TaskId,
+    pub seed: u64,
+    pub her: HerConfig,
+    pub ddpg: DdpgConfig,
+    pub train: TrainConfig,
+    pub budget: BudgetConfig,
+    pub actors: ActorsConfig,
+    pub checkpoint: CheckpointConfig,
+}
+
+impl Default for HerConfig {
+    fn default() -> Self {
+        HerConfig { mode: HerMode::Insert, k: 4, rule: RankRule::Paper, threshold: None, schedule: None }
+    }
+}
+
+impl Default for DdpgConfig {
+    fn default() -> Self {
+        DdpgConfig {
+            hidden: 256,
+            layers: 3,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            gamma: None,
+            polyak: 0.95,
+            action_l2: 1.0,
+            batch_size: 256,
+            max_u: 1.0,
+            clip_obs: 200.0,
+            norm_eps: 0.01,
+            norm_clip: 5.0,
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            buffer_size: 1_000_000,
+            updates_per_cycle: 40,
+            episodes_per_cycle: 2,
+            cycles_per_epoch: 50,
+            eval_episodes: 10,
+            threads: 1,
+            random_eps: 0.3,
+            noise_eps: 0.2,
+        }
+    }
+}
+
+impl Default for ActorsConfig {
+    fn default() -> Self {
+        ActorsConfig { eval_every: 10, weights_every_updates: 40, send_timeout_ms: 2000 }
+    }
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        CheckpointConfig { every_minutes: 10.0, keep: 2, include_replay: false }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            task: TaskId::FetchReach,
+            seed: 0,
+            her: HerConfig::default(),
+            ddpg: DdpgConfig::default(),
+            train: TrainConfig::default(),
+            budget: BudgetConfig::default(),
+            actors: ActorsConfig::default(),
+            checkpoint: CheckpointConfig::default(),
+        }
+    }
+}
+
+fn invalid(key: &'static str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { key, message: message.into() }
+}
+
+/// Checks a ranking threshold given on the command line or in a file.
+pub fn check_threshold(key: &'static str, t: f64) -> Result<(), ConfigError> {
+    if t < 0.0 {
+        return Err(invalid(
+            key,
+            format!(
+                "{t} is negative; give the threshold as a distance in goal units: the paper's {t} is {}",
+                -t
+            ),
+        ));
+    }
+    if !t.is_finite() || t == 0.0 {
+        return Err(invalid(key, format!("{t} is not a positive finite distance")));
+    }
+    Ok(())
+}
+
+impl Config {
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim().replace('\n', " "),
+        })
+    }
+
+    pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# config could not be serialized: {e}\n"))
+    }
+
+    /// The discount actually used: the configured one or `1 − 1/T`.
+    pub fn gamma(&self) -> f64 {
+        self.ddpg.gamma.unwrap_or(1.0 - 1.0 / self.task.spec().max_episode_steps as f64)
+    }
+
+    /// The effective ranking rule: `None` when no threshold is configured.
+    pub fn effective_rule(&self) -> RankRule {
+        if self.her.threshold.is_none() && self.her.schedule.is_none() { RankRule::None } else { self.her.rule }
+    }
+
+    /// The ranking threshold after `env_steps` environment steps (`None` for plain HER).
+    pub fn threshold_at(&self, env_steps: u64) -> Option<f64> {
+        if self.effective_rule() == RankRule::None {
+            return None;
+        }
+        match &self.her.schedule {
+            None => self.her.threshold,
+            Some(s) => Some(s.value_at(env_steps)),
+        }
+    }
+
+    /// Checks every value, naming the first offending key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let d = &self.ddpg;
+        let t = &self.train;
+        if self.her.k == 0 || self.her.k > 16 {
+            return Err(invalid("her.k", format!("{} is out of range 1..=16", self.her.k)));
+        }
+        if let Some(th) = self.her.threshold {
+            check_threshold("her.threshold", th)?;
+        }
+        if let Some(s) = &self.her.schedule {
+            check_threshold("her.schedule.start", s.start)?;
+            check_threshold("her.schedule.end", s.end)?;
+            if s.env_steps == 0 {
+                return Err(invalid("her.schedule.env_steps", "must be at least 1"));
+            }
+        }
+        if self.her.rule == RankRule::None && (self.her.threshold.is_some() || self.her.schedule.is_some()) {
+            return Err(invalid("her.rule", "is `none` but a threshold or schedule is set; pick `paper` or `released-code`"));
+        }
+        for (key, v) in [("ddpg.hidden", d.hidden), ("ddpg.layers", d.layers), ("ddpg.batch_size", d.batch_size)] {
+            if v == 0 {
+                return Err(invalid(key, "must be at least 1"));
+            }
+        }
+        if d.hidden > 4096 || d.layers > 8 {
+            return Err(invalid("ddpg.hidden", "network too large (at most 8 layers of 4096)"));
+        }
+        for (key, v) in [("ddpg.actor_lr", d.actor_lr), ("ddpg.critic_lr", d.critic_lr), ("ddpg.max_u", d.max_u)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(invalid(key, format!("{v} must be a positive number")));
+            }
+        }
+        if let Some(g) = d.gamma
+            && !(g > 0.0 && g < 1.0)
+        {
+            return Err(invalid("ddpg.gamma", format!("{g} must be in (0, 1)")));
+        }
+        if !(0.0..1.0).contains(&d.polyak) {
+            return Err(invalid("ddpg.polyak", format!("{} must be in [0, 1)", d.polyak)));
+        }
+        if !(d.action_l2 >= 0.0 && d.action_l2.is_finite()) {
+            return Err(invalid("ddpg.action_l2", "must be a non-negative number"));
+        }
+        for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(invalid(key, format!("{v} must be a positive number")));
+            }
+        }
+        let steps = self.task.spec().max_episode_steps;
+        if t.buffer_size < steps * 2 {
+            return Err(invalid("train.buffer_size", format!("{} holds fewer than 2 episodes of {steps} steps", t.buffer_size)));
+        }
+        for (key, v) in [
+            ("train.episodes_per_cycle", t.episodes_per_cycle),
+            ("train.cycles_per_epoch", t.cycles_per_epoch),
+            ("train.threads", t.threads),
+        ] {
+            if v == 0 {
+                return Err(invalid(key, "must be at least 1"));
+            }
+        }
+        if t.threads > 64 {
+            return Err(invalid("train.threads", "at most 64"));
+        }
+        for (key, v) in [("train.random_eps", t.random_eps), ("train.noise_eps", t.noise_eps)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(key, format!("{v} must be in [0, 1]")));
+            }
+        }
+        if let Some(w) = self.budget.wall_secs
+            && !(w > 0.0 && w.is_finite())
+        {
+            return Err(invalid("budget.wall_secs", "must be a positive number of seconds"));
+        }
+        if self.actors.eval_every == 0 {
+            return Err(invalid("actors.eval_every", "must be at least 1 (1 = every episode is an evaluation)"));
+        }
+        if self.actors.weights_every_updates == 0 {
+            return Err(invalid("actors.weights_every_updates", "must be at least 1"));
+        }
+        if !(self.checkpoint.every_minutes > 0.0 && self.checkpoint.every_minutes.is_finite()) {
+            return Err(invalid("checkpoint.every_minutes", "must be a positive number of minutes"));
+        }
+        if self.checkpoint.keep == 0 {
+            return Err(invalid("checkpoint.keep", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+impl ThresholdSchedule {
+    /// The threshold after `step` environment steps.
+    pub fn value_at(&self, step: u64) -> f64 {
+        let f = (step as f64 / self.env_steps as f64).min(1.0);
+        match self.kind {
+            ScheduleKind::Constant => self.start,
+            ScheduleKind::Linear => self.start + (self.end - self.start) * f,
+            ScheduleKind::Exponential => self.start * (self.end / self.start).powf(f),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_baselines_and_valid() {
+        let c = Config::default();
+        c.validate().expect("defaults valid");
+        assert!((c.gamma() - 0.98).abs() < 1e-12);
+        assert_eq!(c.effective_rule(), RankRule::None);
+        assert_eq!(c.train.updates_per_cycle, 40);
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_name() {
+        let e = Config::from_toml_str("[ddpg]\nhiddn = 3\n", "x.toml").expect_err("unknown key");
+        let msg = e.to_string();
+        assert!(msg.contains("x.toml") && msg.contains("hiddn"), "{msg}");
+        let e = Config::from_toml_str("task = \"fetch-pusj\"\n", "y.toml").expect_err("bad task");
+        assert!(e.to_string().contains("y.toml"));
+    }
+
+    #[test]
+    fn negative_threshold_explains_the_sign_convention() {
+        let mut c = Config::default();
+        c.her.threshold = Some(-0.3);
+        let msg = c.validate().expect_err("negative").to_string();
+        assert!(msg.contains("her.threshold") && msg.contains("0.3"), "{msg}");
+        c.her.threshold = Some(0.3);
+        c.validate().expect("positive ok");
+        assert_eq!(c.threshold_at(0), Some(0.3));
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        let mut c = Config::default();
+        c.ddpg.polyak = 1.5;
+        assert!(c.validate().expect_err("polyak").to_string().starts_with("ddpg.polyak"));
+        let mut c = Config::default();
+        c.train.buffer_size = 10;
+        assert!(c.validate().expect_err("buffer").to_string().starts_with("train.buffer_size"));
+    }
+
+    #[test]
+    fn schedules_decay_from_start_to_end() {
+        let lin = ThresholdSchedule { kind: ScheduleKind::Linear, start: 0.4, end: 0.1, env_steps: 100 };
+        assert!((lin.value_at(50) - 0.25).abs() < 1e-12);
+        assert!((lin.value_at(1000) - 0.1).abs() < 1e-12);
+        let exp = ThresholdSchedule { kind: ScheduleKind::Exponential, start: 0.4, end: 0.1, env_steps: 100 };
+        assert!((exp.value_at(50) - 0.2).abs() < 1e-12);
+        assert_eq!(ThresholdSchedule { kind: ScheduleKind::Constant, ..exp }.value_at(70), 0.4);
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let mut c = Config::default();
+        c.her.threshold = Some(0.2);
+        c.task = TaskId::FetchPush;
+        let back = Config::from_toml_str(&c.to_toml(), "saved").expect("parse back");
+        assert_eq!(back, c);
+    }
+}

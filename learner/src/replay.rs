@@ -1,0 +1,529 @@
+//! Replay buffer of whole episodes with hindsight relabelling (future strategy) and ranking.
+//!
+//! Storage is episode-major and preallocated: a FIFO ring of episode slots holding observations,
+//! achieved goals, goals and actions. Two relabelling modes:
+//! - [`HerMode::Insert`] (the paper's Algorithm 1, default): while an episode is inserted, each
+//!   step gets its original transition plus up to k relabelled ones (goals `ag[t']` with t' uniform
+//!   in t+1..=T), each kept only if the ranking rule passes. Kept transitions are 8-byte
+//!   [`Entry`]s in a second FIFO ring, evicted together with their episode.
+//! - [`HerMode::Sample`] (baselines, SB3): episodes and steps are drawn uniformly at sample time
+//!   and the goal is relabelled with probability k/(1+k).
+//!
+//! The released-code rule is a sample-time mask in either mode: rows with `‖ag_{t+1} − g‖ ≥ thr`
+//! are dropped and the minibatch shrinks. Rewards are recomputed with `erher_common::goal`.
+
+use erher_common::config::HerMode;
+use erher_common::goal::{goal_distance, sparse_reward};
+use erher_common::{Episode, TaskId};
+use rand::Rng;
+
+use crate::ranking::{RankRule, RankStats, keeps};
+
+/// `goal_t` value of an entry that keeps the episode's original goal.
+const ORIGINAL: u8 = u8::MAX;
+
+/// One stored transition in insert mode: an index into the episode ring.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[repr(C)]
+pub struct Entry {
+    pub slot: u32,
+    pub t: u8,
+    /// Index into the episode's achieved goals of the hindsight goal, or [`ORIGINAL`].
+    pub goal_t: u8,
+    /// Sparse reward (−1 or 0) recomputed at insertion.
+    pub reward: i8,
+    _pad: u8,
+}
+
+/// What to build a buffer for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayConfig {
+    pub task: TaskId,
+    /// Capacity in environment transitions (episodes × T).
+    pub capacity: usize,
+    pub mode: HerMode,
+    pub k: usize,
+    pub rule: RankRule,
+}
+
+/// Errors inserting an episode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReplayError {
+    #[error("episode is for task {got}, buffer holds {expected}")]
+    Task { got: TaskId, expected: TaskId },
+    #[error("episode has {got} steps, buffer holds episodes of {expected}")]
+    Steps { got: usize, expected: usize },
+    #[error("episode shape: {0}")]
+    Shape(String),
+    #[error("episode length {0} is above the supported maximum of 254 steps")]
+    TooLong(usize),
+}
+
+/// A sampled minibatch of raw (unnormalized) transitions; `n` rows are valid.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    pub n: usize,
+    pub o: Vec<f32>,
+    pub o2: Vec<f32>,
+    pub g: Vec<f32>,
+    pub u: Vec<f32>,
+    pub r: Vec<f32>,
+}
+
+impl Batch {
+    fn reset(&mut self, rows: usize, od: usize, gd: usize, ad: usize) {
+        self.n = 0;
+        for (v, d) in [(&mut self.o, od), (&mut self.o2, od), (&mut self.g, gd), (&mut self.u, ad), (&mut self.r, 1)] {
+            v.clear();
+            v.reserve(rows * d);
+        }
+    }
+}
+
+/// The replay buffer.
+#[derive(Debug)]
+pub struct ReplayBuffer {
+    cfg: ReplayConfig,
+    steps: usize,
+    od: usize,
+    gd: usize,
+    ad: usize,
+    slots: usize,
+    obs: Vec<f32>,
+    ag: Vec<f32>,
+    goal: Vec<f32>,
+    act: Vec<f32>,
+    /// Next slot to write; the ring holds `n_episodes` episodes ending just before it.
+    next: usize,
+    n_episodes: usize,
+    entries: Vec<Entry>,
+    e_head: usize,
+    e_len: usize,
+    slot_entries: Vec<u32>,
+    stats: RankStats,
+    inserted_episodes: u64,
+}
+
+impl ReplayBuffer {
+    /// Preallocates a buffer for episodes of `steps` steps.
+    pub fn new(cfg: ReplayConfig, steps: usize) -> Result<Self, ReplayError> {
+        if steps > 254 {
+            return Err(ReplayError::TooLong(steps));
+        }
+        let s = cfg.task.spec();
+        let slots = (cfg.capacity / steps).max(2);
+        let n_entries = if cfg.mode == HerMode::Insert { slots * steps * (1 + cfg.k) } else { 0 };
+        Ok(ReplayBuffer {
+            cfg,
+            steps,
+            od: s.obs_dim,
+            gd: s.goal_dim,
+            ad: s.act_dim,
+            slots,
+            obs: vec![0.0; slots * (steps + 1) * s.obs_dim],
+            ag: vec![0.0; slots * (steps + 1) * s.goal_dim],
+            goal: vec![0.0; slots * s.goal_dim],
+            act: vec![0.0; slots * steps * s.act_dim],
+            next: 0,
+            n_episodes: 0,
+            entries: vec![Entry::default(); n_entries],
+            e_head: 0,
+            e_len: 0,
+            slot_entries: vec![0; slots],
+            stats: RankStats::default(),
+            inserted_episodes: 0,
+        })
+    }
+
+    /// Bytes of preallocated storage per environment transition.
+    pub fn bytes_per_transition(&self) -> f64 {
+        self.memory_bytes() as f64 / (self.slots * self.steps) as f64
+    }
+
+    /// Total preallocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        4 * (self.obs.len() + self.ag.len() + self.goal.len() + self.act.len())
+            + std::mem::size_of::<Entry>() * self.entries.len()
+            + 4 * self.slot_entries.len()
+    }
+
+    pub fn config(&self) -> &ReplayConfig {
+        &self.cfg
+    }
+
+    /// Stored episodes.
+    pub fn episodes(&self) -> usize {
+        self.n_episodes
+    }
+
+    /// Stored environment transitions.
+    pub fn transitions(&self) -> usize {
+        self.n_episodes * self.steps
+    }
+
+    /// Stored insert-mode entries (original plus kept relabelled transitions).
+    pub fn entries(&self) -> usize {
+        self.e_len
+    }
+
+    /// Episodes ever inserted.
+    pub fn inserted_episodes(&self) -> u64 {
+        self.inserted_episodes
+    }
+
+    /// What the ranker did so far.
+    pub fn rank_stats(&self) -> &RankStats {
+        &self.stats
+    }
+
+    pub fn take_rank_stats(&mut self) -> RankStats {
+        std::mem::take(&mut self.stats)
+    }
+
+    fn ag_at(&self, slot: usize, t: usize) -> &[f32] {
+        let o = (slot * (self.steps + 1) + t) * self.gd;
+        &self.ag[o..o + self.gd]
+    }
+
+    fn obs_at(&self, slot: usize, t: usize) -> &[f32] {
+        let o = (slot * (self.steps + 1) + t) * self.od;
+        &self.obs[o..o + self.od]
+    }
+
+    fn goal_of(&self, slot: usize) -> &[f32] {
+        &self.goal[slot * self.gd..(slot + 1) * self.gd]
+    }
+
+    fn act_at(&self, slot: usize, t: usize) -> &[f32] {
+        let o = (slot * self.steps + t) * self.ad;
+        &self.act[o..o + self.ad]
+    }
+
+    /// Inserts an episode, evicting the oldest when full. In insert mode, relabels and ranks with
+    /// `threshold` (the current one, if a schedule is used). Returns the number of entries added.
+    pub fn insert<R: Rng>(&mut self, ep: &Episode, threshold: Option<f64>, rng: &mut R) -> Result<usize, ReplayError> {
+        if ep.task != self.cfg.task {
+            return Err(ReplayError::Task { got: ep.task, expected: self.cfg.task });
+        }
+        if ep.steps() != self.steps {
+            return Err(ReplayError::Steps { got: ep.steps(), expected: self.steps });
+        }
+        ep.check_shape().map_err(ReplayError::Shape)?;
+        let slot = self.next;
+        if self.n_episodes == self.slots {
+            // Evict the oldest episode, which is this slot; its entries are the oldest entries.
+            let n = self.slot_entries[slot] as usize;
+            self.e_head = (self.e_head + n) % self.entries.len().max(1);
+            self.e_len -= n;
+        } else {
+            self.n_episodes += 1;
+        }
+        let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
+        self.obs[slot * t1 * od..(slot + 1) * t1 * od].copy_from_slice(&ep.obs);
+        self.ag[slot * t1 * gd..(slot + 1) * t1 * gd].copy_from_slice(&ep.ag);
+        self.goal[slot * gd..(slot + 1) * gd].copy_from_slice(&ep.goal);
+        self.act[slot * self.steps * ad..(slot + 1) * self.steps * ad].copy_from_slice(&ep.actions);
+        self.next = (self.next + 1) % self.slots;
+        self.inserted_episodes += 1;
+        let added = if self.cfg.mode == HerMode::Insert { self.relabel_into_entries(slot, threshold, rng) } else { 0 };
+        self.slot_entries[slot] = added as u32;
+        Ok(added)
+    }
+
+    fn push_entry(&mut self, e: Entry) {
+        let cap = self.entries.len();
+        self.entries[(self.e_head + self.e_len) % cap] = e;
+        self.e_len += 1;
+    }
+
+    /// Algorithm 1, lines 9–19, for the episode in `slot`.
+    fn relabel_into_entries<R: Rng>(&mut self, slot: usize, threshold: Option<f64>, rng: &mut R) -> usize {
+        let thr_env = self.cfg.task.spec().distance_threshold;
+        let paper = if self.cfg.rule == RankRule::Paper { threshold } else { None };
+        let before = self.e_len;
+        let (steps, k) = (self.steps, self.cfg.k);
+        for t in 0..steps {
+            let r = sparse_reward(self.ag_at(slot, t + 1), self.goal_of(slot), thr_env) as i8;
+            self.push_entry(Entry { slot: slot as u32, t: t as u8, goal_t: ORIGINAL, reward: r, _pad: 0 });
+            for _ in 0..k {
+                let ft = rng.random_range(t + 1..=steps);
+                let d = goal_distance(self.ag_at(slot, ft), self.goal_of(slot));
+                let keep = keeps(d, paper);
+                if self.cfg.rule == RankRule::Paper && paper.is_some() {
+                    self.stats.record(d, keep);
+                }
+                if keep {
+                    let r = sparse_reward(self.ag_at(slot, t + 1), self.ag_at(slot, ft), thr_env) as i8;
+                    self.push_entry(Entry { slot: slot as u32, t: t as u8, goal_t: ft as u8, reward: r, _pad: 0 });
+                }
+            }
+        }
+        self.e_len - before
+    }
+
+    /// The entries currently stored for the newest episode (insert mode), oldest first.
+    pub fn newest_entries(&self) -> Vec<Entry> {
+        if self.n_episodes == 0 || self.entries.is_empty() {
+            return Vec::new();
+        }
+        let slot = (self.next + self.slots - 1) % self.slots;
+        let n = self.slot_entries[slot] as usize;
+        let cap = self.entries.len();
+        (self.e_len - n..self.e_len).map(|i| self.entries[(self.e_head + i) % cap]).collect()
+    }
+
+    /// Samples up to `n` transitions uniformly from the whole buffer into `batch`.
+    pub fn sample<R: Rng>(&mut self, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
+        self.sample_from(self.n_episodes, n, threshold, rng, batch);
+    }
+
+    /// Samples up to `n` transitions from the newest `episodes` episodes only (used to feed the
+    /// normalizer with what the sampler produces for new data, as baselines does).
+    pub fn sample_recent<R: Rng>(&mut self, episodes: usize, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
+        self.sample_from(episodes.min(self.n_episodes), n, threshold, rng, batch);
+    }
+
+    fn sample_from<R: Rng>(&mut self, newest: usize, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
+        batch.reset(n, self.od, self.gd, self.ad);
+        if newest == 0 {
+            return;
+        }
+        let released = if self.cfg.rule == RankRule::ReleasedCode { threshold } else { None };
+        let thr_env = self.cfg.task.spec().distance_threshold;
+        let oldest_slot = (self.next + self.slots - newest) % self.slots;
+        let mut gbuf = [0.0f32; 64];
+        for _ in 0..n {
+            let (slot, t, goal_t, reward) = match self.cfg.mode {
+                HerMode::Insert => {
+                    let recent: usize =
+                        if newest == self.n_episodes { self.e_len } else { self.recent_entry_count(newest) };
+                    if recent == 0 {
+                        return;
+                    }
+                    let i = self.e_len - recent + rng.random_range(0..recent);
+                    let e = self.entries[(self.e_head + i) % self.entries.len()];
+                    (e.slot as usize, e.t as usize, e.goal_t, Some(f32::from(e.reward)))
+                }
+                HerMode::Sample => {
+                    let slot = (oldest_slot + rng.random_range(0..newest)) % self.slots;
+                    let t = rng.random_range(0..self.steps);
+                    let future_p = 1.0 - 1.0 / (1.0 + self.cfg.k as f64);
+                    let goal_t = if rng.random::<f64>() < future_p {
+                        let ft = rng.random_range(t + 1..=self.steps);
+                        if self.cfg.rule == RankRule::Paper && threshold.is_some() {
+                            let d = goal_distance(self.ag_at(slot, ft), self.goal_of(slot));
+                            let keep = keeps(d, threshold);
+                            self.stats.record(d, keep);
+                            if !keep {
+                                continue;
+                            }
+                        }
+                        ft as u8
+                    } else {
+                        ORIGINAL
+                    };
+                    (slot, t, goal_t, None)
+                }
+            };
+            let g: &[f32] = if goal_t == ORIGINAL { self.goal_of(slot) } else { self.ag_at(slot, goal_t as usize) };
+            gbuf[..self.gd].copy_from_slice(g);
+            let g = &gbuf[..self.gd];
+            if released.is_some() {
+                let d = goal_distance(self.ag_at(slot, t + 1), g);
+                let keep = keeps(d, released);
+                self.stats.record(d, keep);
+                if !keep {
+                    continue;
+                }
+            }
+            let r = reward.unwrap_or_else(|| sparse_reward(self.ag_at(slot, t + 1), g, thr_env) as f32);
+            batch.o.extend_from_slice(self.obs_at(slot, t));
+            batch.o2.extend_from_slice(self.obs_at(slot, t + 1));
+            batch.g.extend_from_slice(g);
+            batch.u.extend_from_slice(self.act_at(slot, t));
+            batch.r.push(r);
+            batch.n += 1;
+        }
+    }
+
+    fn recent_entry_count(&self, newest: usize) -> usize {
+        (0..newest).map(|i| self.slot_entries[(self.next + self.slots - 1 - i) % self.slots] as usize).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use erher_common::EpisodeMeta;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// A FetchReach-shaped episode of `steps` steps whose achieved goal moves along x by
+    /// `xs[t]` and whose original goal is at x = `gx`; observations encode t in every entry.
+    fn line_episode(xs: &[f32], gx: f32) -> Episode {
+        let task = TaskId::FetchReach;
+        let s = task.spec();
+        let steps = xs.len() - 1;
+        let mut ep = Episode::with_capacity(task, steps);
+        ep.meta = EpisodeMeta::default();
+        for (t, &x) in xs.iter().enumerate() {
+            ep.obs.extend(std::iter::repeat_n(t as f32, s.obs_dim));
+            ep.ag.extend_from_slice(&[x, 0.0, 0.0]);
+        }
+        ep.goal.extend_from_slice(&[gx, 0.0, 0.0]);
+        for t in 0..steps {
+            ep.actions.extend(std::iter::repeat_n(t as f32 / 100.0, s.act_dim));
+            ep.success.push(0.0);
+        }
+        ep
+    }
+
+    fn cfg(mode: HerMode, rule: RankRule, k: usize) -> ReplayConfig {
+        ReplayConfig { task: TaskId::FetchReach, capacity: 1000, mode, k, rule }
+    }
+
+    #[test]
+    fn insert_mode_keeps_only_goals_near_the_original_goal() {
+        // ag: t=0 → 0.0, 1 → 0.1, 2 → 0.5, 3 → 0.9; original goal at x = 1.0.
+        // d(ag[t'], g) = 0.9, 0.5, 0.1 for t' = 1, 2, 3. With threshold 0.3 only t' = 3 passes.
+        let ep = line_episode(&[0.0, 0.1, 0.5, 0.9], 1.0);
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::Paper, 4), 3).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        rb.insert(&ep, Some(0.3), &mut rng).expect("insert");
+        let entries = rb.newest_entries();
+        // Every step keeps its original transition.
+        for t in 0..3u8 {
+            assert_eq!(entries.iter().filter(|e| e.t == t && e.goal_t == ORIGINAL).count(), 1);
+        }
+        // Every kept relabelled goal is t' = 3, the only one within 0.3 of g.
+        let relabelled: Vec<_> = entries.iter().filter(|e| e.goal_t != ORIGINAL).collect();
+        assert!(relabelled.iter().all(|e| e.goal_t == 3));
+        // At t = 2 the only future index is 3, so all k = 4 proposals are kept.
+        assert_eq!(relabelled.iter().filter(|e| e.t == 2).count(), 4);
+        let s = rb.rank_stats();
+        assert_eq!(s.proposed, 12);
+        assert_eq!(s.kept as usize, relabelled.len());
+        assert_eq!(s.kept + s.rejected(), 12);
+        // Rewards are recomputed against the new goal: ag[t+1] vs ag[3].
+        for e in &relabelled {
+            let expect = if e.t == 2 { 0 } else { -1 }; // ag[3] == ag[3]; ag[1], ag[2] are ≥ 0.4 away
+            assert_eq!(e.reward, expect, "{e:?}");
+        }
+        assert!(entries.iter().filter(|e| e.goal_t == ORIGINAL).all(|e| e.reward == -1));
+    }
+
+    #[test]
+    fn every_goal_rejected_leaves_only_originals() {
+        // All achieved goals are ≥ 2 away from the goal at x = 5.
+        let ep = line_episode(&[0.0, 1.0, 2.0, 3.0, 2.5], 5.0);
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::Paper, 4), 4).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        assert_eq!(rb.insert(&ep, Some(0.3), &mut rng).expect("insert"), 4);
+        assert!(rb.newest_entries().iter().all(|e| e.goal_t == ORIGINAL));
+        assert_eq!((rb.rank_stats().proposed, rb.rank_stats().kept), (16, 0));
+    }
+
+    #[test]
+    fn every_goal_kept_with_a_loose_threshold_and_with_plain_her() {
+        let ep = line_episode(&[0.0, 0.1, 0.2, 0.3, 0.4], 0.2);
+        for (rule, thr) in [(RankRule::Paper, Some(1.0)), (RankRule::None, None)] {
+            let mut rb = ReplayBuffer::new(cfg(HerMode::Insert, rule, 4), 4).expect("buffer");
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            assert_eq!(rb.insert(&ep, thr, &mut rng).expect("insert"), 4 * 5);
+            let e = rb.newest_entries();
+            // Future goals only: t' in t+1..=T.
+            assert!(e.iter().filter(|e| e.goal_t != ORIGINAL).all(|e| e.goal_t > e.t && e.goal_t <= 4));
+        }
+    }
+
+    #[test]
+    fn released_code_rule_drops_rows_far_from_their_training_goal() {
+        // ag moves 0 → 1 in big steps; the original goal is far (x = 10). Original-goal rows have
+        // ‖ag_{t+1} − g‖ ≥ 9 and are dropped; relabelled rows with t' = t+1 have distance 0.
+        let ep = line_episode(&[0.0, 1.0, 2.0], 10.0);
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Sample, RankRule::ReleasedCode, 4), 2).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        rb.insert(&ep, Some(0.4), &mut rng).expect("insert");
+        let mut b = Batch::default();
+        rb.sample(1000, Some(0.4), &mut rng, &mut b);
+        assert!(b.n < 1000, "rows must be dropped, batch shrinks");
+        assert!(b.n > 200);
+        for i in 0..b.n {
+            let g = &b.g[i * 3..i * 3 + 3];
+            assert!(g[0] <= 2.0, "original goal rows must all be dropped");
+            assert_eq!(b.r[i], 0.0, "kept rows have ag_(t+1) == g");
+        }
+        assert_eq!(rb.rank_stats().proposed, 1000);
+        assert_eq!(rb.rank_stats().kept as usize, b.n);
+    }
+
+    #[test]
+    fn sample_mode_relabels_about_k_over_k_plus_one() {
+        let ep = line_episode(&[0.0, 0.1, 0.2, 0.3, 0.4, 0.5], 9.0);
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Sample, RankRule::None, 4), 5).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        rb.insert(&ep, None, &mut rng).expect("insert");
+        let mut b = Batch::default();
+        rb.sample(10_000, None, &mut rng, &mut b);
+        assert_eq!(b.n, 10_000);
+        let relabelled = (0..b.n).filter(|&i| b.g[i * 3] != 9.0).count();
+        let share = relabelled as f64 / 10_000.0;
+        assert!((share - 0.8).abs() < 0.02, "{share}");
+        // o2 is the step after o, and the goal comes from the future (≥ t+1).
+        for i in 0..b.n {
+            let t = b.o[i * 10];
+            assert_eq!(b.o2[i * 10], t + 1.0);
+            if b.g[i * 3] != 9.0 {
+                assert!(b.g[i * 3] >= (t + 1.0) * 0.1 - 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn fifo_eviction_keeps_entries_consistent() {
+        let mut rb = ReplayBuffer::new(
+            ReplayConfig { task: TaskId::FetchReach, capacity: 6, mode: HerMode::Insert, k: 4, rule: RankRule::None },
+            3,
+        )
+        .expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for i in 0..5 {
+            let ep = line_episode(&[0.0, 0.1, 0.2, i as f32], 0.0);
+            rb.insert(&ep, None, &mut rng).expect("insert");
+            assert!(rb.episodes() <= 2);
+            assert_eq!(rb.entries(), rb.episodes() * 3 * 5);
+        }
+        // Only the two newest episodes (i = 3, 4) remain: ag[3] ∈ {3, 4}.
+        let mut b = Batch::default();
+        rb.sample(500, None, &mut rng, &mut b);
+        assert_eq!(b.n, 500);
+        for i in 0..b.n {
+            let g = b.g[i * 3];
+            assert!(g == 0.0 || g == 0.1 || g == 0.2 || g == 3.0 || g == 4.0, "{g}");
+        }
+    }
+
+    #[test]
+    fn wrong_episodes_are_errors() {
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::None, 4), 3).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let ep = line_episode(&[0.0, 0.1], 0.0);
+        assert!(matches!(rb.insert(&ep, None, &mut rng), Err(ReplayError::Steps { got: 1, expected: 3 })));
+        let mut ep = line_episode(&[0.0, 0.1, 0.2, 0.3], 0.0);
+        ep.goal.pop();
+        assert!(matches!(rb.insert(&ep, None, &mut rng), Err(ReplayError::Shape(_))));
+        assert!(ReplayBuffer::new(cfg(HerMode::Insert, RankRule::None, 4), 300).is_err());
+    }
+
+    #[test]
+    fn memory_per_transition_is_as_documented() {
+        let rb = ReplayBuffer::new(
+            ReplayConfig { task: TaskId::FetchPush, capacity: 1_000_000, mode: HerMode::Insert, k: 4, rule: RankRule::Paper },
+            50,
+        )
+        .expect("buffer");
+        // (25 + 3 + 4) f32 per step, plus one extra obs/ag and a goal per episode, plus 5 entries.
+        let bpt = rb.bytes_per_transition();
+        assert!(bpt > 128.0 + 40.0 && bpt < 175.0, "{bpt}");
+    }
+}
