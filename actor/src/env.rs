@@ -34,6 +34,8 @@ pub enum EnvError {
     Mujoco(#[from] crate::mujoco::MjError),
     #[error("{0}")]
     Model(String),
+    #[error("MuJoCo assets directory {} not found: run deploy/setup.sh (or set ERHER_ASSETS)", .0.display())]
+    AssetsMissing(std::path::PathBuf),
 }
 
 /// A goal-conditioned robotics task with gymnasium-robotics semantics.
@@ -48,4 +50,10 @@ pub trait GoalEnv {
     fn step(&mut self, action: &[f64]) -> Result<StepOutcome, EnvError>;
     /// The current observation.
     fn obs(&self) -> &GoalObs;
+    /// The MuJoCo state (qpos, qvel, ctrl, mocap, time ...), for conformance checks and
+    /// diagnostics.
+    fn data(&self) -> &crate::mujoco::Data;
+    /// Mutable MuJoCo state, for benchmarks and diagnostics only: writing to it bypasses the
+    /// task logic, and the cached observation is stale until the next `reset`/`step`.
+    fn data_mut(&mut self) -> &mut crate::mujoco::Data;
 }

@@ -231,10 +231,7 @@ pub fn check_threshold(key: &'static str, t: f64) -> Result<(), ConfigError> {
     if t < 0.0 {
         return Err(invalid(
             key,
-            format!(
-                "{t} is negative; give the threshold as a distance in goal units: the paper's {t} is {}",
-                -t
-            ),
+            format!("{t} is negative; give the threshold as a distance in goal units: the paper's {t} is {}", -t),
         ));
     }
     if !t.is_finite() || t == 0.0 {
@@ -299,7 +296,10 @@ impl Config {
             }
         }
         if self.her.rule == RankRule::None && (self.her.threshold.is_some() || self.her.schedule.is_some()) {
-            return Err(invalid("her.rule", "is `none` but a threshold or schedule is set; pick `paper` or `released-code`"));
+            return Err(invalid(
+                "her.rule",
+                "is `none` but a threshold or schedule is set; pick `paper` or `released-code`",
+            ));
         }
         for (key, v) in [("ddpg.hidden", d.hidden), ("ddpg.layers", d.layers), ("ddpg.batch_size", d.batch_size)] {
             if v == 0 {
@@ -325,14 +325,18 @@ impl Config {
         if !(d.action_l2 >= 0.0 && d.action_l2.is_finite()) {
             return Err(invalid("ddpg.action_l2", "must be a non-negative number"));
         }
-        for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)] {
+        for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)]
+        {
             if !(v > 0.0 && v.is_finite()) {
                 return Err(invalid(key, format!("{v} must be a positive number")));
             }
         }
         let steps = self.task.spec().max_episode_steps;
         if t.buffer_size < steps * 2 {
-            return Err(invalid("train.buffer_size", format!("{} holds fewer than 2 episodes of {steps} steps", t.buffer_size)));
+            return Err(invalid(
+                "train.buffer_size",
+                format!("{} holds fewer than 2 episodes of {steps} steps", t.buffer_size),
+            ));
         }
         for (key, v) in [
             ("train.episodes_per_cycle", t.episodes_per_cycle),

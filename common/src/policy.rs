@@ -114,7 +114,11 @@ impl ActorPolicy {
             });
         }
         if obs_stats.dim() != self.obs_stats.dim() {
-            return Err(PolicyError::StatsDim { what: "observation", got: obs_stats.dim(), expected: self.obs_stats.dim() });
+            return Err(PolicyError::StatsDim {
+                what: "observation",
+                got: obs_stats.dim(),
+                expected: self.obs_stats.dim(),
+            });
         }
         if goal_stats.dim() != self.goal_stats.dim() {
             return Err(PolicyError::StatsDim { what: "goal", got: goal_stats.dim(), expected: self.goal_stats.dim() });
@@ -199,7 +203,14 @@ mod tests {
     #[test]
     fn wrong_sizes_are_errors() {
         let shape = MlpShape(vec![2, 2, 1]);
-        let e = ActorPolicy::new(shape, vec![0.0; 3], NormStats::identity(1), NormStats::identity(1), NormClip::default(), 1.0);
+        let e = ActorPolicy::new(
+            shape,
+            vec![0.0; 3],
+            NormStats::identity(1),
+            NormStats::identity(1),
+            NormClip::default(),
+            1.0,
+        );
         assert!(matches!(e, Err(PolicyError::ParamCount { got: 3, expected: 9, .. })));
         let mut p = tiny();
         assert!(p.update(&[0.0; 9], NormStats::identity(2), NormStats::identity(1)).is_err());

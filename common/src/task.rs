@@ -37,13 +37,8 @@ pub struct TaskSpec {
 }
 
 impl TaskId {
-    pub const ALL: [TaskId; 5] = [
-        TaskId::FetchReach,
-        TaskId::FetchPush,
-        TaskId::FetchPickAndPlace,
-        TaskId::FetchSlide,
-        TaskId::HandReach,
-    ];
+    pub const ALL: [TaskId; 5] =
+        [TaskId::FetchReach, TaskId::FetchPush, TaskId::FetchPickAndPlace, TaskId::FetchSlide, TaskId::HandReach];
 
     pub const fn spec(self) -> &'static TaskSpec {
         match self {
@@ -138,7 +133,9 @@ const HAND_REACH: TaskSpec = TaskSpec {
 
 /// An unknown task name.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown task `{0}`: expected one of fetch-reach, fetch-push, fetch-pick-and-place, fetch-slide, hand-reach (or FetchReach-v4 ... HandReach-v3)")]
+#[error(
+    "unknown task `{0}`: expected one of fetch-reach, fetch-push, fetch-pick-and-place, fetch-slide, hand-reach (or FetchReach-v4 ... HandReach-v3)"
+)]
 pub struct UnknownTask(pub String);
 
 impl FromStr for TaskId {

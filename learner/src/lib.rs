@@ -4,3 +4,4 @@
 pub mod ddpg;
 pub mod ranking;
 pub mod replay;
+pub mod trainer;

@@ -279,7 +279,14 @@ impl ReplayBuffer {
 
     /// Samples up to `n` transitions from the newest `episodes` episodes only (used to feed the
     /// normalizer with what the sampler produces for new data, as baselines does).
-    pub fn sample_recent<R: Rng>(&mut self, episodes: usize, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
+    pub fn sample_recent<R: Rng>(
+        &mut self,
+        episodes: usize,
+        n: usize,
+        threshold: Option<f64>,
+        rng: &mut R,
+        batch: &mut Batch,
+    ) {
         self.sample_from(episodes.min(self.n_episodes), n, threshold, rng, batch);
     }
 
@@ -518,7 +525,13 @@ mod tests {
     #[test]
     fn memory_per_transition_is_as_documented() {
         let rb = ReplayBuffer::new(
-            ReplayConfig { task: TaskId::FetchPush, capacity: 1_000_000, mode: HerMode::Insert, k: 4, rule: RankRule::Paper },
+            ReplayConfig {
+                task: TaskId::FetchPush,
+                capacity: 1_000_000,
+                mode: HerMode::Insert,
+                k: 4,
+                rule: RankRule::Paper,
+            },
             50,
         )
         .expect("buffer");

@@ -1,0 +1,68 @@
+//! The `erher-actor` binary: a clap CLI with one module per subcommand (`replay`, `bench`; more,
+//! such as `run` and `eval`, are added as further variants of [`Command`]).
+//!
+//! Errors are printed as a single `error: ...` line on stderr; bad input exits with code 2, other
+//! failures with 1. Logs go to stderr through tracing (`RUST_LOG`, default `info`).
+
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand};
+use erher_actor::{bench, env::EnvError, replay};
+
+/// The actor side of erher: MuJoCo tasks, conformance replay, benchmarks.
+#[derive(Debug, Parser)]
+#[command(name = "erher-actor", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Replay a golden reference file through our envs with its injected randomness and write
+    /// the observations, goals, rewards and success flags we produce (conformance check).
+    Replay(replay::ReplayArgs),
+    /// Measure env steps/s per task against raw 20 × mj_step physics on the same model/data,
+    /// plus the mean reset cost.
+    Bench(bench::BenchArgs),
+}
+
+/// Marks an error as caused by bad input (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadInput(String);
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Replay(args) => replay::cli(&args).map_err(|e| {
+            if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
+        }),
+        Command::Bench(args) => bench::cli(&args)
+            .map_err(|e| match e {
+                EnvError::AssetsMissing(_) => anyhow::Error::new(BadInput(e.to_string())),
+                e => anyhow::Error::new(e),
+            })
+            .context("bench"),
+    }
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let line = format!("{e:#}").replace(['\n', '\r'], " ");
+            eprintln!("error: {line}");
+            let bad_input = e.chain().any(|c| c.is::<BadInput>());
+            ExitCode::from(if bad_input { 2 } else { 1 })
+        }
+    }
+}

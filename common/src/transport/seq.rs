@@ -1,0 +1,172 @@
+//! Per-actor sequence tracking for the learner: gaps, duplicates and restarts.
+//!
+//! Every actor process numbers its episodes `0, 1, 2, …` under a random `incarnation` drawn at
+//! start. The learner feeds every accepted episode's `(actor_id, incarnation, seq)` to a
+//! [`SeqTracker`], which says whether it is the next one, whether some are missing, whether it was
+//! seen already (a resend after a timeout can duplicate one), or whether it is the first of a new
+//! incarnation (an actor start or restart, or a learner restart meeting a running actor).
+//!
+//! Pure bookkeeping: no I/O, no clock.
+
+use std::collections::HashMap;
+
+/// What one observed sequence number means.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeqEvent {
+    /// Exactly the next expected number.
+    InOrder,
+    /// The first episode of an `(actor_id, incarnation)` pair not seen before. `previous` is the
+    /// incarnation this actor id had until now (a restart), `None` for a first contact.
+    /// `first_seq` > 0 is normal when the learner restarted while the actor kept running.
+    NewIncarnation { previous: Option<u64>, first_seq: u64 },
+    /// `missing` numbers were skipped before this one (which is accepted as the new position).
+    Gap { missing: u64 },
+    /// Below the next expected number: a duplicate or an out-of-order episode.
+    Duplicate { expected: u64 },
+    /// An older incarnation of an actor whose newer incarnation was already seen.
+    StaleIncarnation { current: u64 },
+}
+
+/// Running totals over all actors.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SeqTotals {
+    pub in_order: u64,
+    /// Sum of the `missing` counts of [`SeqEvent::Gap`].
+    pub missing: u64,
+    pub gaps: u64,
+    pub duplicates: u64,
+    pub incarnations: u64,
+    /// New incarnations of an actor id already seen.
+    pub restarts: u64,
+    pub stale: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ActorState {
+    incarnation: u64,
+    next: u64,
+}
+
+/// The learner's view of every actor's sequence.
+#[derive(Debug, Clone, Default)]
+pub struct SeqTracker {
+    actors: HashMap<u32, ActorState>,
+    /// Incarnations that were replaced, per actor id, so their late episodes are recognised.
+    retired: HashMap<u32, Vec<u64>>,
+    totals: SeqTotals,
+}
+
+impl SeqTracker {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records one episode and classifies it.
+    pub fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> SeqEvent {
+        let ev = match self.actors.get_mut(&actor_id) {
+            None => {
+                self.actors.insert(actor_id, ActorState { incarnation, next: seq.saturating_add(1) });
+                SeqEvent::NewIncarnation { previous: None, first_seq: seq }
+            }
+            Some(st) if st.incarnation == incarnation => {
+                if seq == st.next {
+                    st.next = seq.saturating_add(1);
+                    SeqEvent::InOrder
+                } else if seq > st.next {
+                    let missing = seq - st.next;
+                    st.next = seq.saturating_add(1);
+                    SeqEvent::Gap { missing }
+                } else {
+                    SeqEvent::Duplicate { expected: st.next }
+                }
+            }
+            Some(st) => {
+                let retired = self.retired.entry(actor_id).or_default();
+                if retired.contains(&incarnation) {
+                    SeqEvent::StaleIncarnation { current: st.incarnation }
+                } else {
+                    let previous = st.incarnation;
+                    retired.push(previous);
+                    // Bounded: only the last few replaced incarnations matter.
+                    if retired.len() > 8 {
+                        retired.remove(0);
+                    }
+                    *st = ActorState { incarnation, next: seq.saturating_add(1) };
+                    SeqEvent::NewIncarnation { previous: Some(previous), first_seq: seq }
+                }
+            }
+        };
+        let t = &mut self.totals;
+        match ev {
+            SeqEvent::InOrder => t.in_order += 1,
+            SeqEvent::NewIncarnation { previous, .. } => {
+                t.incarnations += 1;
+                if previous.is_some() {
+                    t.restarts += 1;
+                }
+            }
+            SeqEvent::Gap { missing } => {
+                t.gaps += 1;
+                t.missing += missing;
+            }
+            SeqEvent::Duplicate { .. } => t.duplicates += 1,
+            SeqEvent::StaleIncarnation { .. } => t.stale += 1,
+        }
+        ev
+    }
+
+    /// The next expected sequence number of `actor_id`'s current incarnation.
+    pub fn next_expected(&self, actor_id: u32) -> Option<(u64, u64)> {
+        self.actors.get(&actor_id).map(|s| (s.incarnation, s.next))
+    }
+
+    /// Number of actor ids seen.
+    pub fn actors(&self) -> usize {
+        self.actors.len()
+    }
+
+    pub fn totals(&self) -> SeqTotals {
+        self.totals
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn in_order_gaps_duplicates_and_restarts() {
+        let mut t = SeqTracker::new();
+        assert_eq!(t.observe(1, 100, 0), SeqEvent::NewIncarnation { previous: None, first_seq: 0 });
+        assert_eq!(t.observe(1, 100, 1), SeqEvent::InOrder);
+        assert_eq!(t.observe(1, 100, 2), SeqEvent::InOrder);
+        assert_eq!(t.observe(1, 100, 5), SeqEvent::Gap { missing: 2 });
+        assert_eq!(t.observe(1, 100, 6), SeqEvent::InOrder);
+        assert_eq!(t.observe(1, 100, 6), SeqEvent::Duplicate { expected: 7 });
+        assert_eq!(t.observe(1, 100, 3), SeqEvent::Duplicate { expected: 7 });
+        assert_eq!(t.next_expected(1), Some((100, 7)));
+        // Another actor is independent.
+        assert_eq!(t.observe(2, 7, 40), SeqEvent::NewIncarnation { previous: None, first_seq: 40 });
+        assert_eq!(t.observe(2, 7, 41), SeqEvent::InOrder);
+        // Actor 1 restarts.
+        assert_eq!(t.observe(1, 200, 0), SeqEvent::NewIncarnation { previous: Some(100), first_seq: 0 });
+        assert_eq!(t.observe(1, 200, 1), SeqEvent::InOrder);
+        // A late episode of the old incarnation is recognised as stale, not as another restart.
+        assert_eq!(t.observe(1, 100, 7), SeqEvent::StaleIncarnation { current: 200 });
+        assert_eq!(t.next_expected(1), Some((200, 2)));
+        let tot = t.totals();
+        assert_eq!(tot.in_order, 5);
+        assert_eq!((tot.gaps, tot.missing), (1, 2));
+        assert_eq!(tot.duplicates, 2);
+        assert_eq!((tot.incarnations, tot.restarts), (3, 1));
+        assert_eq!(tot.stale, 1);
+        assert_eq!(t.actors(), 2);
+    }
+
+    #[test]
+    fn extreme_numbers_do_not_overflow() {
+        let mut t = SeqTracker::new();
+        t.observe(0, 0, u64::MAX);
+        assert_eq!(t.observe(0, 0, 0), SeqEvent::Duplicate { expected: u64::MAX });
+    }
+}

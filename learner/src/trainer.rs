@@ -1,0 +1,244 @@
+//! The learner's state and its step functions, shared by the single-process and distributed loops.
+//!
+//! A [`Trainer`] owns the replay buffer, the normalizers, DDPG, the learner RNG and the counters.
+//! It enforces the update ratio: `updates_per_cycle` gradient steps for every
+//! `episodes_per_cycle` training episodes inserted (baselines: 40 per 2), with one target update
+//! per `updates_per_cycle` steps. [`Trainer::updates_due`] tells a loop how many updates the
+//! inserted data allows; a loop never trains beyond it.
+
+use erher_common::config::Config;
+use erher_common::normalizer::{NormClip, NormStats, Normalizer};
+use erher_common::policy::{ActorPolicy, PolicyError};
+use erher_common::{Episode, EpisodeKind};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::ddpg::{Ddpg, DdpgParams, UpdateStats};
+use crate::ranking::RankStats;
+use crate::replay::{Batch, ReplayBuffer, ReplayConfig, ReplayError};
+
+/// Monotonic counters of a run (saved in checkpoints).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Counters {
+    /// Training environment steps inserted.
+    pub env_steps: u64,
+    /// Training episodes inserted.
+    pub episodes: u64,
+    /// Evaluation episodes seen.
+    pub eval_episodes: u64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Version of the actor weights (bumped at every broadcast / policy sync).
+    pub policy_version: u64,
+}
+
+/// Losses and counts accumulated since the last metrics row.
+#[derive(Debug, Clone, Default)]
+pub struct Window {
+    pub updates: u64,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub mean_q: f64,
+    pub rows: u64,
+    pub train_episodes: u64,
+    pub train_success: f64,
+    pub eval_episodes: u64,
+    pub eval_success: f64,
+    pub eval_final_distance: f64,
+    pub rank: RankStats,
+}
+
+impl Window {
+    fn add_update(&mut self, s: &UpdateStats) {
+        self.updates += 1;
+        self.critic_loss += s.critic_loss;
+        self.actor_loss += s.actor_loss;
+        self.mean_q += s.mean_q;
+        self.rows += s.rows as u64;
+    }
+
+    fn mean(total: f64, n: u64) -> Option<f64> {
+        (n > 0).then(|| total / n as f64)
+    }
+
+    pub fn critic_loss(&self) -> Option<f64> {
+        Self::mean(self.critic_loss, self.updates)
+    }
+    pub fn actor_loss(&self) -> Option<f64> {
+        Self::mean(self.actor_loss, self.updates)
+    }
+    pub fn mean_q(&self) -> Option<f64> {
+        Self::mean(self.mean_q, self.updates)
+    }
+    pub fn train_success(&self) -> Option<f64> {
+        Self::mean(self.train_success, self.train_episodes)
+    }
+    pub fn eval_success(&self) -> Option<f64> {
+        Self::mean(self.eval_success, self.eval_episodes)
+    }
+    pub fn eval_final_distance(&self) -> Option<f64> {
+        Self::mean(self.eval_final_distance, self.eval_episodes)
+    }
+}
+
+/// Errors building a trainer or feeding it.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainerError {
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+}
+
+/// The learner.
+#[derive(Debug)]
+pub struct Trainer {
+    pub cfg: Config,
+    pub buffer: ReplayBuffer,
+    pub ddpg: Ddpg,
+    pub o_norm: Normalizer,
+    pub g_norm: Normalizer,
+    pub rng: ChaCha8Rng,
+    pub counters: Counters,
+    pub window: Window,
+    batch: Batch,
+    clip: NormClip,
+    o_stats: NormStats,
+    g_stats: NormStats,
+}
+
+impl Trainer {
+    /// A fresh learner for a validated config.
+    pub fn new(cfg: &Config) -> Result<Self, TrainerError> {
+        let spec = cfg.task.spec();
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6c65_6172_6e65_7200);
+        let d = &cfg.ddpg;
+        let clip = NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 };
+        let params = DdpgParams {
+            gamma: cfg.gamma(),
+            polyak: d.polyak,
+            action_l2: d.action_l2,
+            actor_lr: d.actor_lr,
+            critic_lr: d.critic_lr,
+            max_u: d.max_u,
+            clip,
+        };
+        let ddpg = Ddpg::new(spec.obs_dim, spec.goal_dim, spec.act_dim, d.hidden, d.layers, params, &mut rng);
+        let buffer = ReplayBuffer::new(
+            ReplayConfig {
+                task: cfg.task,
+                capacity: cfg.train.buffer_size,
+                mode: cfg.her.mode,
+                k: cfg.her.k,
+                rule: cfg.effective_rule(),
+            },
+            spec.max_episode_steps,
+        )?;
+        let o_norm = Normalizer::new(spec.obs_dim, d.norm_eps);
+        let g_norm = Normalizer::new(spec.goal_dim, d.norm_eps);
+        let (o_stats, g_stats) = (o_norm.stats(), g_norm.stats());
+        Ok(Trainer {
+            cfg: cfg.clone(),
+            buffer,
+            ddpg,
+            o_norm,
+            g_norm,
+            rng,
+            counters: Counters::default(),
+            window: Window::default(),
+            batch: Batch::default(),
+            clip,
+            o_stats,
+            g_stats,
+        })
+    }
+
+    /// The ranking threshold in force now.
+    pub fn threshold(&self) -> Option<f64> {
+        self.cfg.threshold_at(self.counters.env_steps)
+    }
+
+    /// Takes finished episodes: training episodes go into the buffer and update the normalizer
+    /// (through the HER sampler, as baselines does); evaluation episodes are only counted.
+    pub fn ingest(&mut self, episodes: &[Episode]) -> Result<(), TrainerError> {
+        let mut new_train = 0;
+        for ep in episodes {
+            match ep.meta.kind {
+                EpisodeKind::Eval => {
+                    self.counters.eval_episodes += 1;
+                    self.window.eval_episodes += 1;
+                    self.window.eval_success += f64::from(u8::from(ep.final_success()));
+                    self.window.eval_final_distance += ep.final_distance();
+                }
+                EpisodeKind::Train => {
+                    let thr = self.threshold();
+                    self.buffer.insert(ep, thr, &mut self.rng)?;
+                    self.counters.env_steps += ep.steps() as u64;
+                    self.counters.episodes += 1;
+                    self.window.train_episodes += 1;
+                    self.window.train_success += f64::from(u8::from(ep.final_success()));
+                    new_train += 1;
+                }
+            }
+        }
+        if new_train > 0 {
+            let steps = self.cfg.task.spec().max_episode_steps;
+            let thr = self.threshold();
+            self.buffer.sample_recent(new_train, steps * new_train, thr, &mut self.rng, &mut self.batch);
+            self.o_norm.update(&self.batch.o, self.clip.clip_obs);
+            self.g_norm.update(&self.batch.g, self.clip.clip_obs);
+            self.o_stats = self.o_norm.stats();
+            self.g_stats = self.g_norm.stats();
+        }
+        Ok(())
+    }
+
+    /// Updates the inserted data allows but that have not been done yet.
+    pub fn updates_due(&self) -> u64 {
+        let t = &self.cfg.train;
+        let allowed = self.counters.episodes * t.updates_per_cycle as u64 / t.episodes_per_cycle as u64;
+        allowed.saturating_sub(self.counters.updates)
+    }
+
+    /// One gradient step (and a target update at the end of each cycle of updates).
+    pub fn train_step(&mut self) -> Option<UpdateStats> {
+        let thr = self.threshold();
+        self.buffer.sample(self.cfg.ddpg.batch_size, thr, &mut self.rng, &mut self.batch);
+        let stats = self.ddpg.update(&self.batch, &self.o_stats, &self.g_stats);
+        // An empty batch (everything masked) still counts, so the ratio cannot stall.
+        self.counters.updates += 1;
+        if let Some(s) = &stats {
+            self.window.add_update(s);
+        }
+        if self.counters.updates % self.cfg.train.updates_per_cycle.max(1) as u64 == 0 {
+            self.ddpg.update_targets();
+        }
+        stats
+    }
+
+    /// The actor's weights and normalizer statistics, for actors and exports.
+    pub fn policy_snapshot(&self) -> (Vec<f32>, NormStats, NormStats) {
+        (self.ddpg.actor_params(), self.o_stats.clone(), self.g_stats.clone())
+    }
+
+    /// A plain-Rust policy with the current weights.
+    pub fn make_policy(&self) -> Result<ActorPolicy, PolicyError> {
+        let (p, o, g) = self.policy_snapshot();
+        ActorPolicy::new(self.ddpg.actor.shape.clone(), p, o, g, self.clip, self.cfg.ddpg.max_u as f32)
+    }
+
+    /// Refreshes `policy` with the current weights.
+    pub fn sync_policy(&mut self, policy: &mut ActorPolicy) -> Result<(), PolicyError> {
+        let (p, o, g) = self.policy_snapshot();
+        policy.update(&p, o, g)?;
+        self.counters.policy_version += 1;
+        Ok(())
+    }
+
+    /// Takes the window (losses, successes, ranker counts) for a metrics row and starts a new one.
+    pub fn take_window(&mut self) -> Window {
+        let mut w = std::mem::take(&mut self.window);
+        w.rank = self.buffer.take_rank_stats();
+        w
+    }
+}

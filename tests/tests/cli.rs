@@ -1,0 +1,48 @@
+//! The `erher-actor` CLI surface and the benchmark: `--help` documents the subcommands, bad
+//! arguments exit with code 2, and `bench` measures what it claims on a short run.
+
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+use erher_actor::bench;
+use erher_actor::tasks;
+use erher_common::TaskId;
+
+#[test]
+fn help_lists_the_subcommands() {
+    let o = Command::new(erher_tests::actor_bin().unwrap()).arg("--help").output().unwrap();
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("replay") && s.contains("bench"), "{s}");
+    let o = Command::new(erher_tests::actor_bin().unwrap()).args(["replay", "--help"]).output().unwrap();
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(s.contains("--reference") && s.contains("--out"), "{s}");
+}
+
+#[test]
+fn bench_with_an_unknown_task_exits_2() {
+    let o = Command::new(erher_tests::actor_bin().unwrap())
+        .args(["bench", "--task", "FetchFoo-v4", "--steps", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let s = String::from_utf8_lossy(&o.stderr);
+    assert!(s.contains("FetchFoo-v4"), "{s}");
+}
+
+#[test]
+fn bench_measures_env_and_raw_steps() {
+    let assets = tasks::find_assets_dir().unwrap();
+    for task in [TaskId::FetchReach, TaskId::FetchPickAndPlace, TaskId::HandReach] {
+        let row = bench::bench_task(task, &assets, 60, 1).unwrap();
+        assert_eq!(row.steps, 60);
+        assert!(row.env_steps_per_s > 0.0 && row.raw_steps_per_s > 0.0 && row.reset_us > 0.0, "{row:?}");
+        // The env does the raw physics plus a little more; allow generous noise on a shared
+        // machine.
+        assert!(row.ratio() > 0.5 && row.ratio() < 2.0, "{row:?}");
+        assert_eq!(row.forward_in_step, task == TaskId::FetchReach);
+        let table = bench::format_table(&[row]);
+        assert!(table.contains(task.spec().gym_id), "{table}");
+    }
+}
