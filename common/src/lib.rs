@@ -8,10 +8,12 @@
 //! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
-//! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector.
+//! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
+//! - [`export`]: the policy export (`policy.safetensors` + `policy.json`), loadable with numpy.
 
 pub mod config;
 pub mod episode;
+pub mod export;
 pub mod goal;
 pub mod normalizer;
 pub mod policy;

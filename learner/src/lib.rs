@@ -1,7 +1,16 @@
 //! erher-learner: the replay buffer with ranked hindsight relabelling, DDPG on libtorch, the
 //! training loops (single process and distributed), checkpoints and the weight broadcast.
+//!
+//! - [`replay`] and [`ranking`]: storage, HER relabelling (insert or sample time), both ER rules;
+//! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update;
+//! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
+//! - [`serial`]: the single-process loop; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 
+pub mod cli;
 pub mod ddpg;
+pub mod metrics;
 pub mod ranking;
 pub mod replay;
+pub mod rundir;
+pub mod serial;
 pub mod trainer;

@@ -1,1 +1,64 @@
-fn main() {}
+//! `erher-learner`: train (single process with `serial`), and benchmark the learner's hot paths.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use erher_learner::cli::TrainArgs;
+use erher_learner::{rundir, serial};
+
+#[derive(Parser)]
+#[command(name = "erher-learner", version, about = "DDPG + HER with Experience Ranking: the learner")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train in one process (env, actor and learner together), the baselines loop.
+    Serial {
+        #[command(flatten)]
+        args: TrainArgs,
+        /// Stop at the first evaluation whose success rate reaches this value.
+        #[arg(long)]
+        target_success: Option<f64>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    let result = match cli.command {
+        Command::Serial { args, target_success } => run_serial(&args, target_success),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
+    let cfg = args.resolve()?;
+    let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
+    rundir::init_tracing(Some(&dir), "learner");
+    let s = serial::run(&cfg, &dir, serial::SerialOptions { target_success })?;
+    println!(
+        "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
+        dir.display(),
+        s.final_eval_success,
+        s.best_eval_success,
+        s.steps_to_0_9,
+        s.stop_reason,
+        s.env_steps,
+        s.wall_secs
+    );
+    Ok(())
+}

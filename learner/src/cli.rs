@@ -1,0 +1,192 @@
+//! Command-line settings shared by the learner's training commands, applied on top of a config.
+//!
+//! Resolution happens once: the TOML file (or the built-in defaults), then these flags, then
+//! [`Config::validate`]. The result is saved as `config.toml` in the run folder.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use erher_common::TaskId;
+use erher_common::config::{Config, HerMode, RankRule, check_threshold};
+
+/// A ranking threshold flag: a distance, or `none` for plain HER.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdArg {
+    None,
+    Distance(f64),
+}
+
+impl std::str::FromStr for ThresholdArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.eq_ignore_ascii_case("none") {
+            return Ok(ThresholdArg::None);
+        }
+        let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number or `none`"))?;
+        check_threshold("--threshold", v).map_err(|e| e.to_string())?;
+        Ok(ThresholdArg::Distance(v))
+    }
+}
+
+/// Flags every training command accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// TOML config file (see configs/); flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Task: fetch-reach, fetch-push, fetch-pick-and-place, fetch-slide, hand-reach (or gym ids).
+    #[arg(long)]
+    pub task: Option<TaskId>,
+    /// Experience Ranking threshold as a distance in goal units (the paper's -0.3 is 0.3), or
+    /// `none` for plain HER.
+    #[arg(long, allow_hyphen_values = true)]
+    pub threshold: Option<ThresholdArg>,
+    /// Ranking rule: paper (insertion-time, d(g', g)) or released-code (sample-time mask).
+    #[arg(long, value_parser = parse_rule)]
+    pub rule: Option<RankRule>,
+    /// Relabelling mode: insert (Algorithm 1) or sample (baselines).
+    #[arg(long, value_parser = parse_mode)]
+    pub her_mode: Option<HerMode>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Stop after this many training environment steps.
+    #[arg(long)]
+    pub env_steps: Option<u64>,
+    /// Stop after this many training episodes.
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Stop after this many seconds of wall time.
+    #[arg(long)]
+    pub wall_secs: Option<f64>,
+    /// libtorch threads for the learner.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Run folder (default: runs/<task>-s<seed>-<unix time>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+}
+
+fn parse_rule(s: &str) -> Result<RankRule, String> {
+    match s {
+        "paper" => Ok(RankRule::Paper),
+        "released-code" => Ok(RankRule::ReleasedCode),
+        "none" => Ok(RankRule::None),
+        _ => Err(format!("`{s}`: expected paper, released-code or none")),
+    }
+}
+
+fn parse_mode(s: &str) -> Result<HerMode, String> {
+    match s {
+        "insert" => Ok(HerMode::Insert),
+        "sample" => Ok(HerMode::Sample),
+        _ => Err(format!("`{s}`: expected insert or sample")),
+    }
+}
+
+impl TrainArgs {
+    /// The validated config: file (or defaults), then flags.
+    pub fn resolve(&self) -> anyhow::Result<Config> {
+        let mut cfg = match &self.config {
+            Some(p) => Config::from_toml_file(p)?,
+            None => Config::default(),
+        };
+        if let Some(t) = self.task {
+            if self.config.is_none() && t == TaskId::FetchReach {
+                cfg.train.cycles_per_epoch = 10;
+            }
+            cfg.task = t;
+        } else if self.config.is_none() {
+            cfg.train.cycles_per_epoch = 10; // baselines' n_cycles for the default FetchReach
+        }
+        match self.threshold {
+            Some(ThresholdArg::None) => {
+                cfg.her.threshold = None;
+                cfg.her.schedule = None;
+                cfg.her.rule = RankRule::None;
+            }
+            Some(ThresholdArg::Distance(d)) => {
+                cfg.her.threshold = Some(d);
+                cfg.her.schedule = None;
+                if cfg.her.rule == RankRule::None {
+                    cfg.her.rule = RankRule::Paper;
+                }
+            }
+            None => {}
+        }
+        if let Some(r) = self.rule {
+            if r == RankRule::None {
+                cfg.her.threshold = None;
+                cfg.her.schedule = None;
+            } else if cfg.her.threshold.is_none() && cfg.her.schedule.is_none() {
+                bail!("--rule {r:?} needs a threshold: add --threshold X or set her.threshold in the config");
+            }
+            cfg.her.rule = r;
+        }
+        if let Some(m) = self.her_mode {
+            cfg.her.mode = m;
+        }
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        if let Some(n) = self.env_steps {
+            cfg.budget.env_steps = Some(n);
+        }
+        if let Some(n) = self.episodes {
+            cfg.budget.episodes = Some(n);
+        }
+        if let Some(w) = self.wall_secs {
+            cfg.budget.wall_secs = Some(w);
+        }
+        if let Some(t) = self.threads {
+            cfg.train.threads = t;
+        }
+        cfg.validate().context("invalid configuration")?;
+        Ok(cfg)
+    }
+
+    /// The run folder to use for `cfg`.
+    pub fn run_dir(&self, cfg: &Config) -> PathBuf {
+        self.run_dir.clone().unwrap_or_else(|| {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or_default();
+            PathBuf::from("runs").join(format!("{}-s{}-{t}", cfg.task, cfg.seed))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct T {
+        #[command(flatten)]
+        a: TrainArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<TrainArgs, clap::Error> {
+        T::try_parse_from(std::iter::once("x").chain(args.iter().copied())).map(|t| t.a)
+    }
+
+    #[test]
+    fn negative_threshold_flag_explains_the_sign() {
+        let e = parse(&["--threshold", "-0.3"]).err().expect("negative rejected").to_string();
+        assert!(e.contains("--threshold") && e.contains("0.3") && e.contains("negative"), "{e}");
+    }
+
+    #[test]
+    fn threshold_flag_turns_on_the_paper_rule_and_none_turns_it_off() {
+        let c = parse(&["--threshold", "0.3"]).expect("parse").resolve().expect("resolve");
+        assert_eq!(c.effective_rule(), RankRule::Paper);
+        assert_eq!(c.threshold_at(0), Some(0.3));
+        let c = parse(&["--threshold", "none"]).expect("parse").resolve().expect("resolve");
+        assert_eq!(c.effective_rule(), RankRule::None);
+        let c = parse(&[]).expect("parse").resolve().expect("resolve");
+        assert_eq!((c.task, c.effective_rule(), c.train.cycles_per_epoch), (TaskId::FetchReach, RankRule::None, 10));
+        assert!(parse(&["--rule", "released-code"]).expect("parse").resolve().is_err());
+        assert!(parse(&["--task", "fetch-pusj"]).is_err());
+    }
+}

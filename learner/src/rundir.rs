@@ -1,0 +1,103 @@
+//! The run folder: resolved config, metrics, logs, checkpoints and the final summary.
+//!
+//! ```text
+//! <run>/config.toml      the resolved config (file + flags), written once at start
+//! <run>/metrics.csv      one row per epoch-equivalent (and metrics.jsonl)
+//! <run>/learner.log      tracing output of the learner
+//! <run>/checkpoint/      the latest checkpoint (see checkpoint.rs)
+//! <run>/summary.json     what the run reached, written at the end
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use erher_common::config::Config;
+use serde::Serialize;
+
+/// Creates a fresh run folder (refusing one that already holds a run) and saves the config.
+pub fn create(dir: &Path, cfg: &Config) -> anyhow::Result<PathBuf> {
+    if dir.join("config.toml").exists() {
+        bail!("{}: already holds a run; pick another --run-dir or resume it with --resume", dir.display());
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create run folder", dir.display()))?;
+    write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
+    Ok(dir.to_path_buf())
+}
+
+/// Writes `bytes` to `path` atomically: temp file in the same folder, fsync, rename, fsync dir.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let mut tmp =
+        tempfile::NamedTempFile::new_in(dir).with_context(|| format!("{}: cannot create temp file", dir.display()))?;
+    tmp.write_all(bytes)
+        .and_then(|_| tmp.as_file().sync_all())
+        .with_context(|| format!("{}: write failed", path.display()))?;
+    tmp.persist(path).map_err(|e| e.error).with_context(|| format!("{}: rename failed", path.display()))?;
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// What a run reached, written to `summary.json`.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct Summary {
+    pub task: String,
+    pub rule: String,
+    pub threshold: Option<f64>,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub updates: u64,
+    pub wall_secs: f64,
+    pub final_eval_success: Option<f64>,
+    pub best_eval_success: Option<f64>,
+    /// Training env steps at the first evaluation with success ≥ 0.5 / ≥ 0.9.
+    pub steps_to_0_5: Option<u64>,
+    pub steps_to_0_9: Option<u64>,
+    pub stop_reason: String,
+}
+
+impl Summary {
+    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(self)?;
+        write_atomic(&dir.join("summary.json"), text.as_bytes())
+    }
+
+    pub fn read(dir: &Path) -> anyhow::Result<Summary> {
+        let p = dir.join("summary.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: malformed", p.display()))
+    }
+
+    /// Folds one evaluation result in.
+    pub fn observe_eval(&mut self, env_steps: u64, success: f64) {
+        self.final_eval_success = Some(success);
+        self.best_eval_success = Some(self.best_eval_success.map_or(success, |b| b.max(success)));
+        if success >= 0.5 && self.steps_to_0_5.is_none() {
+            self.steps_to_0_5 = Some(env_steps);
+        }
+        if success >= 0.9 && self.steps_to_0_9.is_none() {
+            self.steps_to_0_9 = Some(env_steps);
+        }
+    }
+}
+
+/// Starts tracing to stderr and to `<run>/<name>.log`.
+pub fn init_tracing(dir: Option<&Path>, name: &str) {
+    use tracing_subscriber::EnvFilter;
+    use tracing_subscriber::prelude::*;
+    let filter = || EnvFilter::try_from_env("ERHER_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter(filter());
+    let file = dir
+        .and_then(|d| std::fs::File::options().create(true).append(true).open(d.join(format!("{name}.log"))).ok())
+        .map(|f| {
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::sync::Mutex::new(f))
+                .with_ansi(false)
+                .with_target(false)
+                .with_filter(filter())
+        });
+    let _ = tracing_subscriber::registry().with(stderr).with(file).try_init();
+}

@@ -1,0 +1,161 @@
+//! One-process training, the loop of baselines: collect, store, train, update targets, evaluate.
+//!
+//! No shared memory and no threads: the env, the plain-Rust actor policy and the learner share one
+//! process. Used for debugging and for the learning test. One epoch is `cycles_per_epoch` cycles of
+//! [`episodes_per_cycle` exploration episodes → insert with ranked HER → the due updates → policy
+//! sync], followed by `eval_episodes` deterministic episodes.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Context;
+use erher_actor::rollout::{Explore, Scratch, run_episode};
+use erher_actor::tasks;
+use erher_common::config::Config;
+use erher_common::{Episode, EpisodeKind};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tracing::info;
+
+use crate::metrics::{MetricsRow, MetricsWriter};
+use crate::rundir::Summary;
+use crate::trainer::Trainer;
+
+/// Options of a serial run beyond the config.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SerialOptions {
+    /// Stop at the first evaluation whose success reaches this.
+    pub target_success: Option<f64>,
+}
+
+/// Runs a whole serial training into `run_dir` and returns its summary.
+pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<Summary> {
+    tch::set_num_threads(cfg.train.threads as i32);
+    let assets = tasks::find_assets_dir()?;
+    let model = tasks::load_model(cfg.task, &assets)?;
+    let mut env = tasks::make_env(cfg.task, model.clone())?;
+    let mut eval_env = tasks::make_env(cfg.task, model)?;
+    let mut trainer = Trainer::new(cfg)?;
+    let mut policy = trainer.make_policy()?;
+    let mut env_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut scratch = Scratch::default();
+    let steps = cfg.task.spec().max_episode_steps;
+    let mut eps: Vec<Episode> =
+        (0..cfg.train.episodes_per_cycle).map(|_| Episode::with_capacity(cfg.task, steps)).collect();
+    let mut eval_eps: Vec<Episode> =
+        (0..cfg.train.eval_episodes).map(|_| Episode::with_capacity(cfg.task, steps)).collect();
+    let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
+    let mut metrics =
+        MetricsWriter::open(run_dir).with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
+    let mut summary = Summary {
+        task: cfg.task.to_string(),
+        rule: format!("{:?}", cfg.effective_rule()),
+        threshold: cfg.threshold_at(0),
+        seed: cfg.seed,
+        env_steps: 0,
+        episodes: 0,
+        updates: 0,
+        wall_secs: 0.0,
+        final_eval_success: None,
+        best_eval_success: None,
+        steps_to_0_5: None,
+        steps_to_0_9: None,
+        stop_reason: String::new(),
+    };
+    let start = Instant::now();
+    let mut last = (Instant::now(), 0u64, 0u64);
+    let b = &cfg.budget;
+    let over_budget = |t: &Trainer| {
+        let c = &t.counters;
+        if b.env_steps.is_some_and(|n| c.env_steps >= n) {
+            Some("env-steps budget")
+        } else if b.episodes.is_some_and(|n| c.episodes >= n) {
+            Some("episodes budget")
+        } else if b.wall_secs.is_some_and(|s| start.elapsed().as_secs_f64() >= s) {
+            Some("wall-time budget")
+        } else {
+            None
+        }
+    };
+    info!(task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0), mode = ?cfg.her.mode, "serial training");
+    let mut stop = None;
+    for epoch in 0u64.. {
+        for _ in 0..cfg.train.cycles_per_epoch {
+            for ep in &mut eps {
+                run_episode(env.as_mut(), &mut policy, Some(explore), &mut env_rng, &mut scratch, ep)?;
+                ep.meta.kind = EpisodeKind::Train;
+                ep.meta.policy_version = trainer.counters.policy_version;
+            }
+            trainer.ingest(&eps)?;
+            while trainer.updates_due() > 0 {
+                trainer.train_step();
+            }
+            trainer.sync_policy(&mut policy)?;
+            stop = over_budget(&trainer);
+            if stop.is_some() {
+                break;
+            }
+        }
+        let mut eval_rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(1_000_003).wrapping_add(epoch));
+        for ep in &mut eval_eps {
+            run_episode(eval_env.as_mut(), &mut policy, None, &mut eval_rng, &mut scratch, ep)?;
+            ep.meta.kind = EpisodeKind::Eval;
+        }
+        trainer.ingest(&eval_eps)?;
+        let w = trainer.take_window();
+        let c = trainer.counters;
+        let dt = last.0.elapsed().as_secs_f64().max(1e-9);
+        let row = MetricsRow {
+            epoch,
+            wall_secs: start.elapsed().as_secs_f64(),
+            env_steps: c.env_steps,
+            episodes: c.episodes,
+            updates: c.updates,
+            train_success: w.train_success(),
+            eval_success: w.eval_success(),
+            eval_final_distance: w.eval_final_distance(),
+            eval_episodes: w.eval_episodes,
+            rank_proposed: w.rank.proposed,
+            rank_kept: w.rank.kept,
+            threshold: trainer.threshold(),
+            critic_loss: w.critic_loss(),
+            actor_loss: w.actor_loss(),
+            mean_q: w.mean_q(),
+            episodes_per_sec: (c.episodes - last.1) as f64 / dt,
+            updates_per_sec: (c.updates - last.2) as f64 / dt,
+            policy_lag: Some(0.0),
+            buffer_transitions: trainer.buffer.transitions() as u64,
+        };
+        last = (Instant::now(), c.episodes, c.updates);
+        metrics.write(&row)?;
+        if let Some(s) = row.eval_success {
+            summary.observe_eval(c.env_steps, s);
+        }
+        info!(
+            epoch,
+            env_steps = c.env_steps,
+            eval_success = ?row.eval_success,
+            train_success = ?row.train_success,
+            critic_loss = ?row.critic_loss,
+            kept = w.rank.kept,
+            proposed = w.rank.proposed,
+            "epoch"
+        );
+        if let (Some(t), Some(s)) = (opts.target_success, row.eval_success)
+            && s >= t
+        {
+            stop = Some("target success reached");
+        }
+        if stop.is_some() {
+            break;
+        }
+    }
+    let c = trainer.counters;
+    summary.env_steps = c.env_steps;
+    summary.episodes = c.episodes;
+    summary.updates = c.updates;
+    summary.wall_secs = start.elapsed().as_secs_f64();
+    summary.stop_reason = stop.unwrap_or("stopped").to_string();
+    summary.write(run_dir)?;
+    Ok(summary)
+}
