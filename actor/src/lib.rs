@@ -5,11 +5,15 @@
 //! - [`env`]: the [`env::GoalEnv`] trait;
 //! - [`tasks`]: the five tasks, model loading, the assets lookup and [`tasks::make_env`];
 //! - [`replay`]: `erher-actor replay`, the golden-file conformance replay;
-//! - [`bench`]: `erher-actor bench`, env step rate against raw physics.
+//! - [`bench`]: `erher-actor bench`, env step rate against raw physics;
+//! - [`run`]: `erher-actor run`, one actor process of a distributed run (iceoryx2);
+//! - [`eval`]: `erher-actor eval`, deterministic evaluation of an exported policy.
 
 pub mod bench;
 pub mod env;
+pub mod eval;
 pub mod mujoco;
 pub mod replay;
 pub mod rollout;
+pub mod run;
 pub mod tasks;

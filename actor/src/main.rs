@@ -1,5 +1,5 @@
-//! The `erher-actor` binary: a clap CLI with one module per subcommand (`replay`, `bench`; more,
-//! such as `run` and `eval`, are added as further variants of [`Command`]).
+//! The `erher-actor` binary: a clap CLI with one module per subcommand (`replay`, `bench`, `run`,
+//! `eval`).
 //!
 //! Errors are printed as a single `error: ...` line on stderr; bad input exits with code 2, other
 //! failures with 1. Logs go to stderr through tracing (`RUST_LOG`, default `info`).
@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use erher_actor::{bench, env::EnvError, replay};
+use erher_actor::{bench, env::EnvError, eval, replay, run};
 
 /// The actor side of erher: MuJoCo tasks, conformance replay, benchmarks.
 #[derive(Debug, Parser)]
@@ -26,6 +26,11 @@ enum Command {
     /// Measure env steps/s per task against raw 20 × mj_step physics on the same model/data,
     /// plus the mean reset cost.
     Bench(bench::BenchArgs),
+    /// Run one actor of a distributed run: receive the learner's weights over iceoryx2, produce
+    /// episodes with exploration (every `actors.eval_every`-th deterministic) and send them back.
+    Run(run::RunArgs),
+    /// Evaluate an exported policy: N deterministic episodes, success rate and final distance.
+    Eval(eval::EvalArgs),
 }
 
 /// Marks an error as caused by bad input (exit code 2).
@@ -44,6 +49,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 e => anyhow::Error::new(e),
             })
             .context("bench"),
+        Command::Run(args) => run::cli(&args).map(|_| ()).map_err(|e| {
+            if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
+        }),
+        Command::Eval(args) => eval::cli(&args).map(|_| ()).map_err(|e| {
+            if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
+        }),
     }
 }
 

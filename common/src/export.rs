@@ -684,6 +684,59 @@ mod tests {
         assert!(!dir.path().join(TENSORS_FILE).exists());
     }
 
+    /// `deploy/load_policy.py` (numpy only) computes the same actions as [`ActorPolicy::act`].
+    #[test]
+    fn numpy_loader_matches_the_rust_forward_pass() {
+        let has_numpy = std::process::Command::new("python3")
+            .args(["-c", "import numpy"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !has_numpy {
+            println!("note: python3 with numpy not available; skipping the numpy loader check");
+            return;
+        }
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/load_policy.py");
+        let dir = tempfile::tempdir().unwrap();
+        for (k, task) in [TaskId::FetchPush, TaskId::HandReach].into_iter().enumerate() {
+            let mut e = random_export(task, 10 + k as u64);
+            e.max_u = 0.7;
+            e.clip = NormClip { clip_obs: 3.0, clip: 2.5 };
+            let d = dir.path().join(task.name());
+            write_policy(&d, &e).unwrap();
+            let spec = task.spec();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let obs: Vec<Vec<f32>> =
+                (0..5).map(|_| (0..spec.obs_dim).map(|_| rng.random_range(-4.0f32..4.0)).collect()).collect();
+            let goal: Vec<Vec<f32>> =
+                (0..5).map(|_| (0..spec.goal_dim).map(|_| rng.random_range(-4.0f32..4.0)).collect()).collect();
+            let input = serde_json::json!({ "obs": obs, "goal": goal }).to_string();
+            let mut child = std::process::Command::new("python3")
+                .arg(&script)
+                .arg(&d)
+                .arg("--act")
+                .stdin(std::process::Stdio::piped())
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap();
+            child.stdin.take().unwrap().write_all(input.as_bytes()).unwrap();
+            let out = child.wait_with_output().unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            let actions = v["actions"].as_array().unwrap();
+            let mut pi = read_policy(&d).unwrap().to_actor_policy().unwrap();
+            let mut u = vec![0.0; spec.act_dim];
+            for (i, (o, g)) in obs.iter().zip(&goal).enumerate() {
+                pi.act(o, g, &mut u);
+                let py: Vec<f64> = actions[i].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                assert_eq!(py.len(), u.len());
+                for (a, b) in u.iter().zip(&py) {
+                    assert!((f64::from(*a) - b).abs() < 1e-5, "{task} row {i}: rust {u:?} numpy {py:?}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn weights_messages_convert_both_ways() {
         let e = random_export(TaskId::FetchPush, 6);

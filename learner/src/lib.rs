@@ -6,8 +6,11 @@
 //! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
 //! - [`serial`]: the single-process loop; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 
+pub mod bench;
 pub mod cli;
+pub mod control;
 pub mod ddpg;
+pub mod distributed;
 pub mod metrics;
 pub mod ranking;
 pub mod replay;

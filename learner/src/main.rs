@@ -23,6 +23,24 @@ enum Command {
         #[arg(long)]
         target_success: Option<f64>,
     },
+    /// Train as the learner of a distributed run: actors connect over iceoryx2 (see deploy/launch.sh).
+    Train {
+        #[command(flatten)]
+        args: TrainArgs,
+        /// Names the run's shared-memory services; every actor of the run uses the same id.
+        #[arg(long)]
+        run_id: String,
+        /// Stop at the first epoch whose evaluation success rate reaches this value.
+        #[arg(long)]
+        target_success: Option<f64>,
+    },
+    /// Remove every shared-memory and iceoryx2 file of a run (after all its processes ended).
+    CleanRun {
+        #[arg(long)]
+        run_id: String,
+    },
+    /// Benchmark DDPG updates, HER insertion and sampling, against PyTorch where available.
+    Bench(erher_learner::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +53,11 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Serial { args, target_success } => run_serial(&args, target_success),
+        Command::Train { args, run_id, target_success } => run_train(&args, run_id, target_success),
+        Command::CleanRun { run_id } => erher_common::transport::ipc::remove_run_files(&run_id)
+            .map(|n| println!("removed {n} files of run {run_id}"))
+            .map_err(anyhow::Error::from),
+        Command::Bench(args) => erher_learner::bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -50,6 +73,26 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
     let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
     rundir::init_tracing(Some(&dir), "learner");
     let s = serial::run(&cfg, &dir, serial::SerialOptions { target_success })?;
+    println!(
+        "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
+        dir.display(),
+        s.final_eval_success,
+        s.best_eval_success,
+        s.steps_to_0_9,
+        s.stop_reason,
+        s.env_steps,
+        s.wall_secs
+    );
+    Ok(())
+}
+
+fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
+    let cfg = args.resolve()?;
+    erher_common::transport::ipc::validate_run_id(&run_id)?;
+    let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
+    rundir::init_tracing(Some(&dir), "learner");
+    let opts = erher_learner::distributed::LearnerOptions { run_id, target_success };
+    let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     println!(
         "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
         dir.display(),

@@ -142,3 +142,60 @@ mod tests {
         }
     }
 }
+
+/// Rates over the interval since the previous row.
+#[derive(Debug, Clone, Copy)]
+pub struct RateClock {
+    at: std::time::Instant,
+    episodes: u64,
+    updates: u64,
+}
+
+impl RateClock {
+    pub fn new(episodes: u64, updates: u64) -> Self {
+        RateClock { at: std::time::Instant::now(), episodes, updates }
+    }
+
+    /// (episodes/s, updates/s) since the last call, and restarts the interval.
+    pub fn lap(&mut self, episodes: u64, updates: u64) -> (f64, f64) {
+        let dt = self.at.elapsed().as_secs_f64().max(1e-9);
+        let r = ((episodes - self.episodes) as f64 / dt, (updates - self.updates) as f64 / dt);
+        *self = RateClock::new(episodes, updates);
+        r
+    }
+}
+
+impl MetricsRow {
+    /// A row from the trainer's counters and the window of statistics since the last row.
+    pub fn from_window(
+        epoch: u64,
+        wall_secs: f64,
+        t: &crate::trainer::Trainer,
+        w: &crate::trainer::Window,
+        rates: (f64, f64),
+        policy_lag: Option<f64>,
+    ) -> MetricsRow {
+        let c = t.counters;
+        MetricsRow {
+            epoch,
+            wall_secs,
+            env_steps: c.env_steps,
+            episodes: c.episodes,
+            updates: c.updates,
+            train_success: w.train_success(),
+            eval_success: w.eval_success(),
+            eval_final_distance: w.eval_final_distance(),
+            eval_episodes: w.eval_episodes,
+            rank_proposed: w.rank.proposed,
+            rank_kept: w.rank.kept,
+            threshold: t.threshold(),
+            critic_loss: w.critic_loss(),
+            actor_loss: w.actor_loss(),
+            mean_q: w.mean_q(),
+            episodes_per_sec: rates.0,
+            updates_per_sec: rates.1,
+            policy_lag,
+            buffer_transitions: t.buffer.transitions() as u64,
+        }
+    }
+}

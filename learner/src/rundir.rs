@@ -60,6 +60,41 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// An empty summary for a run of `cfg`.
+    pub fn new(cfg: &Config) -> Summary {
+        Summary {
+            task: cfg.task.to_string(),
+            rule: format!("{:?}", cfg.effective_rule()),
+            threshold: cfg.threshold_at(0),
+            seed: cfg.seed,
+            env_steps: 0,
+            episodes: 0,
+            updates: 0,
+            wall_secs: 0.0,
+            final_eval_success: None,
+            best_eval_success: None,
+            steps_to_0_5: None,
+            steps_to_0_9: None,
+            stop_reason: String::new(),
+        }
+    }
+
+    /// Fills in the final counters and writes `summary.json`.
+    pub fn finish(
+        &mut self,
+        c: &crate::trainer::Counters,
+        wall_secs: f64,
+        reason: &str,
+        dir: &Path,
+    ) -> anyhow::Result<()> {
+        self.env_steps = c.env_steps;
+        self.episodes = c.episodes;
+        self.updates = c.updates;
+        self.wall_secs = wall_secs;
+        self.stop_reason = reason.to_string();
+        self.write(dir)
+    }
+
     pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(self)?;
         write_atomic(&dir.join("summary.json"), text.as_bytes())

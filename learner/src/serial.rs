@@ -17,7 +17,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tracing::info;
 
-use crate::metrics::{MetricsRow, MetricsWriter};
+use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
 use crate::rundir::Summary;
 use crate::trainer::Trainer;
 
@@ -47,36 +47,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
     let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
     let mut metrics =
         MetricsWriter::open(run_dir).with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
-    let mut summary = Summary {
-        task: cfg.task.to_string(),
-        rule: format!("{:?}", cfg.effective_rule()),
-        threshold: cfg.threshold_at(0),
-        seed: cfg.seed,
-        env_steps: 0,
-        episodes: 0,
-        updates: 0,
-        wall_secs: 0.0,
-        final_eval_success: None,
-        best_eval_success: None,
-        steps_to_0_5: None,
-        steps_to_0_9: None,
-        stop_reason: String::new(),
-    };
+    let mut summary = Summary::new(cfg);
     let start = Instant::now();
-    let mut last = (Instant::now(), 0u64, 0u64);
-    let b = &cfg.budget;
-    let over_budget = |t: &Trainer| {
-        let c = &t.counters;
-        if b.env_steps.is_some_and(|n| c.env_steps >= n) {
-            Some("env-steps budget")
-        } else if b.episodes.is_some_and(|n| c.episodes >= n) {
-            Some("episodes budget")
-        } else if b.wall_secs.is_some_and(|s| start.elapsed().as_secs_f64() >= s) {
-            Some("wall-time budget")
-        } else {
-            None
-        }
-    };
+    let mut clock = RateClock::new(0, 0);
     info!(task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0), mode = ?cfg.her.mode, "serial training");
     let mut stop = None;
     for epoch in 0u64.. {
@@ -91,7 +64,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
                 trainer.train_step();
             }
             trainer.sync_policy(&mut policy)?;
-            stop = over_budget(&trainer);
+            stop = trainer.over_budget(start.elapsed());
             if stop.is_some() {
                 break;
             }
@@ -104,29 +77,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
         trainer.ingest(&eval_eps)?;
         let w = trainer.take_window();
         let c = trainer.counters;
-        let dt = last.0.elapsed().as_secs_f64().max(1e-9);
-        let row = MetricsRow {
-            epoch,
-            wall_secs: start.elapsed().as_secs_f64(),
-            env_steps: c.env_steps,
-            episodes: c.episodes,
-            updates: c.updates,
-            train_success: w.train_success(),
-            eval_success: w.eval_success(),
-            eval_final_distance: w.eval_final_distance(),
-            eval_episodes: w.eval_episodes,
-            rank_proposed: w.rank.proposed,
-            rank_kept: w.rank.kept,
-            threshold: trainer.threshold(),
-            critic_loss: w.critic_loss(),
-            actor_loss: w.actor_loss(),
-            mean_q: w.mean_q(),
-            episodes_per_sec: (c.episodes - last.1) as f64 / dt,
-            updates_per_sec: (c.updates - last.2) as f64 / dt,
-            policy_lag: Some(0.0),
-            buffer_transitions: trainer.buffer.transitions() as u64,
-        };
-        last = (Instant::now(), c.episodes, c.updates);
+        let rates = clock.lap(c.episodes, c.updates);
+        let row = MetricsRow::from_window(epoch, start.elapsed().as_secs_f64(), &trainer, &w, rates, Some(0.0));
         metrics.write(&row)?;
         if let Some(s) = row.eval_success {
             summary.observe_eval(c.env_steps, s);
@@ -150,12 +102,6 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
             break;
         }
     }
-    let c = trainer.counters;
-    summary.env_steps = c.env_steps;
-    summary.episodes = c.episodes;
-    summary.updates = c.updates;
-    summary.wall_secs = start.elapsed().as_secs_f64();
-    summary.stop_reason = stop.unwrap_or("stopped").to_string();
-    summary.write(run_dir)?;
+    summary.finish(&trainer.counters, start.elapsed().as_secs_f64(), stop.unwrap_or("stopped"), run_dir)?;
     Ok(summary)
 }

@@ -58,6 +58,12 @@ pub fn actor_bin() -> Result<PathBuf, String> {
     BUILT.get_or_init(|| build_bin("erher-actor", "erher-actor")).clone()
 }
 
+/// The `erher-learner` binary, built (once per test process) if needed.
+pub fn learner_bin() -> Result<PathBuf, String> {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BUILT.get_or_init(|| build_bin("erher-learner", "erher-learner")).clone()
+}
+
 fn build_bin(package: &str, bin: &str) -> Result<PathBuf, String> {
     let path = bin_path(bin).ok_or("cannot locate the test executable's target directory")?;
     let profile_dir = profile_dir().ok_or("cannot locate target/<profile>")?;

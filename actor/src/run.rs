@@ -1,0 +1,569 @@
+//! `erher-actor run`: one actor process of a distributed run.
+//!
+//! The actor loads the run's validated config and its task's model once, opens the run's iceoryx2
+//! transport (node `actor-<id>`), waits for the learner's first weights and then produces whole
+//! episodes: between episodes it takes newer weights, runs one episode with baselines'
+//! exploration (every `actors.eval_every`-th episode is a deterministic evaluation episode), stamps
+//! [`EpisodeMeta`] and hands the episode to the sink.
+//!
+//! - **Backpressure.** An episode the learner did not take stays in the sink's outbox. The actor
+//!   keeps producing only while at most [`OUTBOX_BOUND`] episodes are pending; beyond that it
+//!   flushes in slices, sleeping in between, until the learner is back. Nothing spins.
+//! - **Identity and seeds.** The incarnation is a random u64 drawn once per process from OS
+//!   entropy; `seq` counts accepted episodes from 0. The env and exploration RNG is ChaCha8
+//!   seeded with [`actor_seed`]`(seed, actor_id, incarnation)` (logged).
+//! - **Shutdown.** SIGTERM/SIGINT set a flag (a second signal exits at once) that is checked
+//!   between episodes and inside every wait; the actor then flushes for at most the send timeout,
+//!   logs a one-line summary and returns normally (exit code 0). `--max-episodes N` stops after N
+//!   episodes, once all of them are delivered (or a signal arrives).
+//! - **No allocation in the step loop**: one [`Episode`] and one rollout [`Scratch`] are reused.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use erher_common::config::{Config, ConfigError};
+use erher_common::normalizer::{NormClip, NormStats};
+use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
+use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
+use erher_common::transport::{EpisodeSink, TransportError, WeightsSubscriber};
+use erher_common::wire::WeightsMsg;
+use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
+use rand::SeedableRng;
+
+use crate::env::{EnvError, GoalEnv};
+use crate::rollout::{self, Explore, Scratch};
+use crate::tasks;
+
+/// Episodes that may wait in the outbox before the actor stops producing and only flushes.
+pub const OUTBOX_BOUND: usize = 4;
+/// Longest single wait (weights poll, flush slice) between two checks of the stop flag.
+const WAIT_SLICE: Duration = Duration::from_millis(250);
+/// Pause between two flush attempts while the learner is unreachable.
+const RETRY_PAUSE: Duration = Duration::from_millis(100);
+/// Interval of the "still waiting" log lines.
+const LOG_EVERY: Duration = Duration::from_secs(5);
+
+/// Command-line arguments of `erher-actor run`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Run id shared with the learner (1–32 characters of [A-Za-z0-9-]).
+    #[arg(long, value_name = "ID")]
+    pub run_id: String,
+    /// The run's config file (TOML; the learner's `config.toml`).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// This actor's id (distinct per actor of the run).
+    #[arg(long, value_name = "N")]
+    pub actor_id: u32,
+    /// Stop after this many episodes (once they are delivered) [default: run until signalled].
+    #[arg(long, value_name = "N")]
+    pub max_episodes: Option<u64>,
+    /// MuJoCo assets directory [default: $ERHER_ASSETS, else <workspace>/.deps/assets].
+    #[arg(long, value_name = "DIR")]
+    pub assets: Option<PathBuf>,
+}
+
+/// Why an actor cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The config file cannot be read or parsed (the message names the file).
+    #[error("{0}")]
+    ConfigLoad(ConfigError),
+    /// The config parsed but a value is invalid.
+    #[error("{}: {error}", path.display())]
+    ConfigInvalid { path: PathBuf, error: ConfigError },
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("the learner's weights do not fit this actor: {0}")]
+    Policy(#[from] PolicyError),
+    #[error("cannot install the SIGTERM/SIGINT handlers: {0}")]
+    Signal(std::io::Error),
+    #[error("cannot draw the incarnation from OS entropy: {0}")]
+    Entropy(String),
+}
+
+impl RunError {
+    /// Whether the error comes from the command line or the config (exit code 2).
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            RunError::ConfigLoad(_)
+                | RunError::ConfigInvalid { .. }
+                | RunError::Env(EnvError::AssetsMissing(_))
+                | RunError::Transport(TransportError::InvalidRunId { .. } | TransportError::InvalidConfig { .. })
+        )
+    }
+}
+
+/// Everything the episode loop needs, derived from the config and the process identity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorSetup {
+    pub task: TaskId,
+    pub actor_id: u32,
+    pub incarnation: u64,
+    /// Seed of the env/exploration RNG: [`actor_seed`]`(cfg.seed, actor_id, incarnation)`.
+    pub rng_seed: u64,
+    /// Actor network shape; must match the learner's weights.
+    pub shape: MlpShape,
+    pub clip: NormClip,
+    pub max_u: f32,
+    pub explore: Explore,
+    pub eval_every: u32,
+    /// Upper bound of the final flush at shutdown.
+    pub send_timeout: Duration,
+    pub max_episodes: Option<u64>,
+}
+
+impl ActorSetup {
+    pub fn from_config(cfg: &Config, actor_id: u32, incarnation: u64, max_episodes: Option<u64>) -> Self {
+        let spec = cfg.task.spec();
+        let d = &cfg.ddpg;
+        ActorSetup {
+            task: cfg.task,
+            actor_id,
+            incarnation,
+            rng_seed: actor_seed(cfg.seed, actor_id, incarnation),
+            shape: MlpShape::new(spec.obs_dim + spec.goal_dim, d.hidden, d.layers, spec.act_dim),
+            clip: NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 },
+            max_u: d.max_u as f32,
+            explore: Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: d.max_u },
+            eval_every: cfg.actors.eval_every,
+            send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
+            max_episodes,
+        }
+    }
+}
+
+/// What an actor did, logged as one line at exit.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RunSummary {
+    /// Episodes produced and accepted by the sink (`seq` of the next one).
+    pub episodes: u64,
+    /// Episodes delivered to the learner.
+    pub delivered: u64,
+    /// Evaluation episodes among `episodes`.
+    pub eval_episodes: u64,
+    /// Distinct weights versions received.
+    pub weights_versions: u64,
+    /// The last weights version used.
+    pub last_version: Option<u64>,
+    /// Episodes still undelivered at exit (lost).
+    pub pending_lost: u64,
+    /// Whether the actor stopped because of SIGTERM/SIGINT.
+    pub signalled: bool,
+}
+
+/// SplitMix64's output function.
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The RNG seed of an actor: a SplitMix64 chain over the run seed, the actor id and the
+/// incarnation, so actors and restarts of one run never share a stream.
+pub fn actor_seed(seed: u64, actor_id: u32, incarnation: u64) -> u64 {
+    splitmix64(splitmix64(splitmix64(seed) ^ u64::from(actor_id)) ^ incarnation)
+}
+
+/// Whether episode `seq` (from 0) is an evaluation episode: every `eval_every`-th one, i.e.
+/// `seq = k·eval_every − 1`.
+pub fn episode_kind(seq: u64, eval_every: u32) -> EpisodeKind {
+    if eval_every > 0 && (seq + 1).is_multiple_of(u64::from(eval_every)) {
+        EpisodeKind::Eval
+    } else {
+        EpisodeKind::Train
+    }
+}
+
+/// A random u64 from the OS.
+pub fn draw_incarnation() -> Result<u64, RunError> {
+    use rand::TryRngCore as _;
+    rand::rngs::OsRng.try_next_u64().map_err(|e| RunError::Entropy(e.to_string()))
+}
+
+/// Loads and validates the config file; errors name the file and key.
+pub fn load_config(path: &Path) -> Result<Config, RunError> {
+    let cfg = Config::from_toml_file(path).map_err(RunError::ConfigLoad)?;
+    cfg.validate().map_err(|error| RunError::ConfigInvalid { path: path.to_path_buf(), error })?;
+    Ok(cfg)
+}
+
+/// A flag set by SIGTERM or SIGINT; a second signal terminates the process at once.
+pub fn install_stop_flag() -> Result<Arc<AtomicBool>, RunError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop)).map_err(RunError::Signal)?;
+        signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(RunError::Signal)?;
+    }
+    Ok(stop)
+}
+
+/// `erher-actor run`.
+pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
+    let stop = install_stop_flag()?;
+    let span = tracing::info_span!("actor", id = args.actor_id);
+    let _entered = span.enter();
+    let cfg = load_config(&args.config)?;
+    ipc::validate_run_id(&args.run_id)?;
+    let assets = match &args.assets {
+        Some(dir) => tasks::assets_dir_from(Some(dir.clone()))?,
+        None => tasks::find_assets_dir()?,
+    };
+    let model = tasks::load_model(cfg.task, &assets)?;
+    let mut env = tasks::make_env(cfg.task, model)?;
+    let incarnation = draw_incarnation()?;
+    let setup = ActorSetup::from_config(&cfg, args.actor_id, incarnation, args.max_episodes);
+    let mut icfg = IpcConfig::new(args.run_id.as_str(), cfg.task, setup.shape.n_params());
+    icfg.send_timeout = setup.send_timeout;
+    tracing::info!(
+        run_id = %args.run_id,
+        task = %cfg.task,
+        incarnation,
+        rng_seed = setup.rng_seed,
+        config_seed = cfg.seed,
+        n_params = icfg.n_params,
+        "actor starting"
+    );
+    let node = IpcNode::new(&icfg, &format!("actor-{}", args.actor_id))?;
+    let mut sink = node.episode_sink()?;
+    let mut weights = node.weights_subscriber()?;
+    let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop)?;
+    tracing::info!(
+        "actor finished: {} episodes ({} eval), {} delivered, {} weights versions (last {}), {} pending lost{}",
+        s.episodes,
+        s.eval_episodes,
+        s.delivered,
+        s.weights_versions,
+        s.last_version.map_or_else(|| "none".to_string(), |v| v.to_string()),
+        s.pending_lost,
+        if s.signalled { ", stopped by signal" } else { "" }
+    );
+    Ok(s)
+}
+
+/// Rate-limits "still waiting" log lines.
+struct Every {
+    last: Option<Instant>,
+}
+
+impl Every {
+    fn due(&mut self) -> bool {
+        let due = self.last.is_none_or(|t| t.elapsed() >= LOG_EVERY);
+        if due {
+            self.last = Some(Instant::now());
+        }
+        due
+    }
+}
+
+fn stats_of(msg: &mut WeightsMsg) -> (NormStats, NormStats) {
+    (
+        NormStats { mean: std::mem::take(&mut msg.obs_mean), std: std::mem::take(&mut msg.obs_std) },
+        NormStats { mean: std::mem::take(&mut msg.goal_mean), std: std::mem::take(&mut msg.goal_std) },
+    )
+}
+
+/// Waits (polling in slices, no spinning) for the first weights; `None` if stopped first.
+fn wait_first_weights(
+    weights: &mut dyn WeightsSubscriber,
+    stop: &AtomicBool,
+) -> Result<Option<WeightsMsg>, TransportError> {
+    let started = Instant::now();
+    let mut log = Every { last: Some(started) };
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(None);
+        }
+        if let Some(msg) = weights.wait_latest(WAIT_SLICE)? {
+            return Ok(Some(msg));
+        }
+        if log.due() {
+            tracing::info!(waited_s = started.elapsed().as_secs(), "waiting for the learner's first weights");
+        }
+    }
+}
+
+/// Flushes until at most `target` episodes are pending; `false` if stopped first.
+fn drain(
+    sink: &mut dyn EpisodeSink,
+    target: usize,
+    stop: &AtomicBool,
+    summary: &mut RunSummary,
+) -> Result<bool, TransportError> {
+    let mut log = Every { last: None };
+    while sink.pending() > target {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        let r = sink.flush(WAIT_SLICE)?;
+        summary.delivered += r.delivered as u64;
+        if sink.pending() <= target {
+            break;
+        }
+        if log.due() {
+            tracing::warn!(pending = sink.pending(), stall = ?r.stall, "not producing: waiting for the learner");
+        }
+        std::thread::sleep(RETRY_PAUSE);
+    }
+    Ok(true)
+}
+
+/// The episode loop over any transport: waits for the first weights, then produces episodes until
+/// `stop` is set or `setup.max_episodes` are delivered, then flushes for at most the send timeout.
+pub fn actor_loop(
+    setup: &ActorSetup,
+    env: &mut dyn GoalEnv,
+    sink: &mut dyn EpisodeSink,
+    weights: &mut dyn WeightsSubscriber,
+    stop: &AtomicBool,
+) -> Result<RunSummary, RunError> {
+    let mut summary = RunSummary::default();
+    let Some(mut first) = wait_first_weights(weights, stop)? else {
+        summary.signalled = true;
+        return Ok(summary);
+    };
+    let (obs_stats, goal_stats) = stats_of(&mut first);
+    let mut policy = ActorPolicy::new(
+        setup.shape.clone(),
+        std::mem::take(&mut first.params),
+        obs_stats,
+        goal_stats,
+        setup.clip,
+        setup.max_u,
+    )?;
+    let mut version = first.version;
+    summary.weights_versions = 1;
+    tracing::info!(version, "first weights received");
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(setup.rng_seed);
+    let mut ep = Episode::with_capacity(setup.task, setup.task.spec().max_episode_steps);
+    let mut scratch = Scratch::default();
+    let mut seq = 0u64;
+    'episodes: loop {
+        if stop.load(Ordering::Relaxed) || setup.max_episodes.is_some_and(|m| seq >= m) {
+            break;
+        }
+        if sink.pending() > OUTBOX_BOUND && !drain(sink, OUTBOX_BOUND, stop, &mut summary)? {
+            break;
+        }
+        if let Some(mut w) = weights.latest()? {
+            let (o, g) = stats_of(&mut w);
+            policy.update(&w.params, o, g)?;
+            if w.version != version {
+                summary.weights_versions += 1;
+            }
+            version = w.version;
+            tracing::debug!(version, "new weights");
+        }
+        let kind = episode_kind(seq, setup.eval_every);
+        let explore = (kind == EpisodeKind::Train).then_some(setup.explore);
+        rollout::run_episode(env, &mut policy, explore, &mut rng, &mut scratch, &mut ep)?;
+        ep.meta = EpisodeMeta {
+            actor_id: setup.actor_id,
+            incarnation: setup.incarnation,
+            seq,
+            policy_version: version,
+            kind,
+        };
+        loop {
+            match sink.send(&ep) {
+                Ok(r) => {
+                    summary.delivered += r.delivered as u64;
+                    break;
+                }
+                Err(TransportError::OutboxFull { capacity }) => {
+                    tracing::warn!(capacity, "outbox full; waiting for the learner before queueing more");
+                    if !drain(sink, 0, stop, &mut summary)? {
+                        // Stopped with this episode still unaccepted: it is lost too.
+                        summary.pending_lost += 1;
+                        break 'episodes;
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        seq += 1;
+        summary.episodes = seq;
+        if kind == EpisodeKind::Eval {
+            summary.eval_episodes += 1;
+        }
+    }
+    // With --max-episodes, deliver everything (until signalled); then a bounded final flush.
+    drain(sink, 0, stop, &mut summary)?;
+    if sink.pending() > 0 {
+        let r = sink.flush(setup.send_timeout)?;
+        summary.delivered += r.delivered as u64;
+    }
+    summary.pending_lost += sink.pending() as u64;
+    summary.last_version = Some(version);
+    summary.signalled = stop.load(Ordering::Relaxed);
+    Ok(summary)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use erher_common::transport::inproc::{self, InprocConfig};
+    use erher_common::transport::{EpisodeSource, WeightsPublisher};
+
+    #[test]
+    fn seeds_differ_per_actor_and_incarnation() {
+        let a = actor_seed(1, 0, 7);
+        assert_eq!(a, actor_seed(1, 0, 7));
+        assert_ne!(a, actor_seed(1, 1, 7));
+        assert_ne!(a, actor_seed(1, 0, 8));
+        assert_ne!(a, actor_seed(2, 0, 7));
+        assert_ne!(draw_incarnation().unwrap(), draw_incarnation().unwrap());
+    }
+
+    #[test]
+    fn every_eval_every_th_episode_is_an_evaluation() {
+        let kinds: Vec<_> = (0..6).map(|s| episode_kind(s, 3)).collect();
+        use EpisodeKind::{Eval, Train};
+        assert_eq!(kinds, [Train, Train, Eval, Train, Train, Eval]);
+        assert!((0..4).all(|s| episode_kind(s, 1) == Eval));
+    }
+
+    #[test]
+    fn config_errors_name_the_file_and_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, "[ddpg]\npolyak = 1.5\n").unwrap();
+        let e = load_config(&p).unwrap_err();
+        assert!(e.is_bad_input());
+        let msg = e.to_string();
+        assert!(msg.contains("bad.toml") && msg.contains("ddpg.polyak"), "{msg}");
+        std::fs::write(&p, "[actors]\nevry = 3\n").unwrap();
+        let msg = load_config(&p).unwrap_err().to_string();
+        assert!(msg.contains("bad.toml") && msg.contains("evry"), "{msg}");
+        let msg = load_config(&dir.path().join("missing.toml")).unwrap_err().to_string();
+        assert!(msg.contains("missing.toml"), "{msg}");
+    }
+
+    /// The whole loop over the in-process transport: weights first, then stamped episodes.
+    #[test]
+    fn loop_produces_stamped_episodes_with_the_published_weights() {
+        let Ok(assets) = tasks::find_assets_dir() else {
+            println!("note: MuJoCo assets not installed; skipping");
+            return;
+        };
+        let mut cfg = Config { task: TaskId::FetchReach, seed: 3, ..Config::default() };
+        cfg.ddpg.hidden = 8;
+        cfg.ddpg.layers = 1;
+        cfg.actors.eval_every = 2;
+        let setup = ActorSetup::from_config(&cfg, 5, 99, Some(4));
+        let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
+        let n = setup.shape.n_params();
+        let (mut sink, mut source) = inproc::episode_channel(InprocConfig::new(cfg.task));
+        let (mut publisher, mut sub) = inproc::weights_channel(cfg.task, Some(n));
+        let spec = cfg.task.spec();
+        publisher
+            .publish(&WeightsMsg {
+                task: cfg.task,
+                version: 17,
+                params: vec![0.01; n],
+                obs_mean: vec![0.0; spec.obs_dim],
+                obs_std: vec![1.0; spec.obs_dim],
+                goal_mean: vec![0.0; spec.goal_dim],
+                goal_std: vec![1.0; spec.goal_dim],
+            })
+            .unwrap();
+        let stop = AtomicBool::new(false);
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        assert_eq!(
+            s,
+            RunSummary {
+                episodes: 4,
+                delivered: 4,
+                eval_episodes: 2,
+                weights_versions: 1,
+                last_version: Some(17),
+                pending_lost: 0,
+                signalled: false
+            }
+        );
+        let mut got = Vec::new();
+        source
+            .recv(10, &mut |r| {
+                let ep = r.unwrap();
+                ep.check_shape().unwrap();
+                got.push(ep.meta);
+            })
+            .unwrap();
+        assert_eq!(got.len(), 4);
+        for (i, m) in got.iter().enumerate() {
+            assert_eq!((m.actor_id, m.incarnation, m.seq, m.policy_version), (5, 99, i as u64, 17));
+            assert_eq!(m.kind, if i % 2 == 1 { EpisodeKind::Eval } else { EpisodeKind::Train });
+        }
+    }
+
+    /// Without a learner the actor produces at most `OUTBOX_BOUND + 1` episodes, then only waits
+    /// (sleeping) until stopped, and reports the undelivered ones as lost.
+    #[test]
+    fn without_a_learner_production_pauses_at_the_outbox_bound() {
+        let Ok(assets) = tasks::find_assets_dir() else {
+            println!("note: MuJoCo assets not installed; skipping");
+            return;
+        };
+        let mut cfg = Config { task: TaskId::FetchReach, ..Config::default() };
+        cfg.ddpg.hidden = 4;
+        cfg.ddpg.layers = 1;
+        let mut setup = ActorSetup::from_config(&cfg, 1, 2, Some(50));
+        setup.send_timeout = Duration::from_millis(20);
+        let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
+        let n = setup.shape.n_params();
+        let mut icfg = InprocConfig::new(cfg.task);
+        icfg.send_timeout = Duration::from_millis(20);
+        let (mut sink, source) = inproc::episode_channel(icfg);
+        drop(source);
+        let (mut publisher, mut sub) = inproc::weights_channel(cfg.task, Some(n));
+        let spec = cfg.task.spec();
+        let msg = WeightsMsg {
+            task: cfg.task,
+            version: 1,
+            params: vec![0.0; n],
+            obs_mean: vec![0.0; spec.obs_dim],
+            obs_std: vec![1.0; spec.obs_dim],
+            goal_mean: vec![0.0; spec.goal_dim],
+            goal_std: vec![1.0; spec.goal_dim],
+        };
+        publisher.publish(&msg).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopper = {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(1500));
+                stop.store(true, Ordering::Relaxed);
+            })
+        };
+        let t = Instant::now();
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        stopper.join().unwrap();
+        assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
+        assert_eq!(s.episodes, OUTBOX_BOUND as u64 + 1, "{s:?}");
+        assert_eq!((s.delivered, s.pending_lost, s.signalled), (0, s.episodes, true), "{s:?}");
+    }
+
+    #[test]
+    fn a_stop_before_the_first_weights_returns_at_once() {
+        let Ok(assets) = tasks::find_assets_dir() else {
+            println!("note: MuJoCo assets not installed; skipping");
+            return;
+        };
+        let cfg = Config::default();
+        let setup = ActorSetup::from_config(&cfg, 0, 1, None);
+        let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
+        let (mut sink, _source) = inproc::episode_channel(InprocConfig::new(cfg.task));
+        let (_publisher, mut sub) = inproc::weights_channel(cfg.task, None);
+        let stop = AtomicBool::new(true);
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        assert!(s.signalled && s.episodes == 0);
+    }
+}

@@ -1,0 +1,98 @@
+//! The control plane: a tokio runtime on its own thread that turns signals and timers into flags.
+//!
+//! The data plane (iceoryx2 ports, which are `!Send`, and the tensor math) stays on the learner's
+//! main thread and only reads these flags, so no blocking call ever runs on a tokio worker.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Flags the data plane polls.
+#[derive(Debug, Default)]
+pub struct Flags {
+    /// Set on SIGINT/SIGTERM or by [`Control::request_stop`].
+    pub stop: AtomicBool,
+    /// Which signal asked to stop (0 = none).
+    pub signal: AtomicU32,
+    /// Set by the checkpoint timer; the data plane clears it after checkpointing.
+    pub checkpoint_due: AtomicBool,
+}
+
+/// Handle of the control-plane thread.
+#[derive(Debug)]
+pub struct Control {
+    pub flags: Arc<Flags>,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Control {
+    /// Starts the runtime: signal handlers, and a checkpoint timer every `checkpoint_every`.
+    pub fn start(checkpoint_every: Duration) -> std::io::Result<Control> {
+        let flags = Arc::new(Flags::default());
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        let f = flags.clone();
+        let thread = std::thread::Builder::new().name("control".into()).spawn(move || {
+            rt.block_on(async move {
+                use tokio::signal::unix::{SignalKind, signal};
+                let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
+                    tracing::error!("cannot install signal handlers");
+                    return;
+                };
+                let mut tick = tokio::time::interval(checkpoint_every);
+                tick.tick().await; // the first tick is immediate
+                let mut rx = rx;
+                loop {
+                    tokio::select! {
+                        _ = term.recv() => { f.signal.store(15, Ordering::SeqCst); f.stop.store(true, Ordering::SeqCst); }
+                        _ = int.recv() => { f.signal.store(2, Ordering::SeqCst); f.stop.store(true, Ordering::SeqCst); }
+                        _ = tick.tick() => f.checkpoint_due.store(true, Ordering::SeqCst),
+                        _ = &mut rx => break,
+                    }
+                }
+            });
+        })?;
+        Ok(Control { flags, shutdown: Some(tx), thread: Some(thread) })
+    }
+
+    pub fn stop_requested(&self) -> bool {
+        self.flags.stop.load(Ordering::SeqCst)
+    }
+
+    pub fn request_stop(&self) {
+        self.flags.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// True once per timer period.
+    pub fn take_checkpoint_due(&self) -> bool {
+        self.flags.checkpoint_due.swap(false, Ordering::SeqCst)
+    }
+}
+
+impl Drop for Control {
+    fn drop(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timer_sets_the_checkpoint_flag_and_drop_joins() {
+        let c = Control::start(Duration::from_millis(20)).expect("start");
+        std::thread::sleep(Duration::from_millis(120));
+        assert!(c.take_checkpoint_due());
+        assert!(!c.stop_requested());
+        c.request_stop();
+        assert!(c.stop_requested());
+    }
+}

@@ -1,0 +1,180 @@
+//! The distributed learner: ingest episodes from actor processes over iceoryx2, insert them with
+//! ranked HER, train at the configured ratio, broadcast actor weights.
+//!
+//! Rate control (Reverb's samples-per-insert idea): the learner takes new episodes only while it
+//! is at most one cycle of updates behind the data it has; otherwise it trains and leaves episodes
+//! in the actors' queues, whose backpressure then slows the actors (they wait, they never drop).
+//! So the update ratio holds exactly whatever the actor count, and lag shows up as policy lag.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use erher_common::Episode;
+use erher_common::config::Config;
+use erher_common::transport::ipc::{IpcConfig, IpcNode};
+use erher_common::transport::{EpisodeSource, WeightsPublisher};
+use erher_common::wire::WeightsMsg;
+use tracing::{info, warn};
+
+use crate::control::Control;
+use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
+use crate::rundir::Summary;
+use crate::trainer::Trainer;
+
+/// Options of a distributed learner beyond the config.
+#[derive(Debug, Clone, Default)]
+pub struct LearnerOptions {
+    pub run_id: String,
+    /// Stop at the first epoch whose evaluation success reaches this.
+    pub target_success: Option<f64>,
+}
+
+/// Counts of what arrived, for the log and the summary.
+#[derive(Debug, Default)]
+struct Ingest {
+    episodes: Vec<Episode>,
+    lag_sum: f64,
+    lag_n: u64,
+    rejected: u64,
+}
+
+/// Builds the weights message of the trainer's current policy.
+pub fn weights_msg(t: &Trainer) -> WeightsMsg {
+    let (params, o, g) = t.policy_snapshot();
+    WeightsMsg {
+        task: t.cfg.task,
+        version: t.counters.policy_version,
+        params,
+        obs_mean: o.mean,
+        obs_std: o.std,
+        goal_mean: g.mean,
+        goal_std: g.std,
+    }
+}
+
+/// Runs the learner until a budget, the target success, or a signal; returns its summary.
+pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Result<Summary> {
+    tch::set_num_threads(cfg.train.threads as i32);
+    let control = Control::start(Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
+    let mut trainer = Trainer::new(cfg)?;
+    let n_params = trainer.ddpg.actor.shape.n_params();
+    let mut icfg = IpcConfig::new(opts.run_id.clone(), cfg.task, n_params);
+    icfg.send_timeout = Duration::from_millis(cfg.actors.send_timeout_ms);
+    let node = IpcNode::new(&icfg, "learner").context("cannot open the run's iceoryx2 node")?;
+    let mut source = node.episode_source()?;
+    let mut publisher = node.weights_publisher()?;
+    publisher.publish(&weights_msg(&trainer))?;
+    let mut metrics = MetricsWriter::open(run_dir)?;
+    let mut summary = Summary::new(cfg);
+    let start = Instant::now();
+    let mut clock = RateClock::new(0, 0);
+    let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
+    let max_lead = cfg.train.updates_per_cycle as u64;
+    let mut ingest = Ingest::default();
+    let mut epoch = 0u64;
+    let mut next_row_at = episodes_per_epoch;
+    let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
+    let mut since_broadcast = 0u64;
+    let mut actors_seen = BTreeMap::new();
+    info!(run_id = %opts.run_id, task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0),
+        "learner waiting for actors");
+    let stop_reason = loop {
+        if control.stop_requested() {
+            break "signal";
+        }
+        if let Some(r) = trainer.over_budget(start.elapsed()) {
+            break r;
+        }
+        // Take data only while not behind; otherwise leave it queued (backpressure on actors).
+        let mut received = 0;
+        if trainer.updates_due() <= max_lead {
+            ingest.episodes.clear();
+            let version = trainer.counters.policy_version;
+            let eps = &mut ingest;
+            received = source.recv(cfg.train.episodes_per_cycle.max(1), &mut |r| match r {
+                Ok(ep) => {
+                    eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
+                    eps.lag_n += 1;
+                    actors_seen.insert(ep.meta.actor_id, ep.meta.incarnation);
+                    eps.episodes.push(ep.clone());
+                }
+                Err(rej) => {
+                    eps.rejected += 1;
+                    warn!(reason = rej.error.reason(), error = %rej.error, actor = rej.header.actor_id, "rejected an episode");
+                }
+            })?;
+            if !ingest.episodes.is_empty() {
+                trainer.ingest(&ingest.episodes)?;
+            }
+        }
+        let mut worked = received > 0;
+        if trainer.updates_due() > 0 {
+            trainer.train_step();
+            since_broadcast += 1;
+            worked = true;
+            if since_broadcast >= cfg.actors.weights_every_updates {
+                since_broadcast = 0;
+                trainer.counters.policy_version += 1;
+                publisher.publish(&weights_msg(&trainer))?;
+            }
+            if trainer.updates_due() > 4 * max_lead && last_behind_log.elapsed() > Duration::from_secs(10) {
+                warn!(due = trainer.updates_due(), "learner is behind the configured update ratio");
+                last_behind_log = Instant::now();
+            }
+        }
+        if last_tick.elapsed() > Duration::from_millis(20) {
+            publisher.tick()?;
+            last_tick = Instant::now();
+        }
+        if last_cleanup.elapsed() > Duration::from_secs(5) {
+            let c = node.cleanup_dead();
+            if c.cleaned > 0 {
+                info!(cleaned = c.cleaned, "cleaned up dead actor nodes");
+            }
+            last_cleanup = Instant::now();
+        }
+        let train_eps = trainer.counters.episodes;
+        if train_eps >= next_row_at {
+            next_row_at += episodes_per_epoch;
+            let w = trainer.take_window();
+            let lag = (ingest.lag_n > 0).then(|| ingest.lag_sum / ingest.lag_n as f64);
+            ingest.lag_sum = 0.0;
+            ingest.lag_n = 0;
+            let rates = clock.lap(trainer.counters.episodes, trainer.counters.updates);
+            let row = MetricsRow::from_window(epoch, start.elapsed().as_secs_f64(), &trainer, &w, rates, lag);
+            metrics.write(&row)?;
+            if let Some(s) = row.eval_success {
+                summary.observe_eval(row.env_steps, s);
+            }
+            let st = source.stats();
+            info!(epoch, env_steps = row.env_steps, eval_success = ?row.eval_success, train_success = ?row.train_success,
+                updates = row.updates, eps_per_sec = format!("{:.1}", rates.0), upd_per_sec = format!("{:.1}", rates.1),
+                lag = ?row.policy_lag, rejected = st.rejected, gaps = st.seq.missing, actors = actors_seen.len(), "epoch");
+            epoch += 1;
+            if let (Some(t), Some(s)) = (opts.target_success, row.eval_success)
+                && s >= t
+            {
+                break "target success reached";
+            }
+        }
+        if !worked {
+            source.wait(Duration::from_millis(20))?;
+        }
+    };
+    let st = source.stats();
+    info!(reason = stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
+        rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped, "learner stopping");
+    summary.finish(&trainer.counters, start.elapsed().as_secs_f64(), stop_reason, run_dir)?;
+    crate::rundir::write_atomic(
+        &run_dir.join("transport.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
+            "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
+            "duplicates_dropped": st.duplicates_dropped,
+        }))?
+        .as_bytes(),
+    )?;
+    Ok(summary)
+}
