@@ -116,6 +116,8 @@ pub struct ActorSetup {
     /// Upper bound of the final flush at shutdown.
     pub send_timeout: Duration,
     pub max_episodes: Option<u64>,
+    /// Training episodes per weights version before waiting for newer weights (0 = no limit).
+    pub max_episodes_per_version: u32,
 }
 
 impl ActorSetup {
@@ -134,6 +136,7 @@ impl ActorSetup {
             eval_every: cfg.actors.eval_every,
             send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
             max_episodes,
+            max_episodes_per_version: cfg.actors.max_episodes_per_version,
         }
     }
 }
@@ -345,6 +348,7 @@ pub fn actor_loop(
     let mut ep = Episode::with_capacity(setup.task, setup.task.spec().max_episode_steps);
     let mut scratch = Scratch::default();
     let mut seq = 0u64;
+    let mut train_with_version = 0u32;
     'episodes: loop {
         if stop.load(Ordering::Relaxed) || setup.max_episodes.is_some_and(|m| seq >= m) {
             break;
@@ -357,11 +361,40 @@ pub fn actor_loop(
             policy.update(&w.params, o, g)?;
             if w.version != version {
                 summary.weights_versions += 1;
+                train_with_version = 0;
             }
             version = w.version;
             tracing::debug!(version, "new weights");
         }
         let kind = episode_kind(seq, setup.eval_every);
+        if kind == EpisodeKind::Train
+            && setup.max_episodes_per_version > 0
+            && train_with_version >= setup.max_episodes_per_version
+        {
+            // Deliver what is queued (the learner needs it to make new weights), then wait.
+            if !drain(sink, 0, stop, &mut summary)? {
+                break;
+            }
+            let mut log = Every { last: Some(Instant::now()) };
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    break 'episodes;
+                }
+                if let Some(mut w) = weights.wait_latest(WAIT_SLICE)? {
+                    let (o, g) = stats_of(&mut w);
+                    policy.update(&w.params, o, g)?;
+                    if w.version != version {
+                        summary.weights_versions += 1;
+                        version = w.version;
+                        train_with_version = 0;
+                        break;
+                    }
+                }
+                if log.due() {
+                    tracing::info!(version, "waiting for newer weights (actors.max_episodes_per_version)");
+                }
+            }
+        }
         let explore = (kind == EpisodeKind::Train).then_some(setup.explore);
         rollout::run_episode(env, &mut policy, explore, &mut rng, &mut scratch, &mut ep)?;
         ep.meta = EpisodeMeta {
@@ -389,6 +422,9 @@ pub fn actor_loop(
             }
         }
         seq += 1;
+        if kind == EpisodeKind::Train {
+            train_with_version += 1;
+        }
         summary.episodes = seq;
         if kind == EpisodeKind::Eval {
             summary.eval_episodes += 1;

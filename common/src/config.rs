@@ -131,6 +131,9 @@ pub struct ActorsConfig {
     pub weights_every_updates: u64,
     /// An actor gives up a blocked send after this long and keeps the episode for later.
     pub send_timeout_ms: u64,
+    /// An actor produces at most this many training episodes with one weights version, then
+    /// waits for newer weights (bounds policy lag, as Sample Factory's max_policy_lag); 0 = no limit.
+    pub max_episodes_per_version: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -197,7 +200,7 @@ impl Default for TrainConfig {
 
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { eval_every: 10, weights_every_updates: 40, send_timeout_ms: 2000 }
+        ActorsConfig { eval_every: 10, weights_every_updates: 40, send_timeout_ms: 2000, max_episodes_per_version: 2 }
     }
 }
 

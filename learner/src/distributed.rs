@@ -160,6 +160,12 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
             }
         }
         if !worked {
+            // Caught up and idle: make sure actors waiting for newer weights get them.
+            if since_broadcast > 0 {
+                since_broadcast = 0;
+                trainer.counters.policy_version += 1;
+                publisher.publish(&weights_msg(&trainer))?;
+            }
             source.wait(Duration::from_millis(20))?;
         }
     };
@@ -172,7 +178,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
         serde_json::to_string_pretty(&serde_json::json!({
             "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
-            "duplicates_dropped": st.duplicates_dropped,
+            "duplicates_dropped": st.duplicates_dropped, "incarnations": st.seq.incarnations,
+            "restarts": st.seq.restarts, "stale": st.seq.stale,
         }))?
         .as_bytes(),
     )?;

@@ -1,0 +1,116 @@
+#!/usr/bin/env bash
+# The main job: trains a task with one learner and N actor processes over iceoryx2.
+#
+#   deploy/launch.sh [--task T] [--actors N] [--threshold X|none] [--config FILE] [--seed S]
+#                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
+#                    [--target-success X] [--threads N] [--rule R] [--her-mode M] [--debug]
+#
+# Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
+# runs/. Installs what is missing (deploy/setup.sh) and builds the release binaries first.
+# Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff; gives up
+# after 5 quick deaths), exits non-zero if any part failed, and removes the run's shared memory.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+
+task=fetch-reach; actors=""; config=""; run_dir=""; profile=release
+learner_args=()
+while (($#)); do
+  case "$1" in
+    --task) task="$2"; shift 2 ;;
+    --actors) actors="$2"; shift 2 ;;
+    --config) config="$2"; shift 2 ;;
+    --run-dir) run_dir="$2"; shift 2 ;;
+    --debug) profile=debug; shift ;;
+    --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode)
+      [ $# -ge 2 ] || { echo "launch: $1 needs a value" >&2; exit 2; }
+      learner_args+=("$1" "$2"); shift 2 ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    *) echo "launch: unknown flag $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=1; fi
+[[ "$actors" =~ ^[0-9]+$ ]] && ((actors >= 1 && actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors" >&2; exit 2; }
+
+bash deploy/setup.sh
+# shellcheck source=/dev/null
+source .deps/env.sh
+if [ -z "$config" ]; then
+  case "$task" in
+    FetchReach-v4) task=fetch-reach ;; FetchPush-v4) task=fetch-push ;;
+    FetchPickAndPlace-v4) task=fetch-pick-and-place ;; FetchSlide-v4) task=fetch-slide ;;
+    HandReach-v3) task=hand-reach ;;
+  esac
+  config="configs/$task.toml"
+  [ -f "$config" ] || { echo "launch: unknown task $task: no $config (tasks: $(ls configs | sed 's/\.toml//' | tr '\n' ' '))" >&2; exit 2; }
+fi
+cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
+cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+bin="$repo/target/$profile"
+
+run_id="r$(date +%s)-$$"
+[ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
+mkdir -p "$(dirname "$run_dir")"
+
+learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); failed=0; stopping=0
+stop_all() {
+  stopping=1
+  for p in "${actor_pid[@]}" $learner_pid; do kill -TERM "$p" 2>/dev/null || true; done
+}
+trap 'echo "launch: stopping (signal)" >&2; stop_all' INT TERM
+
+"$bin/erher-learner" train --config "$config" --task "$task" --run-id "$run_id" --run-dir "$run_dir" \
+  "${learner_args[@]}" &
+learner_pid=$!
+for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done
+if [ ! -f "$run_dir/config.toml" ]; then
+  wait "$learner_pid" || true
+  echo "launch: the learner failed to start (see above)" >&2
+  "$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true
+  exit 1
+fi
+
+start_actor() {
+  local i=$1
+  "$bin/erher-actor" run --run-id "$run_id" --config "$run_dir/config.toml" --actor-id "$i" \
+    >>"$run_dir/actor-$i.log" 2>&1 &
+  actor_pid[$i]=$!
+}
+for i in $(seq 0 $((actors - 1))); do start_actor "$i"; deaths[$i]=0; done
+echo "launch: run $run_id: learner + $actors actor(s), task $task, folder $run_dir" >&2
+
+while kill -0 "$learner_pid" 2>/dev/null; do
+  for i in "${!actor_pid[@]}"; do
+    p=${actor_pid[$i]}
+    if ! kill -0 "$p" 2>/dev/null; then
+      rc=0; wait "$p" || rc=$?
+      ((stopping)) && continue
+      deaths[$i]=$(( ${deaths[$i]} + 1 ))
+      if (( ${deaths[$i]} > 5 )); then
+        echo "launch: actor $i died $((deaths[$i])) times (last exit $rc); giving up on it" >&2
+        unset "actor_pid[$i]"; failed=1
+        continue
+      fi
+      delay=$(( 1 << (${deaths[$i]} - 1) ))
+      echo "launch: actor $i exited ($rc); restarting in ${delay}s (death ${deaths[$i]})" >&2
+      sleep "$delay"; start_actor "$i"
+    fi
+  done
+  ((${#actor_pid[@]})) || { echo "launch: no actor left" >&2; failed=1; stop_all; break; }
+  sleep 0.5
+done
+learner_rc=0; wait "$learner_pid" || learner_rc=$?
+stopping=1
+for p in "${actor_pid[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
+for p in "${actor_pid[@]}"; do
+  for _ in $(seq 1 100); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
+  kill -KILL "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true
+done
+"$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true
+if ((learner_rc != 0)); then echo "launch: learner exited with $learner_rc" >&2; failed=1; fi
+echo "launch: results in $run_dir (metrics.csv, summary.json, learner.log, actor-*.log)"
+if [ -x "$bin/erher-learner" ] && "$bin/erher-learner" plot --help >/dev/null 2>&1; then
+  "$bin/erher-learner" plot --out "$run_dir/curve.png" "$run_dir" >/dev/null 2>&1 \
+    && echo "launch: learning curve: $run_dir/curve.png"
+fi
+exit $failed
