@@ -46,7 +46,7 @@ if [ -z "$config" ]; then
 fi
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
 cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
-bin="$repo/target/$profile"
+bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"

@@ -62,8 +62,12 @@ pub struct TrainArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Run folder (default: runs/<task>-s<seed>-<unix time>).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
+    /// Continue the run in this folder from its newest checkpoint (same config; budget and
+    /// thread flags may be given to extend it).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
 }
 
 fn parse_rule(s: &str) -> Result<RankRule, String> {
@@ -142,6 +146,37 @@ impl TrainArgs {
         }
         cfg.validate().context("invalid configuration")?;
         Ok(cfg)
+    }
+
+    /// For `--resume DIR`: the checkpoint, its config with budget/thread flags applied, and DIR.
+    pub fn resolve_resume(&self, dir: &std::path::Path) -> anyhow::Result<(Config, crate::checkpoint::Checkpoint)> {
+        let changing = [
+            ("--config", self.config.is_some()),
+            ("--task", self.task.is_some()),
+            ("--threshold", self.threshold.is_some()),
+            ("--rule", self.rule.is_some()),
+            ("--her-mode", self.her_mode.is_some()),
+            ("--seed", self.seed.is_some()),
+        ];
+        if let Some((flag, _)) = changing.iter().find(|(_, set)| *set) {
+            bail!("{flag} cannot change a resumed run (its config is in {}/config.toml)", dir.display());
+        }
+        let ck = crate::checkpoint::load_latest(dir)?;
+        let mut cfg = ck.config()?;
+        if let Some(n) = self.env_steps {
+            cfg.budget.env_steps = Some(n);
+        }
+        if let Some(n) = self.episodes {
+            cfg.budget.episodes = Some(n);
+        }
+        if let Some(w) = self.wall_secs {
+            cfg.budget.wall_secs = Some(w);
+        }
+        if let Some(t) = self.threads {
+            cfg.train.threads = t;
+        }
+        cfg.validate().context("invalid configuration")?;
+        Ok((cfg, ck))
     }
 
     /// The run folder to use for `cfg`.

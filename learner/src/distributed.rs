@@ -18,6 +18,7 @@ use erher_common::transport::{EpisodeSource, WeightsPublisher};
 use erher_common::wire::WeightsMsg;
 use tracing::{info, warn};
 
+use crate::checkpoint::{self, Checkpoint, LoopState};
 use crate::control::Control;
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
 use crate::rundir::Summary;
@@ -25,10 +26,12 @@ use crate::trainer::Trainer;
 
 /// Options of a distributed learner beyond the config.
 #[derive(Debug, Clone, Default)]
-pub struct LearnerOptions {
+pub struct LearnerOptions<'a> {
     pub run_id: String,
     /// Stop at the first epoch whose evaluation success reaches this.
     pub target_success: Option<f64>,
+    /// Continue from this checkpoint.
+    pub resume: Option<&'a Checkpoint>,
 }
 
 /// Counts of what arrived, for the log and the summary.
@@ -55,10 +58,10 @@ pub fn weights_msg(t: &Trainer) -> WeightsMsg {
 }
 
 /// Runs the learner until a budget, the target success, or a signal; returns its summary.
-pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Result<Summary> {
+pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::Result<Summary> {
     tch::set_num_threads(cfg.train.threads as i32);
     let control = Control::start(Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
-    let mut trainer = Trainer::new(cfg)?;
+    let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
     let n_params = trainer.ddpg.actor.shape.n_params();
     let mut icfg = IpcConfig::new(opts.run_id.clone(), cfg.task, n_params);
     icfg.send_timeout = Duration::from_millis(cfg.actors.send_timeout_ms);
@@ -67,14 +70,16 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
     let mut publisher = node.weights_publisher()?;
     publisher.publish(&weights_msg(&trainer))?;
     let mut metrics = MetricsWriter::open(run_dir)?;
-    let mut summary = Summary::new(cfg);
+    let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
     let start = Instant::now();
-    let mut clock = RateClock::new(0, 0);
+    let wall_offset = summary.wall_secs;
+    let wall = || wall_offset + start.elapsed().as_secs_f64();
+    let mut clock = RateClock::new(trainer.counters.episodes, trainer.counters.updates);
     let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
-    let mut epoch = 0u64;
-    let mut next_row_at = episodes_per_epoch;
+    let mut epoch = resumed.as_ref().map_or(0, |l| l.epoch + 1);
+    let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
     let mut since_broadcast = 0u64;
     let mut actors_seen = BTreeMap::new();
@@ -84,7 +89,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
         if control.stop_requested() {
             break "signal";
         }
-        if let Some(r) = trainer.over_budget(start.elapsed()) {
+        if let Some(r) = trainer.over_budget(Duration::from_secs_f64(wall())) {
             break r;
         }
         // Take data only while not behind; otherwise leave it queued (backpressure on actors).
@@ -143,7 +148,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
             ingest.lag_sum = 0.0;
             ingest.lag_n = 0;
             let rates = clock.lap(trainer.counters.episodes, trainer.counters.updates);
-            let row = MetricsRow::from_window(epoch, start.elapsed().as_secs_f64(), &trainer, &w, rates, lag);
+            let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, lag);
             metrics.write(&row)?;
             if let Some(s) = row.eval_success {
                 summary.observe_eval(row.env_steps, s);
@@ -159,6 +164,11 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
                 break "target success reached";
             }
         }
+        if control.take_checkpoint_due() {
+            summary.wall_secs = wall();
+            let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: Vec::new() };
+            checkpoint::save_logged(&trainer, &ls, run_dir);
+        }
         if !worked {
             // Caught up and idle: make sure actors waiting for newer weights get them.
             if since_broadcast > 0 {
@@ -172,7 +182,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions) -> anyhow::Resul
     let st = source.stats();
     info!(reason = stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
         rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped, "learner stopping");
-    summary.finish(&trainer.counters, start.elapsed().as_secs_f64(), stop_reason, run_dir)?;
+    summary.wall_secs = wall();
+    let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: Vec::new() };
+    checkpoint::save_logged(&trainer, &ls, run_dir);
+    summary.finish(&trainer.counters, wall(), stop_reason, run_dir)?;
     crate::rundir::write_atomic(
         &run_dir.join("transport.json"),
         serde_json::to_string_pretty(&serde_json::json!({

@@ -6,12 +6,16 @@
 //! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
 //! - [`serial`]: the single-process loop; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 
+pub mod aggregate;
 pub mod bench;
+pub mod calibrate;
+pub mod checkpoint;
 pub mod cli;
 pub mod control;
 pub mod ddpg;
 pub mod distributed;
 pub mod metrics;
+pub mod plot;
 pub mod ranking;
 pub mod replay;
 pub mod rundir;

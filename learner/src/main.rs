@@ -4,6 +4,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use erher_learner::cli::TrainArgs;
+use std::path::PathBuf;
+
+use erher_common::config::Config;
+use erher_learner::checkpoint::Checkpoint;
 use erher_learner::{rundir, serial};
 
 #[derive(Parser)]
@@ -41,6 +45,12 @@ enum Command {
     },
     /// Benchmark DDPG updates, HER insertion and sampling, against PyTorch where available.
     Bench(erher_learner::bench::BenchArgs),
+    /// Plot eval success vs env steps of run folders: mean and band over seeds, PNG + CSV.
+    Plot(erher_learner::plot::PlotArgs),
+    /// Summarize run folders per group (steps to 0.5 / 0.9, final success) with a comparison plot.
+    Summarize(erher_learner::aggregate::SummarizeArgs),
+    /// Distances d(g', g) of HER's future goals under the initial policy, to pick a threshold.
+    Calibrate(erher_learner::calibrate::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +68,9 @@ fn main() -> ExitCode {
             .map(|n| println!("removed {n} files of run {run_id}"))
             .map_err(anyhow::Error::from),
         Command::Bench(args) => erher_learner::bench::run(&args),
+        Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
+        Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
+        Command::Calibrate(args) => erher_learner::calibrate::run(&args).map_err(anyhow::Error::from),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -68,11 +81,27 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
-    let cfg = args.resolve()?;
-    let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
-    rundir::init_tracing(Some(&dir), "learner");
-    let s = serial::run(&cfg, &dir, serial::SerialOptions { target_success })?;
+/// The config, run folder and checkpoint of a new or resumed run.
+fn prepare(args: &TrainArgs) -> anyhow::Result<(Config, PathBuf, Option<Checkpoint>)> {
+    match &args.resume {
+        Some(dir) => {
+            let (cfg, ck) = args.resolve_resume(dir)?;
+            rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
+            rundir::init_tracing(Some(dir), "learner");
+            tracing::info!(checkpoint = %ck.path.display(), updates = ck.meta.counters.updates,
+                env_steps = ck.meta.counters.env_steps, "resuming");
+            Ok((cfg, dir.clone(), Some(ck)))
+        }
+        None => {
+            let cfg = args.resolve()?;
+            let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
+            rundir::init_tracing(Some(&dir), "learner");
+            Ok((cfg, dir, None))
+        }
+    }
+}
+
+fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
     println!(
         "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
         dir.display(),
@@ -83,25 +112,20 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
         s.env_steps,
         s.wall_secs
     );
+}
+
+fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
+    let (cfg, dir, ck) = prepare(args)?;
+    let s = serial::run(&cfg, &dir, serial::SerialOptions { target_success, resume: ck.as_ref() })?;
+    print_summary(&dir, &s);
     Ok(())
 }
 
 fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
-    let cfg = args.resolve()?;
     erher_common::transport::ipc::validate_run_id(&run_id)?;
-    let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
-    rundir::init_tracing(Some(&dir), "learner");
-    let opts = erher_learner::distributed::LearnerOptions { run_id, target_success };
+    let (cfg, dir, ck) = prepare(args)?;
+    let opts = erher_learner::distributed::LearnerOptions { run_id, target_success, resume: ck.as_ref() };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
-    println!(
-        "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
-        dir.display(),
-        s.final_eval_success,
-        s.best_eval_success,
-        s.steps_to_0_9,
-        s.stop_reason,
-        s.env_steps,
-        s.wall_secs
-    );
+    print_summary(&dir, &s);
     Ok(())
 }

@@ -358,6 +358,88 @@ impl ReplayBuffer {
     }
 }
 
+/// The stored contents of a buffer, for checkpoints: the used slots' arrays and the live entries
+/// in order (oldest first).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReplayState {
+    pub obs: Vec<f32>,
+    pub ag: Vec<f32>,
+    pub goal: Vec<f32>,
+    pub act: Vec<f32>,
+    /// Live entries as 8-byte records (slot u32 LE, t, goal_t, reward as u8, 0).
+    pub entries: Vec<u8>,
+    pub slot_entries: Vec<u32>,
+    pub next: usize,
+    pub n_episodes: usize,
+    pub inserted_episodes: u64,
+}
+
+impl ReplayBuffer {
+    /// Copies out what is stored.
+    pub fn save_state(&self) -> ReplayState {
+        let used = self.n_episodes; // slots 0..used when not yet wrapped, all slots once full
+        let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
+        let mut entries = Vec::with_capacity(self.e_len * 8);
+        for i in 0..self.e_len {
+            let e = self.entries[(self.e_head + i) % self.entries.len()];
+            entries.extend_from_slice(&e.slot.to_le_bytes());
+            entries.extend_from_slice(&[e.t, e.goal_t, e.reward as u8, 0]);
+        }
+        ReplayState {
+            obs: self.obs[..used * t1 * od].to_vec(),
+            ag: self.ag[..used * t1 * gd].to_vec(),
+            goal: self.goal[..used * gd].to_vec(),
+            act: self.act[..used * self.steps * ad].to_vec(),
+            entries,
+            slot_entries: self.slot_entries[..used].to_vec(),
+            next: self.next,
+            n_episodes: self.n_episodes,
+            inserted_episodes: self.inserted_episodes,
+        }
+    }
+
+    /// Restores a state saved by [`ReplayBuffer::save_state`] of a buffer with the same config.
+    pub fn restore_state(&mut self, st: &ReplayState) -> Result<(), String> {
+        let used = st.n_episodes;
+        let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
+        let checks = [
+            (
+                "episodes",
+                used <= self.slots && st.next < self.slots && (used == self.slots || st.next == used % self.slots),
+            ),
+            ("obs", st.obs.len() == used * t1 * od),
+            ("achieved goals", st.ag.len() == used * t1 * gd),
+            ("goals", st.goal.len() == used * gd),
+            ("actions", st.act.len() == used * self.steps * ad),
+            ("slot entries", st.slot_entries.len() == used),
+            ("entries", st.entries.len() % 8 == 0 && st.entries.len() / 8 <= self.entries.len()),
+            ("entry count", st.slot_entries.iter().map(|&n| n as usize).sum::<usize>() == st.entries.len() / 8),
+        ];
+        if let Some((what, _)) = checks.iter().find(|(_, ok)| !ok) {
+            return Err(format!("replay state does not fit this buffer: {what}"));
+        }
+        self.obs[..st.obs.len()].copy_from_slice(&st.obs);
+        self.ag[..st.ag.len()].copy_from_slice(&st.ag);
+        self.goal[..st.goal.len()].copy_from_slice(&st.goal);
+        self.act[..st.act.len()].copy_from_slice(&st.act);
+        self.slot_entries.fill(0);
+        self.slot_entries[..used].copy_from_slice(&st.slot_entries);
+        for (i, c) in st.entries.chunks_exact(8).enumerate() {
+            let slot = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            if slot as usize >= self.slots || usize::from(c[4]) >= self.steps {
+                return Err(format!("replay state entry {i} points outside the buffer"));
+            }
+            self.entries[i] = Entry { slot, t: c[4], goal_t: c[5], reward: c[6] as i8, _pad: 0 };
+        }
+        self.e_head = 0;
+        self.e_len = st.entries.len() / 8;
+        self.next = st.next;
+        self.n_episodes = used;
+        self.inserted_episodes = st.inserted_episodes;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -508,6 +590,27 @@ mod tests {
             let g = b.g[i * 3];
             assert!(g == 0.0 || g == 0.1 || g == 0.2 || g == 3.0 || g == 4.0, "{g}");
         }
+    }
+
+    #[test]
+    fn state_round_trips_and_sampling_continues_identically() {
+        let mut rb = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::Paper, 4), 3).expect("buffer");
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for i in 0..7 {
+            rb.insert(&line_episode(&[0.0, 0.1, 0.2, i as f32 * 0.05], 0.1), Some(0.3), &mut rng).expect("insert");
+        }
+        let st = rb.save_state();
+        let mut back = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::Paper, 4), 3).expect("buffer");
+        back.restore_state(&st).expect("restore");
+        assert_eq!(back.save_state(), st);
+        let (mut r1, mut r2) = (ChaCha8Rng::seed_from_u64(9), ChaCha8Rng::seed_from_u64(9));
+        let (mut b1, mut b2) = (Batch::default(), Batch::default());
+        rb.sample(64, Some(0.3), &mut r1, &mut b1);
+        back.sample(64, Some(0.3), &mut r2, &mut b2);
+        assert_eq!((b1.o, b1.g, b1.r), (b2.o, b2.g, b2.r));
+        let mut bad = st.clone();
+        bad.obs.pop();
+        assert!(back.restore_state(&bad).is_err());
     }
 
     #[test]

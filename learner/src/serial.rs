@@ -17,27 +17,32 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tracing::info;
 
+use crate::checkpoint::{self, Checkpoint, LoopState, RngState};
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
 use crate::rundir::Summary;
-use crate::trainer::Trainer;
 
 /// Options of a serial run beyond the config.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct SerialOptions {
+pub struct SerialOptions<'a> {
     /// Stop at the first evaluation whose success reaches this.
     pub target_success: Option<f64>,
+    /// Continue from this checkpoint.
+    pub resume: Option<&'a Checkpoint>,
 }
 
 /// Runs a whole serial training into `run_dir` and returns its summary.
-pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<Summary> {
+pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Result<Summary> {
     tch::set_num_threads(cfg.train.threads as i32);
     let assets = tasks::find_assets_dir()?;
     let model = tasks::load_model(cfg.task, &assets)?;
     let mut env = tasks::make_env(cfg.task, model.clone())?;
     let mut eval_env = tasks::make_env(cfg.task, model)?;
-    let mut trainer = Trainer::new(cfg)?;
+    let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
     let mut policy = trainer.make_policy()?;
-    let mut env_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut env_rng = match resumed.as_ref().and_then(|l| l.extra_rngs.first()) {
+        Some(r) => r.restore(),
+        None => ChaCha8Rng::seed_from_u64(cfg.seed),
+    };
     let mut scratch = Scratch::default();
     let steps = cfg.task.spec().max_episode_steps;
     let mut eps: Vec<Episode> =
@@ -47,12 +52,18 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
     let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
     let mut metrics =
         MetricsWriter::open(run_dir).with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
-    let mut summary = Summary::new(cfg);
+    let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
+    let first_epoch = resumed.as_ref().map_or(0, |l| l.epoch + 1);
+    let mut last_ckpt = Instant::now();
+    let ckpt_every = std::time::Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0);
     let start = Instant::now();
-    let mut clock = RateClock::new(0, 0);
+    let wall_offset = resumed.as_ref().map_or(0.0, |l| l.summary.wall_secs);
+    let wall = || wall_offset + start.elapsed().as_secs_f64();
+    let mut clock = RateClock::new(trainer.counters.episodes, trainer.counters.updates);
     info!(task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0), mode = ?cfg.her.mode, "serial training");
     let mut stop = None;
-    for epoch in 0u64.. {
+    let mut epoch = first_epoch;
+    loop {
         for _ in 0..cfg.train.cycles_per_epoch {
             for ep in &mut eps {
                 run_episode(env.as_mut(), &mut policy, Some(explore), &mut env_rng, &mut scratch, ep)?;
@@ -64,7 +75,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
                 trainer.train_step();
             }
             trainer.sync_policy(&mut policy)?;
-            stop = trainer.over_budget(start.elapsed());
+            stop = trainer.over_budget(std::time::Duration::from_secs_f64(wall()));
             if stop.is_some() {
                 break;
             }
@@ -78,7 +89,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
         let w = trainer.take_window();
         let c = trainer.counters;
         let rates = clock.lap(c.episodes, c.updates);
-        let row = MetricsRow::from_window(epoch, start.elapsed().as_secs_f64(), &trainer, &w, rates, Some(0.0));
+        let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, Some(0.0));
         metrics.write(&row)?;
         if let Some(s) = row.eval_success {
             summary.observe_eval(c.env_steps, s);
@@ -98,10 +109,20 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions) -> anyhow::Result<
         {
             stop = Some("target success reached");
         }
+        if last_ckpt.elapsed() >= ckpt_every {
+            summary.wall_secs = wall();
+            let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
+            checkpoint::save_logged(&trainer, &ls, run_dir);
+            last_ckpt = Instant::now();
+        }
         if stop.is_some() {
             break;
         }
+        epoch += 1;
     }
-    summary.finish(&trainer.counters, start.elapsed().as_secs_f64(), stop.unwrap_or("stopped"), run_dir)?;
+    summary.wall_secs = wall();
+    let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
+    checkpoint::save_logged(&trainer, &ls, run_dir);
+    summary.finish(&trainer.counters, wall(), stop.unwrap_or("stopped"), run_dir)?;
     Ok(summary)
 }

@@ -187,10 +187,15 @@ impl Trainer {
             self.buffer.sample_recent(new_train, steps * new_train, thr, &mut self.rng, &mut self.batch);
             self.o_norm.update(&self.batch.o, self.clip.clip_obs);
             self.g_norm.update(&self.batch.g, self.clip.clip_obs);
-            self.o_stats = self.o_norm.stats();
-            self.g_stats = self.g_norm.stats();
+            self.refresh_stats();
         }
         Ok(())
+    }
+
+    /// Recomputes the normalizer statistics the updates and the policy use.
+    pub fn refresh_stats(&mut self) {
+        self.o_stats = self.o_norm.stats();
+        self.g_stats = self.g_norm.stats();
     }
 
     /// Which budget, if any, is used up after `elapsed` of wall time.

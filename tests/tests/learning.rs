@@ -11,7 +11,7 @@ fn serial_run(extra: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().expect("tempdir");
     let run = dir.path().join("run");
     let out = Command::new(bin)
-        .args(["serial", "--task", "fetch-reach", "--env-steps", "10000", "--target-success", "0.9", "--threads", "2"])
+        .args(["serial", "--task", "fetch-reach", "--env-steps", "10000", "--target-success", "0.9", "--threads", "1"])
         .args(extra)
         .arg("--run-dir")
         .arg(&run)

@@ -1,0 +1,489 @@
+//! Checkpoints: everything a run needs to continue exactly where it stopped.
+//!
+//! One file per checkpoint, `<run>/checkpoint/ckpt-<updates>.erher`: a safetensors container
+//! (networks, target networks, Adam moments, normalizer sums, optionally the replay buffer) whose
+//! metadata holds the counters, the RNG states, the resolved config and the summary so far,
+//! followed by an 8-byte trailer `CRC1` + CRC-32 of everything before it. Files are written
+//! atomically (temp file, fsync, rename, fsync dir), so a crash mid-write leaves the previous
+//! checkpoint intact; a truncated or corrupted file fails its checksum and is refused. The last
+//! `checkpoint.keep` files are kept, and the policy export (`<run>/policy/`) is refreshed too.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use erher_common::config::Config;
+use erher_common::export::{PolicyExport, write_policy};
+use erher_common::normalizer::{NormClip, Normalizer};
+use rand_chacha::ChaCha8Rng;
+use safetensors::tensor::{Dtype, TensorView};
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::ddpg::to_vec;
+use crate::replay::ReplayState;
+use crate::rundir::Summary;
+use crate::trainer::{Counters, Trainer};
+
+const TRAILER: &[u8; 4] = b"CRC1";
+const FORMAT: &str = "erher-checkpoint";
+const VERSION: u32 = 1;
+
+/// Checkpoint errors, each naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: {op}: {source}")]
+    Io { path: PathBuf, op: &'static str, source: std::io::Error },
+    #[error("{path}: corrupted or truncated checkpoint ({reason}); {hint}")]
+    Corrupt { path: PathBuf, reason: String, hint: String },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("{0}: no checkpoint found (expected checkpoint/ckpt-*.erher)")]
+    Missing(PathBuf),
+}
+
+/// Serializable ChaCha8 state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    pub word_pos: u128,
+}
+
+impl RngState {
+    pub fn of(r: &ChaCha8Rng) -> Self {
+        RngState { seed: r.get_seed(), stream: r.get_stream(), word_pos: r.get_word_pos() }
+    }
+
+    pub fn restore(&self) -> ChaCha8Rng {
+        use rand::SeedableRng;
+        let mut r = ChaCha8Rng::from_seed(self.seed);
+        r.set_stream(self.stream);
+        r.set_word_pos(self.word_pos);
+        r
+    }
+}
+
+/// The metadata part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Meta {
+    pub format: String,
+    pub version: u32,
+    pub config_toml: String,
+    pub counters: Counters,
+    pub rng: RngState,
+    /// Loop-owned RNGs (e.g. the serial loop's env RNG).
+    pub extra_rngs: Vec<RngState>,
+    pub actor_adam_t: u64,
+    pub critic_adam_t: u64,
+    pub o_count: f64,
+    pub g_count: f64,
+    pub epoch: u64,
+    pub summary: Summary,
+    pub replay: Option<ReplayMeta>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct ReplayMeta {
+    pub next: usize,
+    pub n_episodes: usize,
+    pub inserted_episodes: u64,
+}
+
+/// What a loop saves beside the trainer.
+#[derive(Debug, Clone)]
+pub struct LoopState {
+    pub epoch: u64,
+    pub summary: Summary,
+    pub extra_rngs: Vec<RngState>,
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn f64_bytes(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn u32_bytes(v: &[u32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Serializes the trainer (and loop state) into checkpoint bytes.
+pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u8>, String> {
+    let (o_sum, o_sq, o_n) = t.o_norm.state();
+    let (g_sum, g_sq, g_n) = t.g_norm.state();
+    let d = &t.ddpg;
+    let mut arrays: Vec<(String, Dtype, Vec<u8>)> = vec![
+        ("actor".into(), Dtype::F32, f32_bytes(&to_vec(&d.actor_p))),
+        ("critic".into(), Dtype::F32, f32_bytes(&to_vec(&d.critic_p))),
+        ("actor_target".into(), Dtype::F32, f32_bytes(&to_vec(&d.actor_t))),
+        ("critic_target".into(), Dtype::F32, f32_bytes(&to_vec(&d.critic_t))),
+        ("actor_adam_m".into(), Dtype::F32, f32_bytes(&to_vec(&d.actor_opt.m))),
+        ("actor_adam_v".into(), Dtype::F32, f32_bytes(&to_vec(&d.actor_opt.v))),
+        ("critic_adam_m".into(), Dtype::F32, f32_bytes(&to_vec(&d.critic_opt.m))),
+        ("critic_adam_v".into(), Dtype::F32, f32_bytes(&to_vec(&d.critic_opt.v))),
+        ("o_sum".into(), Dtype::F64, f64_bytes(o_sum)),
+        ("o_sumsq".into(), Dtype::F64, f64_bytes(o_sq)),
+        ("g_sum".into(), Dtype::F64, f64_bytes(g_sum)),
+        ("g_sumsq".into(), Dtype::F64, f64_bytes(g_sq)),
+    ];
+    let replay = include_replay.then(|| {
+        let st = t.buffer.save_state();
+        arrays.push(("replay_obs".into(), Dtype::F32, f32_bytes(&st.obs)));
+        arrays.push(("replay_ag".into(), Dtype::F32, f32_bytes(&st.ag)));
+        arrays.push(("replay_goal".into(), Dtype::F32, f32_bytes(&st.goal)));
+        arrays.push(("replay_act".into(), Dtype::F32, f32_bytes(&st.act)));
+        arrays.push(("replay_entries".into(), Dtype::U8, st.entries.clone()));
+        arrays.push(("replay_slot_entries".into(), Dtype::U32, u32_bytes(&st.slot_entries)));
+        ReplayMeta { next: st.next, n_episodes: st.n_episodes, inserted_episodes: st.inserted_episodes }
+    });
+    let meta = Meta {
+        format: FORMAT.into(),
+        version: VERSION,
+        config_toml: t.cfg.to_toml(),
+        counters: t.counters,
+        rng: RngState::of(&t.rng),
+        extra_rngs: ls.extra_rngs.clone(),
+        actor_adam_t: d.actor_opt.t,
+        critic_adam_t: d.critic_opt.t,
+        o_count: o_n,
+        g_count: g_n,
+        epoch: ls.epoch,
+        summary: ls.summary.clone(),
+        replay,
+    };
+    let meta_json = serde_json::to_string(&meta).map_err(|e| e.to_string())?;
+    let mut views = Vec::with_capacity(arrays.len());
+    for (name, dtype, bytes) in &arrays {
+        let n = bytes.len() * 8 / dtype.bitsize();
+        views.push((name.clone(), TensorView::new(*dtype, vec![n], bytes).map_err(|e| format!("{name}: {e}"))?));
+    }
+    let info = HashMap::from([("erher".to_string(), meta_json)]);
+    let mut out = safetensors::serialize(views, Some(info)).map_err(|e| e.to_string())?;
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(TRAILER);
+    out.extend_from_slice(&crc.to_le_bytes());
+    Ok(out)
+}
+
+/// A decoded checkpoint.
+#[derive(Debug)]
+pub struct Checkpoint {
+    pub path: PathBuf,
+    pub meta: Meta,
+    arrays: HashMap<String, Vec<u8>>,
+}
+
+/// Verifies the trailer and decodes checkpoint bytes read from `path`.
+pub fn decode(path: &Path, bytes: &[u8], hint: &str) -> Result<Checkpoint, CheckpointError> {
+    let corrupt =
+        |reason: String| CheckpointError::Corrupt { path: path.to_path_buf(), reason, hint: hint.to_string() };
+    if bytes.len() < 8 || &bytes[bytes.len() - 8..bytes.len() - 4] != TRAILER {
+        return Err(corrupt("checksum trailer missing".into()));
+    }
+    let body = &bytes[..bytes.len() - 8];
+    let mut crc = [0u8; 4];
+    crc.copy_from_slice(&bytes[bytes.len() - 4..]);
+    if crc32fast::hash(body) != u32::from_le_bytes(crc) {
+        return Err(corrupt("CRC-32 mismatch".into()));
+    }
+    let (_, md) = safetensors::SafeTensors::read_metadata(body).map_err(|e| corrupt(e.to_string()))?;
+    let meta_json =
+        md.metadata().as_ref().and_then(|m| m.get("erher")).ok_or_else(|| corrupt("no erher metadata".into()))?;
+    let meta: Meta = serde_json::from_str(meta_json).map_err(|e| corrupt(format!("metadata: {e}")))?;
+    if meta.format != FORMAT || meta.version != VERSION {
+        return Err(CheckpointError::Invalid {
+            path: path.into(),
+            message: format!("format {} v{} is not {FORMAT} v{VERSION}", meta.format, meta.version),
+        });
+    }
+    let st = safetensors::SafeTensors::deserialize(body).map_err(|e| corrupt(e.to_string()))?;
+    let arrays = st.tensors().into_iter().map(|(n, v)| (n, v.data().to_vec())).collect();
+    Ok(Checkpoint { path: path.to_path_buf(), meta, arrays })
+}
+
+impl Checkpoint {
+    fn bytes(&self, name: &str, len: usize, size: usize) -> Result<&[u8], CheckpointError> {
+        let b = self.arrays.get(name).ok_or_else(|| CheckpointError::Invalid {
+            path: self.path.clone(),
+            message: format!("tensor `{name}` missing"),
+        })?;
+        if len != usize::MAX && b.len() != len * size {
+            return Err(CheckpointError::Invalid {
+                path: self.path.clone(),
+                message: format!("tensor `{name}` has {} values, expected {len}", b.len() / size),
+            });
+        }
+        Ok(b)
+    }
+    fn f32s(&self, name: &str, len: usize) -> Result<Vec<f32>, CheckpointError> {
+        let b = self.bytes(name, len, 4)?;
+        Ok(b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+    fn f64s(&self, name: &str, len: usize) -> Result<Vec<f64>, CheckpointError> {
+        let b = self.bytes(name, len, 8)?;
+        Ok(b.chunks_exact(8).map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])).collect())
+    }
+
+    /// The config the checkpointed run used.
+    pub fn config(&self) -> Result<Config, CheckpointError> {
+        Config::from_toml_str(&self.meta.config_toml, &self.path.display().to_string())
+            .map_err(|e| CheckpointError::Invalid { path: self.path.clone(), message: e.to_string() })
+    }
+
+    /// Overwrites a trainer (built from the same config) with the checkpointed state.
+    pub fn restore_into(&self, t: &mut Trainer) -> Result<LoopState, CheckpointError> {
+        let invalid = |m: String| CheckpointError::Invalid { path: self.path.clone(), message: m };
+        let (na, nc) = (t.ddpg.actor.shape.n_params(), t.ddpg.critic.shape.n_params());
+        let set = |dst: &mut Tensor, v: Vec<f32>| tch::no_grad(|| dst.copy_(&Tensor::from_slice(&v)));
+        set(&mut t.ddpg.actor_p, self.f32s("actor", na)?);
+        set(&mut t.ddpg.critic_p, self.f32s("critic", nc)?);
+        set(&mut t.ddpg.actor_t, self.f32s("actor_target", na)?);
+        set(&mut t.ddpg.critic_t, self.f32s("critic_target", nc)?);
+        set(&mut t.ddpg.actor_opt.m, self.f32s("actor_adam_m", na)?);
+        set(&mut t.ddpg.actor_opt.v, self.f32s("actor_adam_v", na)?);
+        set(&mut t.ddpg.critic_opt.m, self.f32s("critic_adam_m", nc)?);
+        set(&mut t.ddpg.critic_opt.v, self.f32s("critic_adam_v", nc)?);
+        t.ddpg.actor_opt.t = self.meta.actor_adam_t;
+        t.ddpg.critic_opt.t = self.meta.critic_adam_t;
+        t.ddpg.updates = self.meta.counters.updates;
+        let (od, gd) = (t.o_norm.dim(), t.g_norm.dim());
+        let eps = t.cfg.ddpg.norm_eps;
+        t.o_norm = Normalizer::from_state(self.f64s("o_sum", od)?, self.f64s("o_sumsq", od)?, self.meta.o_count, eps)
+            .ok_or_else(|| invalid("observation normalizer state is invalid".into()))?;
+        t.g_norm = Normalizer::from_state(self.f64s("g_sum", gd)?, self.f64s("g_sumsq", gd)?, self.meta.g_count, eps)
+            .ok_or_else(|| invalid("goal normalizer state is invalid".into()))?;
+        t.refresh_stats();
+        t.counters = self.meta.counters;
+        t.rng = self.meta.rng.restore();
+        if let Some(r) = &self.meta.replay {
+            let bytes = self.bytes("replay_entries", usize::MAX, 1)?.to_vec();
+            let se = self.bytes("replay_slot_entries", usize::MAX, 4)?;
+            let st = ReplayState {
+                obs: self.f32s("replay_obs", self.bytes("replay_obs", usize::MAX, 4)?.len() / 4)?,
+                ag: self.f32s("replay_ag", self.bytes("replay_ag", usize::MAX, 4)?.len() / 4)?,
+                goal: self.f32s("replay_goal", self.bytes("replay_goal", usize::MAX, 4)?.len() / 4)?,
+                act: self.f32s("replay_act", self.bytes("replay_act", usize::MAX, 4)?.len() / 4)?,
+                entries: bytes,
+                slot_entries: se.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                next: r.next,
+                n_episodes: r.n_episodes,
+                inserted_episodes: r.inserted_episodes,
+            };
+            t.buffer.restore_state(&st).map_err(invalid)?;
+        }
+        Ok(LoopState {
+            epoch: self.meta.epoch,
+            summary: self.meta.summary.clone(),
+            extra_rngs: self.meta.extra_rngs.clone(),
+        })
+    }
+}
+
+/// A trainer for `cfg`, restored from `resume` when given, with the loop state to continue from.
+pub fn start(cfg: &Config, resume: Option<&Checkpoint>) -> anyhow::Result<(Trainer, Option<LoopState>)> {
+    let mut t = Trainer::new(cfg)?;
+    let ls = match resume {
+        Some(ck) => Some(ck.restore_into(&mut t)?),
+        None => None,
+    };
+    Ok((t, ls))
+}
+
+/// Saves a checkpoint, logging (not propagating) a failure: training goes on with its state intact.
+pub fn save_logged(t: &Trainer, ls: &LoopState, run_dir: &Path) -> bool {
+    match save(t, ls, run_dir) {
+        Ok(p) => {
+            tracing::info!(path = %p.display(), updates = t.counters.updates, "checkpoint written");
+            true
+        }
+        Err(e) => {
+            tracing::error!("checkpoint failed, training state kept in memory: {e}");
+            false
+        }
+    }
+}
+
+/// The checkpoint folder of a run.
+pub fn dir_of(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoint")
+}
+
+/// Checkpoint files of a run, newest (most updates) first.
+pub fn list(run_dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<(u64, PathBuf)> = std::fs::read_dir(dir_of(run_dir))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let n = name.strip_prefix("ckpt-")?.strip_suffix(".erher")?.parse().ok()?;
+            Some((n, e.path()))
+        })
+        .collect();
+    v.sort_by(|a, b| b.0.cmp(&a.0));
+    v.into_iter().map(|(_, p)| p).collect()
+}
+
+/// Writes a checkpoint and the policy export, then prunes old checkpoints. Training state is only
+/// read, so a failure (e.g. a full disk) leaves it intact; the error names the file.
+pub fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, CheckpointError> {
+    let dir = dir_of(run_dir);
+    std::fs::create_dir_all(&dir).map_err(|source| CheckpointError::Io { path: dir.clone(), op: "create", source })?;
+    let path = dir.join(format!("ckpt-{:012}.erher", t.counters.updates));
+    let bytes = encode(t, ls, t.cfg.checkpoint.include_replay)
+        .map_err(|m| CheckpointError::Invalid { path: path.clone(), message: m })?;
+    crate::rundir::write_atomic(&path, &bytes).map_err(|e| CheckpointError::Io {
+        path: path.clone(),
+        op: "write",
+        source: std::io::Error::other(format!("{e:#}")),
+    })?;
+    let (params, os, gs) = t.policy_snapshot();
+    let export = PolicyExport {
+        task: t.cfg.task,
+        shape: t.ddpg.actor.shape.clone(),
+        params,
+        obs_stats: os,
+        goal_stats: gs,
+        clip: NormClip { clip_obs: t.cfg.ddpg.clip_obs as f32, clip: t.cfg.ddpg.norm_clip as f32 },
+        max_u: t.cfg.ddpg.max_u as f32,
+        policy_version: t.counters.policy_version,
+    };
+    let pdir = run_dir.join("policy");
+    write_policy(&pdir, &export).map_err(|e| CheckpointError::Io {
+        path: pdir.clone(),
+        op: "export",
+        source: std::io::Error::other(e.to_string()),
+    })?;
+    for old in list(run_dir).into_iter().skip(t.cfg.checkpoint.keep) {
+        let _ = std::fs::remove_file(old);
+    }
+    Ok(path)
+}
+
+/// Loads the newest checkpoint of a run, refusing a corrupted one with a clear error.
+pub fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError> {
+    let files = list(run_dir);
+    let newest = files.first().ok_or_else(|| CheckpointError::Missing(run_dir.to_path_buf()))?;
+    let hint = match files.get(1) {
+        Some(older) => format!(
+            "the previous checkpoint {} may be intact: move the bad file away to resume from it",
+            older.display()
+        ),
+        None => "no older checkpoint to fall back to".to_string(),
+    };
+    let bytes =
+        std::fs::read(newest).map_err(|source| CheckpointError::Io { path: newest.clone(), op: "read", source })?;
+    decode(newest, &bytes, &hint)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use erher_common::{Episode, EpisodeKind, TaskId};
+    use rand::{Rng, SeedableRng};
+
+    fn episode(rng: &mut ChaCha8Rng) -> Episode {
+        let task = TaskId::FetchReach;
+        let s = task.spec();
+        let mut ep = Episode::with_capacity(task, s.max_episode_steps);
+        for t in 0..=s.max_episode_steps {
+            ep.obs.extend((0..s.obs_dim).map(|_| rng.random_range(-1.0f32..1.0)));
+            ep.ag.extend((0..3).map(|_| rng.random_range(-0.2f32..0.2)));
+            if t < s.max_episode_steps {
+                ep.actions.extend((0..4).map(|_| rng.random_range(-1.0f32..1.0)));
+                ep.success.push(0.0);
+            }
+        }
+        ep.goal.extend((0..3).map(|_| rng.random_range(-0.2f32..0.2)));
+        ep.meta.kind = EpisodeKind::Train;
+        ep
+    }
+
+    fn small_config() -> Config {
+        let mut c = Config::default();
+        c.ddpg.hidden = 32;
+        c.train.buffer_size = 5000;
+        c.her.threshold = Some(0.3);
+        c.checkpoint.include_replay = true;
+        c.checkpoint.keep = 2;
+        c
+    }
+
+    fn loop_state(t: &Trainer) -> LoopState {
+        LoopState {
+            epoch: 3,
+            summary: Summary::new(&t.cfg),
+            extra_rngs: vec![RngState::of(&ChaCha8Rng::seed_from_u64(5))],
+        }
+    }
+
+    #[test]
+    fn resumed_trainer_continues_bit_for_bit() {
+        let cfg = small_config();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let eps: Vec<Episode> = (0..6).map(|_| episode(&mut rng)).collect();
+        let mut a = Trainer::new(&cfg).expect("trainer");
+        a.ingest(&eps[..4]).expect("ingest");
+        for _ in 0..30 {
+            a.train_step();
+        }
+        let dir = tempfile::tempdir().expect("tmp");
+        save(&a, &loop_state(&a), dir.path()).expect("save");
+        let ck = load_latest(dir.path()).expect("load");
+        let mut b = Trainer::new(&ck.config().expect("config")).expect("trainer");
+        let ls = ck.restore_into(&mut b).expect("restore");
+        assert_eq!(ls.epoch, 3);
+        assert_eq!(b.counters, a.counters);
+        // Continue both identically: same data, same updates.
+        for t in [&mut a, &mut b] {
+            t.ingest(&eps[4..]).expect("ingest");
+            for _ in 0..25 {
+                t.train_step();
+            }
+        }
+        assert_eq!(to_vec(&a.ddpg.actor_p), to_vec(&b.ddpg.actor_p));
+        assert_eq!(to_vec(&a.ddpg.critic_t), to_vec(&b.ddpg.critic_t));
+        assert_eq!(a.policy_snapshot().1, b.policy_snapshot().1);
+        assert!(dir.path().join("policy/policy.json").exists());
+    }
+
+    #[test]
+    fn corrupted_and_truncated_checkpoints_are_refused_and_old_ones_pruned() {
+        let cfg = small_config();
+        let mut t = Trainer::new(&cfg).expect("trainer");
+        let dir = tempfile::tempdir().expect("tmp");
+        for _ in 0..3 {
+            t.counters.updates += 1;
+            save(&t, &loop_state(&t), dir.path()).expect("save");
+        }
+        let files = list(dir.path());
+        assert_eq!(files.len(), 2, "keep = 2");
+        let newest = files[0].clone();
+        let mut bytes = std::fs::read(&newest).expect("read");
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xff;
+        std::fs::write(&newest, &bytes).expect("write");
+        let e = load_latest(dir.path()).expect_err("corrupted").to_string();
+        assert!(e.contains("CRC-32 mismatch") && e.contains(&newest.display().to_string()), "{e}");
+        assert!(e.contains("previous checkpoint"), "{e}");
+        bytes.truncate(mid);
+        std::fs::write(&newest, &bytes).expect("write");
+        assert!(load_latest(dir.path()).expect_err("truncated").to_string().contains("trailer"));
+        std::fs::remove_file(&newest).expect("rm");
+        let ck = load_latest(dir.path()).expect("older one is intact");
+        assert_eq!(ck.meta.counters.updates, 2);
+        assert!(matches!(load_latest(&dir.path().join("none")), Err(CheckpointError::Missing(_))));
+    }
+
+    #[test]
+    fn unwritable_dir_is_a_clear_error_and_state_is_untouched() {
+        let cfg = small_config();
+        let t = Trainer::new(&cfg).expect("trainer");
+        let before = to_vec(&t.ddpg.actor_p);
+        let dir = tempfile::tempdir().expect("tmp");
+        std::fs::write(dir.path().join("checkpoint"), b"a file, not a folder").expect("write");
+        let e = save(&t, &loop_state(&t), dir.path()).expect_err("cannot create").to_string();
+        assert!(e.contains("checkpoint"), "{e}");
+        assert_eq!(to_vec(&t.ddpg.actor_p), before);
+    }
+}

@@ -1,0 +1,538 @@
+//! The distributed runtime on real processes: `deploy/launch.sh`, `erher-learner train` and
+//! `erher-actor run` over the real iceoryx2 transport.
+//!
+//! - the launcher trains FetchReach to 0.9 with one actor and leaves no process or file behind;
+//! - malformed episodes put on the wire are rejected and counted by reason while training goes on;
+//! - a SIGKILLed actor is replaced (same id, new incarnation) and training completes;
+//! - two runs side by side do not see each other's episodes;
+//! - an actor whose learner is SIGKILLed waits without spinning and serves a restarted learner.
+//!
+//! The tests share two cores: they run one at a time (a static mutex), every one is bounded by a
+//! watchdog that kills its processes, and every one removes its run's files at the end.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::sync::{Mutex, MutexGuard, PoisonError, mpsc};
+use std::time::{Duration, Instant};
+
+use erher_common::config::Config;
+use erher_common::policy::MlpShape;
+use erher_common::transport::ipc::{IpcConfig, IpcNode, RawEpisodePublisher};
+use erher_common::wire::{self, EpisodeHeader};
+use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
+use erher_tests::{ProcessGuard, Watchdog, describe_status, processes_with, run_files_left, runtime_bins, tail};
+use rand::{Rng, SeedableRng};
+
+/// One test at a time: they would fight for the two cores.
+static SERIAL: Mutex<()> = Mutex::new(());
+/// Upper bound of one test.
+const LIMIT: Duration = Duration::from_secs(240);
+/// The columns every metrics row has (learner/src/metrics.rs).
+const METRICS_COLUMNS: [&str; 19] = [
+    "epoch",
+    "wall_secs",
+    "env_steps",
+    "episodes",
+    "updates",
+    "train_success",
+    "eval_success",
+    "eval_final_distance",
+    "eval_episodes",
+    "rank_proposed",
+    "rank_kept",
+    "threshold",
+    "critic_loss",
+    "actor_loss",
+    "mean_q",
+    "episodes_per_sec",
+    "updates_per_sec",
+    "policy_lag",
+    "buffer_transitions",
+];
+
+/// The processes, folder and runs of one test. Dropping it kills every child and removes the
+/// runs' files; [`Harness::finish`] does the same and asserts that nothing is left.
+struct Harness {
+    // Field order is drop order: processes first, the lock last.
+    procs: ProcessGuard,
+    dog: Watchdog,
+    runs: Vec<String>,
+    dir: tempfile::TempDir,
+    learner: PathBuf,
+    actor: PathBuf,
+    started: Instant,
+    _serial: MutexGuard<'static, ()>,
+}
+
+impl Harness {
+    fn new(name: &str) -> Harness {
+        let serial = SERIAL.lock().unwrap_or_else(PoisonError::into_inner);
+        let (learner, actor) = runtime_bins().expect("build erher-learner and erher-actor");
+        let procs = ProcessGuard::new();
+        let dog = Watchdog::start(LIMIT, name, procs.killer());
+        Harness {
+            procs,
+            dog,
+            runs: Vec::new(),
+            dir: tempfile::tempdir().expect("tempdir"),
+            learner,
+            actor,
+            started: Instant::now(),
+            _serial: serial,
+        }
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    /// A fresh run id, removed at the end of the test.
+    fn new_run(&mut self, tag: &str) -> String {
+        let id = erher_tests::unique_run_id(tag);
+        self.runs.push(id.clone());
+        id
+    }
+
+    fn remaining(&self) -> Duration {
+        LIMIT.saturating_sub(self.started.elapsed())
+    }
+
+    /// The tails of every process output of the test, for failure messages.
+    fn logs(&self) -> String {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(self.dir.path())
+            .map(|d| d.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "out")).collect())
+            .unwrap_or_default();
+        files.sort();
+        files.iter().map(|p| format!("---- {} ----\n{}\n", p.display(), tail(p, 25))).collect::<Vec<_>>().join("")
+    }
+
+    /// Spawns `cmd` with stdout and stderr in `<tmp>/<name>.out`.
+    fn spawn(&self, name: &str, cmd: &mut Command) -> u32 {
+        let out = std::fs::File::create(self.path(&format!("{name}.out"))).expect("log file");
+        cmd.stdin(Stdio::null()).stdout(out.try_clone().expect("dup log")).stderr(out);
+        self.procs.spawn(name, cmd, false).unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
+    }
+
+    /// Starts `erher-learner train` on `run_id` in `run_dir` and waits for its `config.toml`.
+    fn start_learner(&self, name: &str, run_id: &str, run_dir: &Path, extra: &[&str]) -> u32 {
+        let mut cmd = Command::new(&self.learner);
+        cmd.args(["train", "--run-id", run_id, "--run-dir"]).arg(run_dir).args(extra);
+        let pid = self.spawn(name, &mut cmd);
+        let config = run_dir.join("config.toml");
+        self.poll_until(&format!("{name} wrote config.toml"), Duration::from_secs(60), &[pid], || config.is_file());
+        pid
+    }
+
+    /// Starts `erher-actor run` for the learner of `run_dir`.
+    fn start_actor(&self, name: &str, run_id: &str, run_dir: &Path, actor_id: u32) -> u32 {
+        let mut cmd = Command::new(&self.actor);
+        cmd.args(["run", "--run-id", run_id, "--actor-id", &actor_id.to_string(), "--config"])
+            .arg(run_dir.join("config.toml"));
+        self.spawn(name, &mut cmd)
+    }
+
+    /// Polls `cond` every 100 ms until it holds; panics (with the logs) on timeout, on the
+    /// watchdog, or if a process of `alive` exits first.
+    fn poll_until(&self, what: &str, timeout: Duration, alive: &[u32], mut cond: impl FnMut() -> bool) {
+        let deadline = Instant::now() + timeout.min(self.remaining());
+        loop {
+            if cond() {
+                return;
+            }
+            self.dog.check();
+            for &p in alive {
+                if let Some(s) = self.procs.try_status(p) {
+                    panic!("waiting for {what}: process {p} exited ({})\n{}", describe_status(&s), self.logs());
+                }
+            }
+            assert!(Instant::now() < deadline, "timed out waiting for {what}\n{}", self.logs());
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Waits for child `pid` to exit within the test's time limit.
+    fn wait_exit(&self, name: &str, pid: u32) -> ExitStatus {
+        let s = self.procs.wait(pid, self.remaining(), &|| self.dog.fired());
+        self.dog.check();
+        s.unwrap_or_else(|| panic!("{name} did not exit in time\n{}", self.logs()))
+    }
+
+    /// Waits for `name` to exit and asserts exit code 0.
+    fn expect_success(&self, name: &str, pid: u32) {
+        let s = self.wait_exit(name, pid);
+        assert!(s.success(), "{name} failed ({})\n{}", describe_status(&s), self.logs());
+    }
+
+    fn clean_run(&self, run_id: &str) {
+        let o = Command::new(&self.learner).args(["clean-run", "--run-id", run_id]).output().expect("run clean-run");
+        assert!(o.status.success(), "clean-run {run_id}: {}", String::from_utf8_lossy(&o.stderr));
+    }
+
+    /// Stops what is still running (SIGTERM, then SIGKILL), runs `clean-run` for every run and
+    /// asserts that no process and no file of the test's runs is left.
+    fn finish(self) {
+        let killed = self.procs.stop_all(Duration::from_secs(15));
+        assert!(killed.is_empty(), "needed SIGKILL after SIGTERM: {killed:?}\n{}", self.logs());
+        for run in &self.runs {
+            self.clean_run(run);
+            assert_nothing_left(run);
+        }
+        eprintln!("test took {:.1} s", self.started.elapsed().as_secs_f64());
+    }
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        self.procs.kill_all();
+        for run in &self.runs {
+            let _ = erher_common::transport::ipc::remove_run_files(run);
+        }
+    }
+}
+
+/// No process has `run_id` in its command line, and no file of the run is left.
+fn assert_nothing_left(run_id: &str) {
+    let procs = processes_with(run_id);
+    assert!(procs.is_empty(), "processes of run {run_id} left: {procs:?}");
+    let files = run_files_left(run_id);
+    assert!(files.is_empty(), "files of run {run_id} left: {files:?}");
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}\n{text}", path.display()))
+}
+
+fn u64_of(v: &serde_json::Value, key: &str) -> u64 {
+    v[key].as_u64().unwrap_or_else(|| panic!("no integer `{key}` in {v}"))
+}
+
+/// The metrics rows of a run folder as column → value maps (after checking the header).
+fn metrics_rows(run_dir: &Path) -> Vec<BTreeMap<String, String>> {
+    let p = run_dir.join("metrics.csv");
+    let text = std::fs::read_to_string(&p).unwrap_or_default();
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else { return Vec::new() };
+    let cols: Vec<&str> = header.split(',').collect();
+    lines
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let vals: Vec<&str> = l.split(',').collect();
+            assert_eq!(vals.len(), cols.len(), "{}: row `{l}` does not fit header `{header}`", p.display());
+            cols.iter().zip(vals).map(|(c, v)| (c.to_string(), v.to_string())).collect()
+        })
+        .collect()
+}
+
+fn log_has(path: &Path, needle: &str) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
+}
+
+/// The launcher trains FetchReach with one actor to an evaluation success of 0.9, then stops
+/// the actor, removes the run's shared memory and exits 0.
+#[test]
+fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
+    let mut h = Harness::new("launch");
+    let run_dir = h.path("run");
+    let target = erher_tests::target_dir().expect("target dir");
+    let profile = erher_tests::profile_dir().expect("profile dir");
+    let mut cmd = Command::new("bash");
+    cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh");
+    if profile.file_name().is_some_and(|n| n == "debug") {
+        cmd.arg("--debug");
+    }
+    cmd.args(["--actors", "1", "--target-success", "0.9", "--env-steps", "20000", "--threads", "1", "--run-dir"])
+        .arg(&run_dir)
+        .env("CARGO_TARGET_DIR", &target)
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(h.path("launch-stdout.out")).unwrap())
+        .stderr(Stdio::piped());
+    let pid = h.procs.spawn("launch.sh", &mut cmd, true).expect("start deploy/launch.sh");
+    // Copy stderr to a file, and pick up the run id from `launch: run <id>: ...`.
+    let stderr = h.procs.take_stderr(pid).expect("launch.sh stderr");
+    let (tx, rx) = mpsc::channel();
+    let mut log = std::fs::File::create(h.path("launch-stderr.out")).unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = writeln!(log, "{line}");
+            if let Some(rest) = line.strip_prefix("launch: run ")
+                && let Some((id, _)) = rest.split_once(':')
+            {
+                let _ = tx.send(id.to_string());
+            }
+        }
+    });
+    let mut run_id = None;
+    h.poll_until("launch.sh to start the run", Duration::from_secs(180), &[pid], || {
+        run_id = rx.try_recv().ok();
+        run_id.is_some()
+    });
+    let run_id = run_id.unwrap();
+    h.runs.push(run_id.clone());
+    assert!(erher_common::transport::ipc::validate_run_id(&run_id).is_ok(), "run id `{run_id}`");
+
+    let status = h.wait_exit("launch.sh", pid);
+    assert!(status.success(), "launch.sh failed ({})\n{}", describe_status(&status), h.logs());
+    let out = std::fs::read_to_string(h.path("launch-stdout.out")).unwrap();
+    assert!(out.contains("launch: results in"), "{out}");
+
+    let s = read_json(&run_dir.join("summary.json"));
+    let best = s["best_eval_success"].as_f64().unwrap_or_else(|| panic!("no evaluation: {s}"));
+    assert!(best >= 0.9, "best eval success {best} < 0.9: {s}");
+    assert!(u64_of(&s, "env_steps") <= 20_000, "{s}");
+    assert_eq!(s["stop_reason"], "target success reached", "{s}");
+
+    let header = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = header.lines().next().unwrap_or_default().split(',').collect();
+    for c in METRICS_COLUMNS {
+        assert!(header.contains(&c), "metrics.csv lacks column {c}: {header:?}");
+    }
+    let rows = metrics_rows(&run_dir);
+    assert!(!rows.is_empty(), "no metrics rows");
+    let steps: Vec<u64> = rows.iter().map(|r| r["env_steps"].parse().unwrap()).collect();
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "env_steps not monotonic: {steps:?}");
+    let last_eval: f64 = rows.last().unwrap()["eval_success"].parse().expect("last row has an evaluation");
+    assert!(last_eval >= 0.9, "{rows:?}");
+
+    let t = read_json(&run_dir.join("transport.json"));
+    assert_eq!(u64_of(&t, "rejected"), 0, "{t}");
+    assert!(u64_of(&t, "accepted") >= 20, "{t}");
+    assert_eq!(u64_of(&t, "incarnations"), 1, "{t}");
+    // The actor was stopped by the launcher's SIGTERM, not killed.
+    let actor_log = run_dir.join("actor-0.log");
+    assert!(log_has(&actor_log, "actor finished"), "{}", tail(&actor_log, 20));
+
+    // The launcher cleaned up by itself.
+    assert_nothing_left(&run_id);
+    h.finish();
+}
+
+/// A synthetic FetchReach episode with plausible values.
+fn synthetic_episode(actor_id: u32, incarnation: u64, seq: u64) -> Episode {
+    let task = TaskId::FetchReach;
+    let s = task.spec();
+    let t = s.max_episode_steps;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seq);
+    let mut v = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+    let mut ep = Episode::with_capacity(task, t);
+    ep.meta = EpisodeMeta { actor_id, incarnation, seq, policy_version: 0, kind: EpisodeKind::Train };
+    ep.obs = v((t + 1) * s.obs_dim);
+    ep.ag = v((t + 1) * s.goal_dim);
+    ep.goal = v(s.goal_dim);
+    ep.actions = v(t * s.act_dim);
+    ep.success = (0..t).map(|i| if i % 7 == 0 { 1.0 } else { 0.0 }).collect();
+    ep
+}
+
+/// Sends one raw message, retrying until the learner took it.
+fn send_until_delivered(
+    h: &Harness,
+    p: &mut RawEpisodePublisher,
+    header: EpisodeHeader,
+    payload: &[f32],
+    learner: u32,
+) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !p.send_raw(header, payload).expect("send_raw") {
+        h.dog.check();
+        assert!(h.procs.alive(learner), "the learner exited before taking every bad episode\n{}", h.logs());
+        assert!(Instant::now() < deadline, "the learner never took a raw episode\n{}", h.logs());
+    }
+}
+
+/// Bad episodes from a raw publisher are each rejected and counted by reason; the learner
+/// trains on the real actor's episodes meanwhile and finishes its budget.
+#[test]
+fn malformed_episodes_are_rejected_while_training_goes_on() {
+    let mut h = Harness::new("malformed");
+    let run = h.new_run("bad");
+    let dir = h.path("run");
+    let learner = h.start_learner("learner", &run, &dir, &["--episodes", "60", "--threads", "1"]);
+    let actor = h.start_actor("actor0", &run, &dir, 0);
+    // Training runs once the actor's first episode has arrived.
+    h.poll_until("the actor's first episode", Duration::from_secs(120), &[learner, actor], || {
+        log_has(&dir.join("learner.log"), "new actor incarnation")
+    });
+
+    let cfg = Config::from_toml_file(&dir.join("config.toml")).expect("run config");
+    let task = cfg.task;
+    let s = task.spec();
+    let n_params = MlpShape::new(s.obs_dim + s.goal_dim, cfg.ddpg.hidden, cfg.ddpg.layers, s.act_dim).n_params();
+    let mut icfg = IpcConfig::new(run.as_str(), task, n_params);
+    icfg.send_timeout = Duration::from_millis(500);
+    let node = IpcNode::new(&icfg, "test-raw").expect("raw node");
+    let mut raw = node.raw_episode_publisher().expect("raw publisher");
+
+    let ep = synthetic_episode(99, 0x5eed, 0);
+    let mut good = Vec::new();
+    let good_h = wire::encode_episode(&ep, &mut good).expect("encode");
+    type Corrupt = fn(&mut EpisodeHeader, &mut Vec<f32>);
+    let obs_len = (s.max_episode_steps + 1) * s.obs_dim;
+    let actions_at = obs_len + (s.max_episode_steps + 1) * s.goal_dim + s.goal_dim;
+    let bad: Vec<(&str, Corrupt)> = vec![
+        ("magic", |h, _| h.magic ^= 0x0100),
+        ("version", |h, _| h.version = wire::WIRE_VERSION + 1),
+        ("wrong_task", |h, _| h.task = TaskId::FetchPush.code()),
+        ("unknown_task", |h, _| h.task = 77),
+        ("dims", |h, _| h.obs_dim += 1),
+        ("payload_len", |_, p| {
+            p.pop();
+        }),
+        ("payload_len", |h, _| h.payload_len += 1),
+        ("non_finite", |_, p| p[3] = f32::NAN),
+        ("non_finite", |_, p| {
+            let n = p.len();
+            p[n - 60] = f32::INFINITY; // an action (the last 50 values are success flags)
+        }),
+    ];
+    assert!(good.len() - 60 >= actions_at);
+    let mut expected: BTreeMap<String, u64> = BTreeMap::new();
+    for (reason, corrupt) in &bad {
+        let (mut hd, mut p) = (good_h, good.clone());
+        corrupt(&mut hd, &mut p);
+        // Each corruption is rejected for the reason it is meant to test.
+        let mut out = Episode::with_capacity(task, 0);
+        let e = wire::decode_episode(&hd, &p, task, &mut out).expect_err("corrupted episode decodes");
+        assert_eq!(e.reason(), *reason, "{e}");
+        send_until_delivered(&h, &mut raw, hd, &p, learner);
+        *expected.entry(reason.to_string()).or_default() += 1;
+    }
+    // A valid episode on the same path is accepted (so the rejections are the corruptions').
+    send_until_delivered(&h, &mut raw, good_h, &good, learner);
+    let sent = bad.len();
+    // Keep the publisher until the learner has taken everything it sent.
+    let log = dir.join("learner.log");
+    h.poll_until("the learner to process the raw episodes", Duration::from_secs(60), &[learner], || {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        text.matches("rejected an episode").count() >= sent
+            && text.lines().any(|l| l.contains("new actor incarnation") && l.contains("actor_id=99"))
+    });
+    drop(raw);
+    drop(node);
+    let sent = sent as u64;
+
+    h.expect_success("learner", learner);
+    let sm = read_json(&dir.join("summary.json"));
+    assert!(u64_of(&sm, "episodes") >= 60, "{sm}");
+    assert!(u64_of(&sm, "updates") > 0, "{sm}");
+    let t = read_json(&dir.join("transport.json"));
+    assert_eq!(u64_of(&t, "rejected"), sent, "{t}");
+    let by_reason: BTreeMap<String, u64> = serde_json::from_value(t["rejected_by_reason"].clone()).expect("by reason");
+    assert_eq!(by_reason, expected, "{t}");
+    assert!(u64_of(&t, "accepted") >= 61, "{t}");
+    assert_eq!(u64_of(&t, "received"), u64_of(&t, "accepted") + sent + u64_of(&t, "duplicates_dropped"), "{t}");
+    // The real actor and the synthetic actor 99.
+    assert_eq!(u64_of(&t, "incarnations"), 2, "{t}");
+    assert!(h.procs.alive(actor), "the actor died\n{}", h.logs());
+    h.finish();
+}
+
+/// SIGKILL of the only actor mid-training: a new actor with the same id takes over (a new
+/// incarnation), and the learner completes its budget.
+#[test]
+fn killed_actor_is_replaced_and_training_continues() {
+    let mut h = Harness::new("restart-actor");
+    let run = h.new_run("kill");
+    let dir = h.path("run");
+    let learner = h.start_learner("learner", &run, &dir, &["--episodes", "80", "--threads", "1"]);
+    let first = h.start_actor("actor0-first", &run, &dir, 0);
+    h.poll_until("a first metrics row", Duration::from_secs(150), &[learner, first], || !metrics_rows(&dir).is_empty());
+    let at_kill: u64 = metrics_rows(&dir).last().unwrap()["episodes"].parse().unwrap();
+    assert!(at_kill < 80, "the learner was done before the kill ({at_kill} episodes)");
+    assert!(h.procs.signal(first, libc::SIGKILL));
+    let s = h.wait_exit("actor0-first", first);
+    assert_eq!(std::os::unix::process::ExitStatusExt::signal(&s), Some(libc::SIGKILL), "{}", describe_status(&s));
+    assert!(h.procs.alive(learner), "the learner died with its actor\n{}", h.logs());
+
+    let second = h.start_actor("actor0-second", &run, &dir, 0);
+    h.expect_success("learner", learner);
+    let sm = read_json(&dir.join("summary.json"));
+    assert!(u64_of(&sm, "episodes") >= 80, "{sm}");
+    let t = read_json(&dir.join("transport.json"));
+    assert!(u64_of(&t, "restarts") >= 1 && u64_of(&t, "incarnations") >= 2, "{t}");
+    assert_eq!(u64_of(&t, "rejected"), 0, "{t}");
+    assert!(log_has(&h.path("actor0-second.out"), "first weights received"), "{}", h.logs());
+    assert!(h.procs.alive(second), "the second actor died\n{}", h.logs());
+    h.finish();
+}
+
+/// Two runs at once on one host: each learner only ever sees its own actor.
+#[test]
+fn two_runs_side_by_side_do_not_interfere() {
+    let mut h = Harness::new("two-runs");
+    let runs = [h.new_run("sidea"), h.new_run("sideb")];
+    let dirs = [h.path("run-a"), h.path("run-b")];
+    let args = ["--episodes", "30", "--threads", "1"];
+    let learners: Vec<u32> =
+        (0..2).map(|i| h.start_learner(&format!("learner-{i}"), &runs[i], &dirs[i], &args)).collect();
+    let actors: Vec<u32> = (0..2).map(|i| h.start_actor(&format!("actor-{i}"), &runs[i], &dirs[i], 0)).collect();
+    for (i, &l) in learners.iter().enumerate() {
+        h.expect_success(&format!("learner-{i}"), l);
+    }
+    for (i, dir) in dirs.iter().enumerate() {
+        let sm = read_json(&dir.join("summary.json"));
+        assert!(u64_of(&sm, "episodes") >= 30, "run {i}: {sm}");
+        let t = read_json(&dir.join("transport.json"));
+        assert_eq!(u64_of(&t, "incarnations"), 1, "run {i}: {t}");
+        assert_eq!(u64_of(&t, "restarts"), 0, "run {i}: {t}");
+        assert!(u64_of(&t, "accepted") >= 30, "run {i}: {t}");
+        assert_eq!(u64_of(&t, "rejected"), 0, "run {i}: {t}");
+        assert!(h.procs.alive(actors[i]), "actor {i} died\n{}", h.logs());
+    }
+    h.finish();
+}
+
+/// SIGKILL of the learner: its actor waits without spinning, and serves a new learner on the same
+/// run id without being restarted.
+#[test]
+fn learner_restart_actor_survives_without_spinning() {
+    let mut h = Harness::new("restart-learner");
+    let run = h.new_run("lrn");
+    let (dir_a, dir_b) = (h.path("run-a"), h.path("run-b"));
+    let a = h.start_learner("learner-a", &run, &dir_a, &["--episodes", "100000", "--threads", "1"]);
+    let actor = h.start_actor("actor0", &run, &dir_a, 0);
+    h.poll_until("a first metrics row of learner A", Duration::from_secs(150), &[a, actor], || {
+        !metrics_rows(&dir_a).is_empty()
+    });
+    assert!(h.procs.signal(a, libc::SIGKILL));
+    h.wait_exit("learner-a", a);
+
+    // Let the actor finish the episode it was producing, then measure while no learner exists.
+    std::thread::sleep(Duration::from_secs(2));
+    let window = Duration::from_secs(3);
+    let before = erher_tests::cpu_time(actor).expect("actor cpu time");
+    let t0 = Instant::now();
+    std::thread::sleep(window);
+    let used = erher_tests::cpu_time(actor).expect("actor cpu time") - before;
+    let share = used.as_secs_f64() / t0.elapsed().as_secs_f64();
+    eprintln!(
+        "actor CPU without a learner: {:.1} ms over {:?} ({:.1}% of a core)",
+        used.as_secs_f64() * 1e3,
+        window,
+        share * 100.0
+    );
+    assert!(share < 0.10, "the actor used {:.0}% of a core with no learner\n{}", share * 100.0, h.logs());
+    assert!(h.procs.alive(actor), "the actor exited without its learner\n{}", h.logs());
+
+    let b = h.start_learner("learner-b", &run, &dir_b, &["--episodes", "20", "--threads", "1"]);
+    h.expect_success("learner-b", b);
+    let sm = read_json(&dir_b.join("summary.json"));
+    assert!(u64_of(&sm, "episodes") >= 20, "{sm}");
+    let t = read_json(&dir_b.join("transport.json"));
+    assert_eq!(u64_of(&t, "incarnations"), 1, "{t}");
+    assert_eq!(u64_of(&t, "restarts"), 0, "{t}");
+    assert_eq!(u64_of(&t, "rejected"), 0, "{t}");
+    assert!(u64_of(&t, "accepted") >= 20, "{t}");
+    // The same actor process served both learners.
+    assert!(h.procs.alive(actor), "the actor died\n{}", h.logs());
+    let log = std::fs::read_to_string(h.path("actor0.out")).unwrap_or_default();
+    assert_eq!(log.matches("actor starting").count(), 1, "{log}");
+    assert!(h.procs.signal(actor, libc::SIGTERM));
+    let s = h.wait_exit("actor0", actor);
+    assert!(s.success(), "actor exit after SIGTERM: {}\n{}", describe_status(&s), h.logs());
+    h.finish();
+}

@@ -1,0 +1,265 @@
+//! The researcher-facing tools of `erher-learner`: `plot`, `summarize` and `calibrate` on small
+//! hand-written run folders (values checked against hand-computed means), their error handling,
+//! and the reproduction grid `deploy/experiment.sh` on a short serial FetchReach grid.
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const HEADER: &str = "epoch,wall_secs,env_steps,episodes,updates,train_success,eval_success,eval_final_distance,\
+eval_episodes,rank_proposed,rank_kept,threshold,critic_loss,actor_loss,mean_q,episodes_per_sec,updates_per_sec,\
+policy_lag,buffer_transitions";
+
+/// Writes a synthetic run folder: `metrics.csv` with one row per `(env_steps, eval_success)`
+/// and a `summary.json` for the given threshold (`None` = plain HER).
+fn write_run(dir: &Path, seed: u64, threshold: Option<f64>, points: &[(u64, f64)]) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut csv = format!("{HEADER}\n");
+    for (i, (steps, s)) in points.iter().enumerate() {
+        let thr = threshold.map(|t| t.to_string()).unwrap_or_default();
+        csv.push_str(&format!(
+            "{i},{}.000,{steps},{},{},0.1,{s},0.05,10,800,600,{thr},0.5,-1.0,-2.0,10.000,200.000,0,{steps}\n",
+            i + 1,
+            steps / 50,
+            steps / 50 * 20
+        ));
+    }
+    std::fs::write(dir.join("metrics.csv"), csv).unwrap();
+    let last = points.last().unwrap();
+    let summary = serde_json::json!({
+        "task": "fetch-reach",
+        "rule": if threshold.is_some() { "Paper" } else { "None" },
+        "threshold": threshold,
+        "seed": seed,
+        "env_steps": last.0,
+        "episodes": last.0 / 50,
+        "updates": last.0 / 50 * 20,
+        "wall_secs": 10.0,
+        "final_eval_success": last.1,
+        "best_eval_success": last.1,
+        "steps_to_0_5": null,
+        "steps_to_0_9": null,
+        "stop_reason": "env-steps budget",
+    });
+    std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary).unwrap()).unwrap();
+}
+
+fn learner(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(erher_tests::learner_bin().unwrap()).args(args).output().unwrap()
+}
+
+fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+/// Checks the PNG signature and the IHDR size.
+fn check_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
+    let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+    assert_eq!((w, h), (900, 600));
+    assert!(bytes.len() > 5_000 && bytes.len() < 3_000_000, "{} bytes", bytes.len());
+}
+
+/// Rows of an aggregated-curve CSV as (group, env_steps, mean, n_runs).
+fn curve_rows(path: &Path) -> Vec<(String, u64, f64, usize)> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("group,env_steps,mean,std,min,max,n_runs"));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].to_string(), f[1].parse().unwrap(), f[2].parse().unwrap(), f[6].parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn plot_aggregates_two_runs_into_a_png_and_a_csv() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    write_run(&a, 0, Some(0.3), &[(1000, 0.2), (2000, 0.6), (3000, 1.0)]);
+    write_run(&b, 1, Some(0.3), &[(1500, 0.4), (3000, 0.8)]);
+    let out = tmp.path().join("plots").join("curve.png");
+    let o = learner(&[os("plot"), os("--out"), out.as_os_str(), a.as_os_str(), b.as_os_str()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    check_png(&out);
+    let rows = curve_rows(&out.with_extension("csv"));
+    // Step-wise hold within each run: at 1000 only a; then (0.2+0.4)/2, (0.6+0.4)/2, (1.0+0.8)/2.
+    let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2)];
+    assert_eq!(rows.len(), want.len(), "{rows:?}");
+    for (r, w) in rows.iter().zip(want) {
+        assert_eq!(r.0, "ER_HER 0.3");
+        assert_eq!((r.1, r.3), (w.0, w.2), "{r:?}");
+        assert!((r.2 - w.1).abs() < 1e-9, "{r:?} vs {w:?}");
+    }
+    // Explicit labels name the groups; the std band also works.
+    let out2 = tmp.path().join("labelled.png");
+    let o = learner(&[
+        os("plot"),
+        os("--out"),
+        out2.as_os_str(),
+        os("--band"),
+        os("std"),
+        os("--label"),
+        os(&format!("first={}", a.display())),
+        os("--label"),
+        os(&format!("second={}", b.display())),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    check_png(&out2);
+    let groups: Vec<String> = curve_rows(&out2.with_extension("csv")).into_iter().map(|r| r.0).collect();
+    assert_eq!(groups, ["first", "first", "first", "second", "second"]);
+}
+
+#[test]
+fn plot_errors_name_the_file_and_exit_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("x.png");
+    let missing = tmp.path().join("no-such-run");
+    let o = learner(&[os("plot"), os("--out"), out.as_os_str(), missing.as_os_str()]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains(&missing.display().to_string()) && e.trim().lines().count() == 1, "{e}");
+
+    let bad = tmp.path().join("bad");
+    write_run(&bad, 0, None, &[(1000, 0.2), (2000, 0.6)]);
+    let csv = bad.join("metrics.csv");
+    let mut text = std::fs::read_to_string(&csv).unwrap();
+    text.push_str("2,3.0,3000,60\n");
+    std::fs::write(&csv, text).unwrap();
+    let o = learner(&[os("plot"), os("--out"), out.as_os_str(), bad.as_os_str()]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains(&format!("{}:4:", csv.display())) && e.trim().lines().count() == 1, "{e}");
+
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = learner(&[os("plot"), os("--out"), out.as_os_str(), empty.as_os_str()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("metrics.csv"));
+    assert!(!out.exists());
+}
+
+#[test]
+fn summarize_reports_hand_computed_steps_and_finals() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    let dirs = [runs.join("her-s0"), runs.join("her-s1"), runs.join("er-s0"), runs.join("er-s1")];
+    write_run(&dirs[0], 0, None, &[(1000, 0.1), (2000, 0.5), (3000, 0.9), (4000, 0.8)]);
+    write_run(&dirs[1], 1, None, &[(1000, 0.2), (2000, 0.4), (3000, 0.6), (4000, 0.6)]);
+    write_run(&dirs[2], 0, Some(0.3), &[(1000, 0.5), (2000, 0.9), (3000, 1.0), (4000, 1.0)]);
+    write_run(&dirs[3], 1, Some(0.3), &[(1000, 0.3), (2000, 0.7), (3000, 0.95), (4000, 0.9)]);
+    let out = tmp.path().join("summary");
+    let mut args = vec![os("summarize"), os("--out"), out.as_os_str()];
+    // ER first on the command line: grouping still puts HER first.
+    args.extend([dirs[2].as_os_str(), dirs[0].as_os_str(), dirs[3].as_os_str(), dirs[1].as_os_str()]);
+    let o = learner(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
+    // HER: finals 0.8, 0.6 → 0.7 ± 0.1; to 0.5: 2000, 3000 → 2500; to 0.9: only 3000.
+    // ER_HER 0.3: finals 1.0, 0.9 → 0.95 ± 0.05; to 0.5: 1000, 2000; to 0.9: 2000, 3000.
+    assert_eq!(
+        rows,
+        [
+            "| HER | 2 | 0.700 ± 0.100 | 2500 (2/2) | 3000 (1/2) |",
+            "| ER_HER 0.3 | 2 | 0.950 ± 0.050 | 1500 (2/2) | 2500 (2/2) |"
+        ],
+        "{md}"
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("| ER_HER 0.3 | 2 |"));
+    let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    let her: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    let num = |s: &str| s.parse::<f64>().unwrap();
+    assert_eq!(her[0], "HER");
+    assert!((num(her[2]) - 0.7).abs() < 1e-9 && (num(her[3]) - 0.1).abs() < 1e-9, "{her:?}");
+    assert_eq!((num(her[6]), her[7]), (3000.0, "1"));
+    let er: Vec<&str> = csv.lines().nth(2).unwrap().split(',').collect();
+    assert!((num(er[2]) - 0.95).abs() < 1e-9 && (num(er[3]) - 0.05).abs() < 1e-9, "{er:?}");
+    assert_eq!((num(er[6]), er[7]), (2500.0, "2"));
+    check_png(&out.join("comparison.png"));
+    assert!(out.join("comparison.csv").is_file());
+}
+
+#[test]
+fn calibrate_fetch_reach_gives_a_plausible_distance_range() {
+    let o = learner(&[os("calibrate"), os("--task"), os("fetch-reach"), os("--episodes"), os("20"), os("--json")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let f = |p: &str| v.pointer(p).and_then(serde_json::Value::as_f64).unwrap();
+    let (min, p50, max) = (f("/min"), f("/quantiles/p50"), f("/max"));
+    assert_eq!(v["proposals"].as_u64(), Some(20 * 50 * 4));
+    assert!(min >= 0.0 && min <= p50 && p50 <= max && max < 2.0, "{v}");
+    assert!(f("/quantiles/p5") <= f("/quantiles/p95") && f("/quantiles/p99") <= max);
+    assert_eq!(f("/paper_convention_range/0"), -f("/max"));
+    assert_eq!(v.pointer("/paper/best").and_then(serde_json::Value::as_f64), Some(0.3));
+    let kept = f("/suggested/0/kept");
+    assert!((0.9..=1.0).contains(&kept), "{v}");
+
+    let o = learner(&[os("calibrate"), os("--task"), os("fetch-reach"), os("--episodes"), os("3")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("paper convention") && text.contains("p95") && text.contains("[-0.43, 0]"), "{text}");
+    let o = learner(&[os("calibrate"), os("--task"), os("fetch-reach"), os("--episodes"), os("0")]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+fn experiment(args: &[&str], out: Option<&Path>) -> Output {
+    let root = erher_tests::workspace_root();
+    let mut cmd = Command::new("bash");
+    cmd.arg(root.join("deploy/experiment.sh")).args(args);
+    if let Some(o) = out {
+        cmd.arg("--out").arg(o);
+    }
+    // Build into (and run from) the test's own target directory: the binary is already there.
+    if let Some(target) = erher_tests::profile_dir().and_then(|p| p.parent().map(PathBuf::from)) {
+        cmd.env("CARGO_TARGET_DIR", target);
+    }
+    cmd.output().unwrap()
+}
+
+#[test]
+fn experiment_rejects_bad_flags_with_exit_2() {
+    for (args, needle) in [
+        (&["--task", "fetch-reach", "--seeds", "0", "--thresholds", "none"][..], "--seeds"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,-0.3"][..], "-0.3"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--thresholds", "0.3", "--mode", "mpi"][..], "--mode"),
+        (&["--task", "fetch-foo", "--seeds", "2", "--thresholds", "0.3"][..], "fetch-foo"),
+        (&["--seeds", "2", "--thresholds", "0.3", "--bogus"][..], "--bogus"),
+    ] {
+        let o = experiment(args, None);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
+
+#[test]
+fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
+    erher_tests::learner_bin().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("grid");
+    let debug = erher_tests::profile_dir().and_then(|p| p.file_name().map(|n| n == "debug")).unwrap_or(true);
+    let mut args = vec!["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,0.3"];
+    args.extend(["--budget", "3000", "--mode", "serial"]);
+    if debug {
+        args.push("--debug");
+    }
+    let o = experiment(&args, Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    for name in ["HER-s0", "HER-s1", "ER_HER_0.3-s0", "ER_HER_0.3-s1"] {
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(name).join("summary.json")).unwrap()).unwrap();
+        assert!(s["env_steps"].as_u64().unwrap() >= 3000, "{name}: {s}");
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
+    assert_eq!(rows.len(), 2, "{md}");
+    assert!(rows[0].starts_with("| HER | 2 |") && rows[1].starts_with("| ER_HER 0.3 | 2 |"), "{md}");
+    check_png(&out.join("comparison.png"));
+    assert!(so.contains("summary.md") && so.contains("comparison.png"), "{so}");
+}
