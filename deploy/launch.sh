@@ -4,6 +4,7 @@
 #   deploy/launch.sh [--task T] [--actors N] [--threshold X|none] [--config FILE] [--seed S]
 #                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
 #                    [--target-success X] [--threads N] [--rule R] [--her-mode M] [--debug]
+#                    [--resume RUN_DIR]
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. Installs what is missing (deploy/setup.sh) and builds the release binaries first.
@@ -13,7 +14,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-task=fetch-reach; actors=""; config=""; run_dir=""; profile=release
+task=fetch-reach; actors=""; config=""; run_dir=""; profile=release; resume=""
 learner_args=()
 while (($#)); do
   case "$1" in
@@ -22,6 +23,7 @@ while (($#)); do
     --config) config="$2"; shift 2 ;;
     --run-dir) run_dir="$2"; shift 2 ;;
     --debug) profile=debug; shift ;;
+    --resume) resume="$2"; shift 2 ;;
     --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode)
       [ $# -ge 2 ] || { echo "launch: $1 needs a value" >&2; exit 2; }
       learner_args+=("$1" "$2"); shift 2 ;;
@@ -35,7 +37,10 @@ if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source .deps/env.sh
-if [ -z "$config" ]; then
+if [ -n "$resume" ]; then
+  [ -f "$resume/config.toml" ] || { echo "launch: --resume $resume: no config.toml there (not a run folder)" >&2; exit 2; }
+  run_dir="$resume"
+elif [ -z "$config" ]; then
   case "$task" in
     FetchReach-v4) task=fetch-reach ;; FetchPush-v4) task=fetch-push ;;
     FetchPickAndPlace-v4) task=fetch-pick-and-place ;; FetchSlide-v4) task=fetch-slide ;;
@@ -59,11 +64,17 @@ stop_all() {
 }
 trap 'echo "launch: stopping (signal)" >&2; stop_all' INT TERM
 
-"$bin/erher-learner" train --config "$config" --task "$task" --run-id "$run_id" --run-dir "$run_dir" \
-  "${learner_args[@]}" &
-learner_pid=$!
-for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done
-if [ ! -f "$run_dir/config.toml" ]; then
+if [ -n "$resume" ]; then
+  "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${learner_args[@]}" &
+  learner_pid=$!
+  sleep 1
+else
+  "$bin/erher-learner" train --config "$config" --task "$task" --run-id "$run_id" --run-dir "$run_dir" \
+    "${learner_args[@]}" &
+  learner_pid=$!
+  for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done
+fi
+if [ ! -f "$run_dir/config.toml" ] || ! kill -0 "$learner_pid" 2>/dev/null; then
   wait "$learner_pid" || true
   echo "launch: the learner failed to start (see above)" >&2
   "$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true
