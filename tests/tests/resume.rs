@@ -1,0 +1,113 @@
+//! Exact resume, evaluation of a saved checkpoint, and a decaying threshold schedule, on the real
+//! `erher-learner serial` and `erher-actor eval` binaries.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use erher_tests::{actor_bin, learner_bin};
+
+fn learner(args: &[&str]) -> Output {
+    Command::new(learner_bin().expect("erher-learner")).args(args).output().expect("run erher-learner")
+}
+
+fn rows(run: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    text.lines().map(|l| l.split(',').map(str::to_string).collect()).collect()
+}
+
+fn col(rows: &[Vec<String>], name: &str) -> Vec<String> {
+    let i = rows[0].iter().position(|c| c == name).expect("column");
+    rows[1..].iter().map(|r| r[i].clone()).collect()
+}
+
+#[test]
+fn resume_continues_the_curve_and_the_checkpoint_evaluates() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let run = tmp.path().join("run");
+    let run_s = run.to_str().expect("utf8");
+    let out = learner(&["serial", "--env-steps", "2000", "--threads", "1", "--seed", "3", "--run-dir", run_s]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let before = rows(&run);
+    assert_eq!(col(&before, "env_steps"), ["1000", "2000"]);
+    let ckpts: Vec<_> = std::fs::read_dir(run.join("checkpoint")).expect("checkpoint dir").collect();
+    assert!(!ckpts.is_empty());
+
+    // Changing the config of a resumed run is refused; extending its budget is not.
+    let out = learner(&["serial", "--resume", run_s, "--threshold", "0.2"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--threshold cannot change a resumed run"));
+    let out = learner(&["serial", "--resume", run_s, "--env-steps", "3000", "--threads", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let after = rows(&run);
+    // Same file, one header, the old rows kept, and the curve continues: not from zero.
+    assert_eq!(after[0], before[0]);
+    assert_eq!(&after[..3], &before[..]);
+    assert_eq!(col(&after, "epoch"), ["0", "1", "2"]);
+    assert_eq!(col(&after, "env_steps"), ["1000", "2000", "3000"]);
+    assert_eq!(col(&after, "updates"), ["400", "800", "1200"]);
+    let log = std::fs::read_to_string(run.join("learner.log")).expect("log");
+    assert!(log.contains("resuming"));
+
+    // The exported policy of the last checkpoint evaluates.
+    let eval = Command::new(actor_bin().expect("erher-actor"))
+        .args(["eval", "--checkpoint"])
+        .arg(run.join("policy"))
+        .args(["--episodes", "10", "--json"])
+        .output()
+        .expect("run erher-actor eval");
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    let stdout = String::from_utf8_lossy(&eval.stdout);
+    let json = stdout.lines().find(|l| l.starts_with('{')).expect("json line");
+    let v: serde_json::Value = serde_json::from_str(json).expect("json");
+    assert_eq!(v["episodes"], 10);
+    let rate = v["success_rate"].as_f64().expect("rate");
+    assert!((0.0..=1.0).contains(&rate));
+
+    // A corrupted newest checkpoint is refused with the file named.
+    let mut files: Vec<_> =
+        std::fs::read_dir(run.join("checkpoint")).expect("dir").flatten().map(|e| e.path()).collect();
+    files.sort();
+    let newest = files.last().expect("a checkpoint").clone();
+    let mut bytes = std::fs::read(&newest).expect("read");
+    bytes.truncate(bytes.len() / 2);
+    std::fs::write(&newest, bytes).expect("write");
+    let out = learner(&["serial", "--resume", run_s, "--env-steps", "4000"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&newest.display().to_string()) && err.contains("corrupted or truncated"), "{err}");
+}
+
+#[test]
+fn a_linear_threshold_schedule_shows_in_the_metrics() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = tmp.path().join("sched.toml");
+    std::fs::write(
+        &cfg,
+        "task = \"fetch-reach\"\n[her]\nrule = \"paper\"\n[her.schedule]\nkind = \"linear\"\nstart = 0.4\nend = 0.1\nenv_steps = 3000\n[train]\ncycles_per_epoch = 10\n",
+    )
+    .expect("write config");
+    let run = tmp.path().join("run");
+    let out = learner(&[
+        "serial",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--env-steps",
+        "3000",
+        "--threads",
+        "1",
+        "--run-dir",
+        run.to_str().expect("utf8"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = rows(&run);
+    let thr: Vec<f64> = col(&r, "threshold").iter().map(|s| s.parse().expect("threshold value")).collect();
+    let want = [0.3, 0.2, 0.1];
+    for (got, w) in thr.iter().zip(want) {
+        assert!((got - w).abs() < 1e-9, "{thr:?}");
+    }
+    // A tightening threshold rejects more: the kept share falls.
+    let kept: Vec<f64> = col(&r, "rank_kept").iter().map(|s| s.parse().expect("kept")).collect();
+    let proposed: Vec<f64> = col(&r, "rank_proposed").iter().map(|s| s.parse().expect("proposed")).collect();
+    assert!(proposed.iter().all(|&p| p > 0.0));
+    assert!(kept[2] / proposed[2] < kept[0] / proposed[0], "{kept:?} / {proposed:?}");
+}
