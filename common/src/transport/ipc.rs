@@ -226,11 +226,45 @@ pub struct IpcNode {
     cfg: IpcConfig,
 }
 
+/// Shared memory a run needs at most (bytes): every publisher preallocates its worst case.
+pub fn shm_bytes_needed(cfg: &IpcConfig) -> u64 {
+    let episode_chunk = (wire::payload_len(cfg.task, cfg.max_steps) * 4 + 128) as u64;
+    let episode_chunks = (EPISODE_SUBSCRIBERS * (EPISODE_QUEUE + EPISODE_BORROWED) + 2) as u64;
+    let weights_chunk = (cfg.n_params as u64 + 4 * 64) * 4 + 128;
+    let weights_chunks = ((cfg.max_actors + SPARE_PORTS) as u64) * 2 + 2;
+    let publishers = (cfg.max_actors + SPARE_PORTS) as u64;
+    publishers * episode_chunks * episode_chunk + WEIGHTS_PUBLISHERS as u64 * weights_chunks * weights_chunk
+}
+
+/// Checks that `dir` (normally /dev/shm) has room for the run, with a clear error otherwise.
+pub fn check_shm_space(cfg: &IpcConfig, dir: &std::path::Path) -> Result<(), TransportError> {
+    let needed = shm_bytes_needed(cfg);
+    let Some(free) = free_bytes(dir) else { return Ok(()) };
+    if free < needed {
+        return Err(TransportError::ShmTooSmall {
+            path: dir.display().to_string(),
+            free_mb: free as f64 / 1e6,
+            needed_mb: needed as f64 / 1e6,
+        });
+    }
+    Ok(())
+}
+
+fn free_bytes(dir: &std::path::Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    // SAFETY: `c` is a valid NUL-terminated path and `st` a properly sized out-parameter.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+}
+
 impl IpcNode {
     /// Creates the node `name` (e.g. `actor-3`, `learner`) in run `cfg.run_id`, after removing
     /// the stale resources of dead nodes of the run.
     pub fn new(cfg: &IpcConfig, name: &str) -> Result<IpcNode, TransportError> {
         cfg.validate()?;
+        check_shm_space(cfg, std::path::Path::new("/dev/shm"))?;
         let iox = iox_config(&cfg.run_id)?;
         let stale = remove_stale_nodes(&iox);
         let node_name = NodeName::new(name)
@@ -741,6 +775,33 @@ impl WeightsSubscriber for IpcWeightsSubscriber {
 
     fn rejected(&self) -> u64 {
         self.rejected
+    }
+}
+
+#[cfg(test)]
+mod shm_tests {
+    use super::*;
+
+    #[test]
+    fn shm_need_is_sized_from_the_qos_and_a_full_dir_is_refused() {
+        let small = IpcConfig::new("x", TaskId::FetchReach, 1000);
+        let mut big = small.clone();
+        big.max_actors = 64;
+        assert!(shm_bytes_needed(&big) > shm_bytes_needed(&small));
+        // About 5.5 MB per actor's episode segment for Fetch, as measured in the notes.
+        let per_actor = shm_bytes_needed(&big)
+            - shm_bytes_needed(&{
+                let mut c = big.clone();
+                c.max_actors = 63;
+                c
+            });
+        assert!(per_actor > 500_000 && per_actor < 4_000_000, "{per_actor}");
+        check_shm_space(&small, std::path::Path::new("/dev/shm")).expect("room for a small run");
+        let mut huge = small.clone();
+        huge.n_params = 1 << 30;
+        huge.max_actors = 1024;
+        let e = check_shm_space(&huge, std::path::Path::new("/dev/shm")).expect_err("too big").to_string();
+        assert!(e.contains("/dev/shm") && e.contains("too small"), "{e}");
     }
 }
 

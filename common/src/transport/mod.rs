@@ -60,6 +60,11 @@ pub enum TransportError {
     Ipc { op: &'static str, detail: String },
     #[error("I/O error on {path}: {source}")]
     Io { path: String, source: std::io::Error },
+    #[error(
+        "shared memory too small: {path} has {free_mb:.1} MB free, this run needs about {needed_mb:.1} MB; \
+         enlarge it (e.g. `mount -o remount,size=1G /dev/shm`, docker --shm-size) or run fewer actors"
+    )]
+    ShmTooSmall { path: String, free_mb: f64, needed_mb: f64 },
 }
 
 impl TransportError {
