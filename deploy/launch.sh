@@ -57,7 +57,7 @@ run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
 mkdir -p "$(dirname "$run_dir")"
 
-learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); failed=0; stopping=0
+learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); failed=0; stopping=0
 stop_all() {
   stopping=1
   for p in "${actor_pid[@]}" $learner_pid; do kill -TERM "$p" 2>/dev/null || true; done
@@ -86,6 +86,7 @@ start_actor() {
   "$bin/erher-actor" run --run-id "$run_id" --config "$run_dir/config.toml" --actor-id "$i" \
     >>"$run_dir/actor-$i.log" 2>&1 &
   actor_pid[$i]=$!
+  started[$i]=$SECONDS
 }
 for i in $(seq 0 $((actors - 1))); do start_actor "$i"; deaths[$i]=0; done
 echo "launch: run $run_id: learner + $actors actor(s), task $task, folder $run_dir" >&2
@@ -96,6 +97,8 @@ while kill -0 "$learner_pid" 2>/dev/null; do
     if ! kill -0 "$p" 2>/dev/null; then
       rc=0; wait "$p" || rc=$?
       ((stopping)) && continue
+      # An actor that ran for a while before dying starts a fresh backoff series.
+      (( SECONDS - ${started[$i]} > 30 )) && deaths[$i]=0
       deaths[$i]=$(( ${deaths[$i]} + 1 ))
       if (( ${deaths[$i]} > 5 )); then
         echo "launch: actor $i died $((deaths[$i])) times (last exit $rc); giving up on it" >&2

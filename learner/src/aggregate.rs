@@ -6,10 +6,10 @@
 //! threshold of each run, labelled in the paper's legend style (`HER`, `ER_HER 0.3`).
 //!
 //! Curves of a group are put on a common grid (the union of the runs' evaluation steps) by a
-//! step-wise hold: at grid step x a run contributes its last evaluation at or before x, and only
-//! while x lies within its own first..last evaluation (no extrapolation past a run's end, so
-//! `n_runs` can vary along the grid). Standard deviations are population ones (ddof 0), as
-//! numpy's default.
+//! step-wise hold: at grid step x a run contributes its last evaluation at or before x. A run
+//! contributes from its first evaluation on (so `n_runs` can be smaller at the start of the grid)
+//! and, once it has ended (budget used up, or target success reached), holds its final value.
+//! Standard deviations are population ones (ddof 0), as numpy's default.
 //!
 //! `erher-learner summarize` ([`run_summarize`]) writes `summary.md`, `summary.csv` and
 //! `comparison.png` (+ `.csv`, via [`crate::plot`]).
@@ -325,12 +325,10 @@ pub fn aggregate_curve(runs: &[RunData]) -> Vec<CurvePoint> {
     for &x in &grid {
         vals.clear();
         for r in runs {
-            let (Some(first), Some(last)) = (r.points.first(), r.points.last()) else { continue };
-            if x < first.0 || x > last.0 {
-                continue;
-            }
             let i = r.points.partition_point(|p| p.0 <= x);
-            vals.push(r.points[i - 1].1);
+            if i > 0 {
+                vals.push(r.points[i - 1].1);
+            }
         }
         if let Some((mean, std)) = mean_std(&vals) {
             let min = vals.iter().copied().fold(f64::INFINITY, f64::min);
@@ -499,12 +497,13 @@ mod tests {
     }
 
     #[test]
-    fn curve_holds_the_last_value_within_each_run() {
+    fn curve_holds_the_last_value() {
         let a = run(&[(1000, 0.2), (2000, 0.6), (3000, 1.0)]);
-        let b = run(&[(1500, 0.4), (3000, 0.8)]);
+        let b = run(&[(1500, 0.4), (3000, 0.8), (4000, 0.7)]);
         let c = aggregate_curve(&[a, b]);
         let got: Vec<(u64, f64, usize)> = c.iter().map(|p| (p.env_steps, p.mean, p.n_runs)).collect();
-        let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2)];
+        // a ended at 3000 and holds 1.0 at 4000.
+        let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2), (4000, 0.85, 2)];
         assert_eq!(got.len(), want.len());
         for (g, w) in got.iter().zip(want) {
             assert_eq!((g.0, g.2), (w.0, w.2));

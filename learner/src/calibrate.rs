@@ -272,11 +272,11 @@ pub fn format_text(c: &Calibration) -> String {
     }
     match &c.paper {
         Some(p) => {
-            let tested: Vec<String> = p.tested.iter().map(|t| neg2(*t)).collect();
+            let tested: Vec<String> = p.tested.iter().map(|t| format!("-{t}")).collect();
             let _ =
                 write!(s, "paper Table I ({}): range [{}, 0], tested [{}]", p.paper_task, p.range[0], tested.join(" "));
             if let (Some(b), Some(k)) = (p.best, c.paper_best_keeps) {
-                let _ = write!(s, ", best {} (d < {b}: keeps {:.1}% here)", neg2(b), k * 100.0);
+                let _ = write!(s, ", best -{b} (d < {b}: keeps {:.1}% here)", k * 100.0);
             }
             s.push('\n');
         }

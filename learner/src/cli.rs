@@ -208,7 +208,7 @@ mod tests {
 
     #[test]
     fn negative_threshold_flag_explains_the_sign() {
-        let e = parse(&["--threshold", "-0.3"]).err().expect("negative rejected").to_string();
+        let e = parse(&["--threshold", "-0.3"]).expect_err("negative rejected").to_string();
         assert!(e.contains("--threshold") && e.contains("0.3") && e.contains("negative"), "{e}");
     }
 

@@ -184,17 +184,10 @@ impl Ddpg {
     }
 
     /// Normalizes `[o, g]` rows of a batch into `out` (`n × (obs_dim + goal_dim)`).
-    fn normalize_inputs(
-        o: &[f32],
-        g: &[f32],
-        n: usize,
-        od: usize,
-        gd: usize,
-        os: &NormStats,
-        gs: &NormStats,
-        clip: NormClip,
-        out: &mut Vec<f32>,
-    ) {
+    fn normalize_inputs(o: &[f32], g: &[f32], stats: (&NormStats, &NormStats), clip: NormClip, out: &mut Vec<f32>) {
+        let (os, gs) = stats;
+        let (od, gd) = (os.dim(), gs.dim());
+        let n = o.len() / od;
         out.resize(n * (od + gd), 0.0);
         for i in 0..n {
             let row = &mut out[i * (od + gd)..(i + 1) * (od + gd)];
@@ -212,8 +205,8 @@ impl Ddpg {
         }
         let (od, gd, ad) = (self.obs_dim, self.goal_dim, self.act_dim);
         let pr = self.params;
-        Self::normalize_inputs(&b.o, &b.g, n, od, gd, os, gs, pr.clip, &mut self.x);
-        Self::normalize_inputs(&b.o2, &b.g, n, od, gd, os, gs, pr.clip, &mut self.x2);
+        Self::normalize_inputs(&b.o[..n * od], &b.g[..n * gd], (os, gs), pr.clip, &mut self.x);
+        Self::normalize_inputs(&b.o2[..n * od], &b.g[..n * gd], (os, gs), pr.clip, &mut self.x2);
         let nn = n as i64;
         let x = Tensor::from_slice(&self.x).view([nn, (od + gd) as i64]);
         let x2 = Tensor::from_slice(&self.x2).view([nn, (od + gd) as i64]);
@@ -265,7 +258,7 @@ impl Ddpg {
     pub fn act_batch(&self, o: &[f32], g: &[f32], os: &NormStats, gs: &NormStats) -> Vec<f32> {
         let n = o.len() / self.obs_dim;
         let mut x = Vec::new();
-        Self::normalize_inputs(o, g, n, self.obs_dim, self.goal_dim, os, gs, self.params.clip, &mut x);
+        Self::normalize_inputs(o, g, (os, gs), self.params.clip, &mut x);
         let xt = Tensor::from_slice(&x).view([n as i64, (self.obs_dim + self.goal_dim) as i64]);
         let a = tch::no_grad(|| self.actor.forward(&self.actor_p, &xt, Some(self.params.max_u)));
         to_vec(&a.reshape([-1]))

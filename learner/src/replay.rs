@@ -412,7 +412,7 @@ impl ReplayBuffer {
             ("goals", st.goal.len() == used * gd),
             ("actions", st.act.len() == used * self.steps * ad),
             ("slot entries", st.slot_entries.len() == used),
-            ("entries", st.entries.len() % 8 == 0 && st.entries.len() / 8 <= self.entries.len()),
+            ("entries", st.entries.len().is_multiple_of(8) && st.entries.len() / 8 <= self.entries.len()),
             ("entry count", st.slot_entries.iter().map(|&n| n as usize).sum::<usize>() == st.entries.len() / 8),
         ];
         if let Some((what, _)) = checks.iter().find(|(_, ok)| !ok) {

@@ -229,7 +229,7 @@ impl Trainer {
         if let Some(s) = &stats {
             self.window.add_update(s);
         }
-        if self.counters.updates % self.cfg.train.updates_per_cycle.max(1) as u64 == 0 {
+        if self.counters.updates.is_multiple_of(self.cfg.train.updates_per_cycle.max(1) as u64) {
             self.ddpg.update_targets();
         }
         stats

@@ -1,0 +1,90 @@
+#!/usr/bin/env bash
+# Bounded soak: the learner with 2 actors while actors are SIGKILLed at random intervals (the
+# launcher restarts them), then checks that the learning curve kept rising, the learner's memory
+# stayed bounded, and the episode counts add up.
+#
+#   deploy/soak.sh [--minutes M] [--task T] [--debug] [--run-dir DIR]
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+minutes=5; task=fetch-reach; debug=(); run_dir=""
+while (($#)); do
+  case "$1" in
+    --minutes) minutes="$2"; shift 2 ;;
+    --task) task="$2"; shift 2 ;;
+    --debug) debug=(--debug); shift ;;
+    --run-dir) run_dir="$2"; shift 2 ;;
+    -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
+    *) echo "soak: unknown flag $1" >&2; exit 2 ;;
+  esac
+done
+[[ "$minutes" =~ ^[0-9]+([.][0-9]+)?$ ]] || { echo "soak: --minutes must be a number, got $minutes" >&2; exit 2; }
+secs=$(python3 -c "print(int(float('$minutes') * 60))")
+[ -n "$run_dir" ] || run_dir="runs/soak-$task-$(date +%Y%m%d-%H%M%S)"
+log="$run_dir.launch.log"
+mkdir -p "$(dirname "$run_dir")"
+
+deploy/launch.sh "${debug[@]}" --task "$task" --actors 2 --wall-secs "$secs" --run-dir "$run_dir" >"$log" 2>&1 &
+launch=$!
+run_id=""
+for _ in $(seq 1 600); do
+  run_id=$(sed -n 's/^launch: run \([A-Za-z0-9-]*\):.*/\1/p' "$log" | head -n1)
+  [ -n "$run_id" ] && break
+  kill -0 "$launch" 2>/dev/null || break
+  sleep 0.5
+done
+[ -n "$run_id" ] || { cat "$log" >&2; echo "soak: the launcher did not start the run" >&2; exit 1; }
+learner=$(pgrep -f "erher-learner train .*--run-id $run_id" | head -n1)
+
+kills=0; rss_samples=()
+end=$((SECONDS + secs - 5))
+next_kill=$((SECONDS + 5 + RANDOM % 10))
+while kill -0 "$launch" 2>/dev/null && ((SECONDS < end)); do
+  if [ -n "$learner" ] && [ -r "/proc/$learner/status" ]; then
+    rss_samples+=("$(awk '/VmRSS/ {print $2}' "/proc/$learner/status")")
+  fi
+  if ((SECONDS >= next_kill)); then
+    victim=$(pgrep -f "erher-actor run --run-id $run_id" | shuf -n1 || true)
+    if [ -n "$victim" ]; then kill -KILL "$victim" 2>/dev/null && kills=$((kills + 1)); fi
+    next_kill=$((SECONDS + 5 + RANDOM % 15))
+  fi
+  sleep 1
+done
+rc=0; wait "$launch" || rc=$?
+cat "$log"
+
+python3 - "$run_dir" "$kills" "$rc" "${rss_samples[@]}" <<'PY'
+import csv, json, sys
+run, kills, rc = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+rss = [int(x) for x in sys.argv[4:] if x]
+fail = []
+rows = list(csv.DictReader(open(f"{run}/metrics.csv")))
+t = json.load(open(f"{run}/transport.json"))
+succ = [float(r["train_success"]) for r in rows if r["train_success"]]
+half = max(1, len(succ) // 2)
+early, late = sum(succ[:half]) / half, sum(succ[half:]) / max(1, len(succ) - half)
+print(f"soak: {len(rows)} metric rows, train success first half {early:.2f}, second half {late:.2f}")
+if len(succ) < 2 or late < early:
+    fail.append("the learning curve did not rise")
+if rss:
+    h = len(rss) // 2
+    a, b = max(rss[:max(1, h)]), max(rss[h:] or rss)
+    print(f"soak: learner RSS max {a / 1024:.0f} MB (first half), {b / 1024:.0f} MB (second half)")
+    if b > a * 1.25 + 50 * 1024:
+        fail.append("learner memory kept growing")
+accounted = t["accepted"] + t["rejected"] + t["duplicates_dropped"]
+print(f"soak: {kills} actors killed; received {t['received']} = accepted {t['accepted']} + rejected "
+      f"{t['rejected']} + duplicates {t['duplicates_dropped']}; restarts {t['restarts']}, "
+      f"missing in sequence {t['gaps_missing']}")
+if accounted != t["received"]:
+    fail.append("episode counts do not add up")
+if t["rejected"]:
+    fail.append("valid episodes were rejected")
+if kills and t["restarts"] + t["incarnations"] < 2 + min(kills, 1):
+    fail.append("killed actors did not rejoin")
+if rc:
+    fail.append(f"launcher exited with {rc}")
+if fail:
+    print("soak: FAILED: " + "; ".join(fail)); sys.exit(1)
+print("soak: passed")
+PY
