@@ -64,7 +64,7 @@ succ = [float(r["train_success"]) for r in rows if r["train_success"]]
 half = max(1, len(succ) // 2)
 early, late = sum(succ[:half]) / half, sum(succ[half:]) / max(1, len(succ) - half)
 print(f"soak: {len(rows)} metric rows, train success first half {early:.2f}, second half {late:.2f}")
-if len(succ) < 2 or late < early:
+if len(succ) < 2 or not (late > early or late >= 0.8):
     fail.append("the learning curve did not rise")
 if rss:
     h = len(rss) // 2

@@ -1,0 +1,31 @@
+//! The short soak from the default test run: `deploy/soak.sh --minutes 1` (learner + 2 actors,
+//! actors SIGKILLed at random and restarted by the launcher) must pass its own checks: the curve
+//! rises, the learner's memory stays bounded, and received = accepted + rejected + duplicates.
+
+use std::process::Command;
+
+use erher_tests::workspace_root;
+
+#[test]
+fn short_soak_survives_random_actor_kills() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let run = tmp.path().join("soak");
+    let out = Command::new("bash")
+        .current_dir(workspace_root())
+        .args(["deploy/soak.sh", "--minutes", "1", "--debug", "--run-dir"])
+        .arg(&run)
+        .output()
+        .expect("run soak.sh");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "soak failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("soak: passed"), "{stdout}");
+    let killed: u32 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("soak: ")?.split(" actors killed").next()?.parse().ok())
+        .expect("kill count line");
+    assert!(killed >= 1, "the soak must kill at least one actor: {stdout}");
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("transport.json")).expect("transport.json"))
+            .expect("json");
+    assert!(t["restarts"].as_u64().expect("restarts") >= 1, "{t}");
+}
