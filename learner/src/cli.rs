@@ -132,6 +132,13 @@ impl TrainArgs {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
+        self.apply_budget(&mut cfg);
+        cfg.validate().context("invalid configuration")?;
+        Ok(cfg)
+    }
+
+    /// Applies the budget and thread flags (the ones a resumed run may change).
+    fn apply_budget(&self, cfg: &mut Config) {
         if let Some(n) = self.env_steps {
             cfg.budget.env_steps = Some(n);
         }
@@ -144,8 +151,6 @@ impl TrainArgs {
         if let Some(t) = self.threads {
             cfg.train.threads = t;
         }
-        cfg.validate().context("invalid configuration")?;
-        Ok(cfg)
     }
 
     /// For `--resume DIR`: the checkpoint, its config with budget/thread flags applied, and DIR.
@@ -163,18 +168,7 @@ impl TrainArgs {
         }
         let ck = crate::checkpoint::load_latest(dir)?;
         let mut cfg = ck.config()?;
-        if let Some(n) = self.env_steps {
-            cfg.budget.env_steps = Some(n);
-        }
-        if let Some(n) = self.episodes {
-            cfg.budget.episodes = Some(n);
-        }
-        if let Some(w) = self.wall_secs {
-            cfg.budget.wall_secs = Some(w);
-        }
-        if let Some(t) = self.threads {
-            cfg.train.threads = t;
-        }
+        self.apply_budget(&mut cfg);
         cfg.validate().context("invalid configuration")?;
         Ok((cfg, ck))
     }
