@@ -361,8 +361,8 @@ pub fn actor_loop(
             policy.update(&w.params, o, g)?;
             if w.version != version {
                 summary.weights_versions += 1;
-                train_with_version = 0;
             }
+            train_with_version = 0;
             version = w.version;
             tracing::debug!(version, "new weights");
         }
@@ -380,15 +380,14 @@ pub fn actor_loop(
                 if stop.load(Ordering::Relaxed) {
                     break 'episodes;
                 }
+                // Every message is a new publish (a restarted learner may reuse a version number).
                 if let Some(mut w) = weights.wait_latest(WAIT_SLICE)? {
                     let (o, g) = stats_of(&mut w);
                     policy.update(&w.params, o, g)?;
-                    if w.version != version {
-                        summary.weights_versions += 1;
-                        version = w.version;
-                        train_with_version = 0;
-                        break;
-                    }
+                    summary.weights_versions += u64::from(w.version != version);
+                    version = w.version;
+                    train_with_version = 0;
+                    break;
                 }
                 if log.due() {
                     tracing::info!(version, "waiting for newer weights (actors.max_episodes_per_version)");
