@@ -543,15 +543,30 @@ mod tests {
     /// (sleeping) until stopped, and reports the undelivered ones as lost.
     #[test]
     fn without_a_learner_production_pauses_at_the_outbox_bound() {
+        let Some(s) = run_without_learner(0) else { return };
+        assert_eq!(s.episodes, OUTBOX_BOUND as u64 + 1, "{s:?}");
+        assert_eq!((s.delivered, s.pending_lost, s.signalled), (0, s.episodes, true), "{s:?}");
+    }
+
+    #[test]
+    fn without_new_weights_production_pauses_at_the_per_version_limit() {
+        let Some(s) = run_without_learner(2) else { return };
+        assert_eq!(s.episodes, 2, "{s:?}");
+        assert!(s.signalled);
+    }
+
+    /// Runs the actor loop for 1.5 s with weights once published and no learner reading.
+    fn run_without_learner(per_version: u32) -> Option<RunSummary> {
         let Ok(assets) = tasks::find_assets_dir() else {
             println!("note: MuJoCo assets not installed; skipping");
-            return;
+            return None;
         };
         let mut cfg = Config { task: TaskId::FetchReach, ..Config::default() };
         cfg.ddpg.hidden = 4;
         cfg.ddpg.layers = 1;
         let mut setup = ActorSetup::from_config(&cfg, 1, 2, Some(50));
         setup.send_timeout = Duration::from_millis(20);
+        setup.max_episodes_per_version = per_version;
         let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
         let n = setup.shape.n_params();
         let mut icfg = InprocConfig::new(cfg.task);
@@ -582,8 +597,7 @@ mod tests {
         let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
         stopper.join().unwrap();
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
-        assert_eq!(s.episodes, OUTBOX_BOUND as u64 + 1, "{s:?}");
-        assert_eq!((s.delivered, s.pending_lost, s.signalled), (0, s.episodes, true), "{s:?}");
+        Some(s)
     }
 
     #[test]
