@@ -81,14 +81,15 @@ fn plot_aggregates_two_runs_into_a_png_and_a_csv() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     write_run(&a, 0, Some(0.3), &[(1000, 0.2), (2000, 0.6), (3000, 1.0)]);
-    write_run(&b, 1, Some(0.3), &[(1500, 0.4), (3000, 0.8)]);
+    write_run(&b, 1, Some(0.3), &[(1500, 0.4), (3000, 0.8), (4000, 0.7)]);
     let out = tmp.path().join("plots").join("curve.png");
     let o = learner(&[os("plot"), os("--out"), out.as_os_str(), a.as_os_str(), b.as_os_str()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     check_png(&out);
     let rows = curve_rows(&out.with_extension("csv"));
-    // Step-wise hold within each run: at 1000 only a; then (0.2+0.4)/2, (0.6+0.4)/2, (1.0+0.8)/2.
-    let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2)];
+    // Step-wise hold: at 1000 only a has started; then (0.2+0.4)/2, (0.6+0.4)/2, (1.0+0.8)/2,
+    // and a, ended at 3000, holds 1.0: (1.0+0.7)/2.
+    let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2), (4000, 0.85, 2)];
     assert_eq!(rows.len(), want.len(), "{rows:?}");
     for (r, w) in rows.iter().zip(want) {
         assert_eq!(r.0, "ER_HER 0.3");
@@ -111,7 +112,7 @@ fn plot_aggregates_two_runs_into_a_png_and_a_csv() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     check_png(&out2);
     let groups: Vec<String> = curve_rows(&out2.with_extension("csv")).into_iter().map(|r| r.0).collect();
-    assert_eq!(groups, ["first", "first", "first", "second", "second"]);
+    assert_eq!(groups, ["first", "first", "first", "second", "second", "second"]);
 }
 
 #[test]
