@@ -58,6 +58,13 @@ pub fn actor_bin() -> Result<PathBuf, String> {
     BUILT.get_or_init(|| build_bin("erher-actor", "erher-actor")).clone()
 }
 
+/// The `erher-bench-transport` binary (of the `erher-common` package), built (once per test
+/// process) if needed.
+pub fn bench_transport_bin() -> Result<PathBuf, String> {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    BUILT.get_or_init(|| build_bin("erher-common", "erher-bench-transport")).clone()
+}
+
 /// The `erher-learner` binary, built (once per test process) if needed.
 pub fn learner_bin() -> Result<PathBuf, String> {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
