@@ -107,7 +107,10 @@ fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
     };
     candidates
         .into_iter()
-        .find(|p| Command::new(p).args(["-c", "import torch"]).output().is_ok_and(|o| o.status.success()))
+        .find(|p| {
+            let probe = Command::new(p).env_remove("LD_LIBRARY_PATH").args(["-c", "import torch"]).output();
+            probe.is_ok_and(|o| o.status.success())
+        })
 }
 
 fn python_updates_per_sec(py: &Path, task: TaskId, threads: usize, updates: usize) -> Option<f64> {
@@ -115,7 +118,9 @@ fn python_updates_per_sec(py: &Path, task: TaskId, threads: usize, updates: usiz
     let s = task.spec();
     let reps: Vec<f64> = (0..3)
         .filter_map(|_| {
+            // The trimmed libtorch on LD_LIBRARY_PATH must not shadow the venv's full torch.
             let out = Command::new(py)
+                .env_remove("LD_LIBRARY_PATH")
                 .arg(&script)
                 .args(["--threads", &threads.to_string(), "--updates", &updates.to_string()])
                 .args([
