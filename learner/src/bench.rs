@@ -105,12 +105,10 @@ fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
         Some(p) => vec![p.to_path_buf()],
         None => vec![root.join(".deps/pytorch-venv/bin/python"), PathBuf::from("python3")],
     };
-    candidates
-        .into_iter()
-        .find(|p| {
-            let probe = Command::new(p).env_remove("LD_LIBRARY_PATH").args(["-c", "import torch"]).output();
-            probe.is_ok_and(|o| o.status.success())
-        })
+    candidates.into_iter().find(|p| {
+        let probe = Command::new(p).env_remove("LD_LIBRARY_PATH").args(["-c", "import torch"]).output();
+        probe.is_ok_and(|o| o.status.success())
+    })
 }
 
 fn python_updates_per_sec(py: &Path, task: TaskId, threads: usize, updates: usize) -> Option<f64> {

@@ -536,3 +536,56 @@ fn learner_restart_actor_survives_without_spinning() {
     assert!(s.success(), "actor exit after SIGTERM: {}\n{}", describe_status(&s), h.logs());
     h.finish();
 }
+
+/// SIGTERM makes the learner write a final checkpoint; a learner started with `--resume` on the
+/// same run id continues that curve, and the running actor picks up its weights unrestarted. The
+/// run's shared-memory files are private to their owner.
+#[test]
+fn sigterm_checkpoints_and_resume_continues_with_the_same_actor() {
+    use std::os::unix::fs::PermissionsExt;
+    let mut h = Harness::new("resume-learner");
+    let run = h.new_run("resume");
+    let dir = h.path("run");
+    let cfg = h.path("fast-ckpt.toml");
+    std::fs::write(
+        &cfg,
+        "task = \"fetch-reach\"\n[train]\ncycles_per_epoch = 10\n[checkpoint]\nevery_minutes = 0.02\n",
+    )
+    .expect("config");
+    let cfg_s = cfg.to_str().expect("utf8");
+    let a = h.start_learner("learner-a", &run, &dir, &["--config", cfg_s, "--episodes", "100000", "--threads", "1"]);
+    let actor = h.start_actor("actor0", &run, &dir, 0);
+    h.poll_until("a first metrics row", Duration::from_secs(150), &[a, actor], || !metrics_rows(&dir).is_empty());
+    let files = erher_tests::run_files_left(&run);
+    assert!(!files.is_empty(), "the running run has shared-memory files");
+    for f in files.iter().filter(|f| f.starts_with("/dev/shm")) {
+        let mode = std::fs::metadata(f).map(|m| m.permissions().mode()).unwrap_or(0);
+        assert_eq!(mode & 0o077, 0, "{} is readable by others: {mode:o}", f.display());
+    }
+    assert!(h.procs.signal(a, libc::SIGTERM));
+    let s = h.wait_exit("learner-a", a);
+    assert!(s.success(), "learner after SIGTERM: {}\n{}", describe_status(&s), h.logs());
+    let first = read_json(&dir.join("summary.json"));
+    assert_eq!(first["stop_reason"], "signal", "{first}");
+    let episodes_a = u64_of(&first, "episodes");
+    let rows_a = metrics_rows(&dir).len();
+    assert!(dir.join("checkpoint").read_dir().expect("checkpoint dir").count() >= 1);
+
+    let target = (episodes_a + 20).to_string();
+    let mut cmd = Command::new(&h.learner);
+    cmd.args(["train", "--run-id", &run, "--resume"]).arg(&dir).args(["--episodes", &target, "--threads", "1"]);
+    let b = h.spawn("learner-b", &mut cmd);
+    h.expect_success("learner-b", b);
+    let second = read_json(&dir.join("summary.json"));
+    assert!(u64_of(&second, "episodes") >= episodes_a + 20, "{second}");
+    assert!(u64_of(&second, "updates") > u64_of(&first, "updates"), "{second}");
+    let rows = metrics_rows(&dir);
+    assert!(rows.len() > rows_a, "the resumed learner appended rows");
+    let epochs: Vec<u64> = rows.iter().map(|r| r["epoch"].parse().expect("epoch")).collect();
+    assert!(epochs.windows(2).all(|w| w[1] > w[0]), "epochs continue: {epochs:?}");
+    assert!(log_has(&dir.join("learner.log"), "resuming"), "{}", h.logs());
+    let log = std::fs::read_to_string(h.path("actor0.out")).unwrap_or_default();
+    assert_eq!(log.matches("actor starting").count(), 1, "{log}");
+    assert!(h.procs.alive(actor), "the actor died\n{}", h.logs());
+    h.finish();
+}

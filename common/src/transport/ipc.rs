@@ -212,6 +212,30 @@ fn remove_prefixed(dir: &std::path::Path, prefix: &str, depth: usize) -> Result<
     Ok(removed)
 }
 
+/// Makes the run's files in /dev/shm private to their owner (0600). iceoryx2 creates its data
+/// segments 0600 but its per-prefix management file world-readable; this closes that gap.
+/// Returns how many files were tightened.
+pub fn restrict_run_files(run_id: &str) -> Result<usize, TransportError> {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = run_prefix(run_id)?;
+    let dir = std::path::Path::new("/dev/shm");
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(0) };
+    let mut n = 0;
+    for e in entries.flatten() {
+        if !e.file_name().to_string_lossy().starts_with(&prefix) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        let mode = meta.permissions().mode();
+        if mode & 0o077 != 0 {
+            std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(mode & 0o700))
+                .map_err(|source| TransportError::Io { path: e.path().display().to_string(), source })?;
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
 /// What a dead-node cleanup did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CleanupReport {
@@ -276,6 +300,7 @@ impl IpcNode {
             .create::<ipc::Service>()
             .map_err(|e| TransportError::ipc("create node", e))?;
         let cleaned = node.try_cleanup_dead_nodes();
+        restrict_run_files(&cfg.run_id)?;
         tracing::debug!(run_id = %cfg.run_id, name, stale, cleaned = cleaned.cleanups, "iceoryx2 node created");
         Ok(IpcNode { node: Rc::new(node), cfg: cfg.clone() })
     }
