@@ -50,8 +50,15 @@ def main():
         lc = ((y - q) ** 2).mean()
         pi = torch.tanh(actor(x))
         la = -critic(torch.cat([x, pi], 1)).mean() + (pi ** 2).mean()
-        opt_c.zero_grad(); lc.backward(); opt_c.step()
-        opt_a.zero_grad(); la.backward(); opt_a.step()
+        # Both gradients before either network moves (as the Rust learner and baselines do).
+        gc = torch.autograd.grad(lc, list(critic.parameters()))
+        ga = torch.autograd.grad(la, list(actor.parameters()))
+        for p, g in zip(critic.parameters(), gc):
+            p.grad = g
+        for p, g in zip(actor.parameters(), ga):
+            p.grad = g
+        opt_c.step()
+        opt_a.step()
 
     for _ in range(20):
         update()
