@@ -37,13 +37,10 @@ while (($#)); do
 done
 
 [ -n "$task" ] || die "--task is required (e.g. --task fetch-reach)"
-case "$task" in
-  FetchReach-v4) task=fetch-reach ;; FetchPush-v4) task=fetch-push ;;
-  FetchPickAndPlace-v4) task=fetch-pick-and-place ;; FetchSlide-v4) task=fetch-slide ;;
-  HandReach-v3) task=hand-reach ;;
-esac
-config="configs/$task.toml"
-[ -f "$config" ] || die "unknown task $task: no $config (tasks: $(ls configs | sed 's/\.toml//' | tr '\n' ' '))"
+# shellcheck source=task-config.sh
+source deploy/task-config.sh
+config=$(task_config "$task") || exit 2
+task=$(basename "$config" .toml)
 [ -n "$seeds" ] || die "--seeds is required (the number of seeds, e.g. --seeds 5)"
 [[ "$seeds" =~ ^[0-9]+$ ]] && ((seeds >= 1 && seeds <= 100)) || die "--seeds must be a count 1..100, got $seeds"
 [[ "$first_seed" =~ ^[0-9]+$ ]] || die "--first-seed must be a non-negative integer, got $first_seed"

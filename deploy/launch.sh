@@ -41,13 +41,10 @@ if [ -n "$resume" ]; then
   [ -f "$resume/config.toml" ] || { echo "launch: --resume $resume: no config.toml there (not a run folder)" >&2; exit 2; }
   run_dir="$resume"
 elif [ -z "$config" ]; then
-  case "$task" in
-    FetchReach-v4) task=fetch-reach ;; FetchPush-v4) task=fetch-push ;;
-    FetchPickAndPlace-v4) task=fetch-pick-and-place ;; FetchSlide-v4) task=fetch-slide ;;
-    HandReach-v3) task=hand-reach ;;
-  esac
-  config="configs/$task.toml"
-  [ -f "$config" ] || { echo "launch: unknown task $task: no $config (tasks: $(ls configs | sed 's/\.toml//' | tr '\n' ' '))" >&2; exit 2; }
+  # shellcheck source=task-config.sh
+  source deploy/task-config.sh
+  config=$(task_config "$task") || exit 2
+  task=$(basename "$config" .toml)
 fi
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
 cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
