@@ -13,7 +13,7 @@ cd "$repo"
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
-source .deps/env.sh
+source "${ERHER_DEPS:-.deps}/env.sh"
 cargo build --quiet --release -p erher-common --bin erher-bench-transport
 bin="${CARGO_TARGET_DIR:-$repo/target}/release/erher-bench-transport"
 exec "$bin" "$@"

@@ -70,7 +70,7 @@ done
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
-source .deps/env.sh
+source "${ERHER_DEPS:-.deps}/env.sh"
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
 cargo build "${cargo_flags[@]}" -p erher-learner --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"

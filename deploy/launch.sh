@@ -36,7 +36,7 @@ if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
-source .deps/env.sh
+source "${ERHER_DEPS:-.deps}/env.sh"
 if [ -n "$resume" ]; then
   [ -f "$resume/config.toml" ] || { echo "launch: --resume $resume: no config.toml there (not a run folder)" >&2; exit 2; }
   run_dir="$resume"

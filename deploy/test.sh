@@ -7,6 +7,6 @@ repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 bash deploy/setup.sh
 # shellcheck source=/dev/null
-source .deps/env.sh
+source "${ERHER_DEPS:-.deps}/env.sh"
 cargo build --workspace --bins --quiet
 cargo test --workspace "$@"
