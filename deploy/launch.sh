@@ -81,7 +81,7 @@ fi
 start_actor() {
   local i=$1
   "$bin/erher-actor" run --run-id "$run_id" --config "$run_dir/config.toml" --actor-id "$i" \
-    >>"$run_dir/actor-$i.log" 2>&1 &
+    --ledger "$run_dir/ledger" >>"$run_dir/actor-$i.log" 2>&1 &
   actor_pid[$i]=$!
   started[$i]=$SECONDS
 }

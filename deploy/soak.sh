@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Bounded soak: the learner with 2 actors while actors are SIGKILLed at random intervals (the
 # launcher restarts them), then checks that the learning curve kept rising, the learner's memory
-# stayed bounded, and the episode counts add up.
+# stayed bounded, and the episode counts add up: received = accepted + rejected + duplicates, and per
+# actor process produced = received + lost in flight + still queued (from the actors' ledgers).
 #
 #   deploy/soak.sh [--minutes M] [--task T] [--debug] [--run-dir DIR]
 set -euo pipefail
@@ -78,6 +79,22 @@ print(f"soak: {kills} actors killed; received {t['received']} = accepted {t['acc
       f"missing in sequence {t['gaps_missing']}")
 if accounted != t["received"]:
     fail.append("episode counts do not add up")
+# What the actors produced (their ledgers) against what the learner received and lost.
+led = t.get("ledger") or {}
+incs = led.get("incarnations", [])
+parts = ("before", "received", "lost_in_outbox", "lost_in_flight", "unconsumed")
+print(f"soak: actors produced {led.get('produced', 0)} episodes in {len(incs)} processes: received "
+      f"{led.get('received', 0)}, lost {led.get('lost', 0)} (in outbox {led.get('lost_in_outbox', 0)}, in flight "
+      f"{led.get('lost_in_flight', 0)}), still queued at stop {led.get('unconsumed', 0)}")
+if not incs:
+    fail.append("no ledger report in transport.json")
+for c in incs:
+    if sum(c[k] for k in parts) != c["produced"]:
+        fail.append(f"incarnation {c['incarnation']:x} of actor {c['actor_id']}: episodes unaccounted for")
+if led and led["received"] + led["received_without_ledger"] != t["accepted"]:
+    fail.append("received episodes do not match the ledgers")
+if kills and sum(c["ended"] for c in incs) < min(kills, 1):
+    fail.append("no killed actor process shows as ended in the ledger report")
 if t["rejected"]:
     fail.append("valid episodes were rejected")
 if kills and t["restarts"] + t["incarnations"] < 2 + min(kills, 1):

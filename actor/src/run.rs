@@ -24,6 +24,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use erher_common::config::{Config, ConfigError};
+use erher_common::ledger::{LedgerError, LedgerWriter};
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
@@ -63,6 +64,10 @@ pub struct RunArgs {
     /// MuJoCo assets directory [default: $ERHER_ASSETS, else <workspace>/.deps/assets].
     #[arg(long, value_name = "DIR")]
     pub assets: Option<PathBuf>,
+    /// Keep this actor's episode ledger (produced/delivered counts) in DIR, so the learner can
+    /// count episodes lost if this process dies (`deploy/launch.sh` passes `<run dir>/ledger`).
+    #[arg(long, value_name = "DIR")]
+    pub ledger: Option<PathBuf>,
 }
 
 /// Why an actor cannot run.
@@ -84,6 +89,8 @@ pub enum RunError {
     Signal(std::io::Error),
     #[error("cannot draw the incarnation from OS entropy: {0}")]
     Entropy(String),
+    #[error("--ledger: {0}")]
+    Ledger(#[from] LedgerError),
 }
 
 impl RunError {
@@ -233,10 +240,14 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
         n_params = icfg.n_params,
         "actor starting"
     );
+    let mut ledger = match &args.ledger {
+        Some(dir) => Some(LedgerWriter::create(dir, args.actor_id, incarnation)?),
+        None => None,
+    };
     let node = IpcNode::new(&icfg, &format!("actor-{}", args.actor_id))?;
     let mut sink = node.episode_sink()?;
     let mut weights = node.weights_subscriber()?;
-    let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop)?;
+    let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?;
     tracing::info!(
         "actor finished: {} episodes ({} eval), {} delivered, {} weights versions (last {}), {} pending lost{}",
         s.episodes,
@@ -317,6 +328,17 @@ fn drain(
     Ok(true)
 }
 
+/// Updates the ledger; a ledger that cannot be written is dropped with one warning (the counts are
+/// bookkeeping, not a reason to stop producing).
+fn note_ledger(ledger: &mut Option<LedgerWriter>, s: &RunSummary) {
+    if let Some(w) = ledger
+        && let Err(e) = w.record(s.episodes, s.delivered)
+    {
+        tracing::warn!(error = %e, "cannot update the episode ledger; lost episodes of this actor will not be counted");
+        *ledger = None;
+    }
+}
+
 /// The episode loop over any transport: waits for the first weights, then produces episodes until
 /// `stop` is set or `setup.max_episodes` are delivered, then flushes for at most the send timeout.
 pub fn actor_loop(
@@ -325,6 +347,7 @@ pub fn actor_loop(
     sink: &mut dyn EpisodeSink,
     weights: &mut dyn WeightsSubscriber,
     stop: &AtomicBool,
+    ledger: &mut Option<LedgerWriter>,
 ) -> Result<RunSummary, RunError> {
     let mut summary = RunSummary::default();
     let Some(mut first) = wait_first_weights(weights, stop)? else {
@@ -428,6 +451,7 @@ pub fn actor_loop(
         if kind == EpisodeKind::Eval {
             summary.eval_episodes += 1;
         }
+        note_ledger(ledger, &summary);
     }
     // With --max-episodes, deliver everything (until signalled); then a bounded final flush.
     drain(sink, 0, stop, &mut summary)?;
@@ -435,6 +459,7 @@ pub fn actor_loop(
         let r = sink.flush(setup.send_timeout)?;
         summary.delivered += r.delivered as u64;
     }
+    note_ledger(ledger, &summary);
     summary.pending_lost += sink.pending() as u64;
     summary.last_version = Some(version);
     summary.signalled = stop.load(Ordering::Relaxed);
@@ -511,7 +536,7 @@ mod tests {
             })
             .unwrap();
         let stop = AtomicBool::new(false);
-        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop, &mut None).unwrap();
         assert_eq!(
             s,
             RunSummary {
@@ -594,7 +619,7 @@ mod tests {
             })
         };
         let t = Instant::now();
-        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop, &mut None).unwrap();
         stopper.join().unwrap();
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
         Some(s)
@@ -612,7 +637,7 @@ mod tests {
         let (mut sink, _source) = inproc::episode_channel(InprocConfig::new(cfg.task));
         let (_publisher, mut sub) = inproc::weights_channel(cfg.task, None);
         let stop = AtomicBool::new(true);
-        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop).unwrap();
+        let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop, &mut None).unwrap();
         assert!(s.signalled && s.episodes == 0);
     }
 }

@@ -6,6 +6,7 @@
 //! - [`episode`]: one finished episode as actors produce it and the learner stores it;
 //! - [`wire`]: the versioned episode and weights wire format;
 //! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
+//! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
@@ -15,6 +16,7 @@ pub mod config;
 pub mod episode;
 pub mod export;
 pub mod goal;
+pub mod ledger;
 pub mod normalizer;
 pub mod policy;
 pub mod task;

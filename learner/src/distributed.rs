@@ -20,6 +20,7 @@ use tracing::{info, warn};
 
 use crate::checkpoint::{self, Checkpoint, LoopState};
 use crate::control::Control;
+use crate::losses::{LossBook, LossReport};
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
 use crate::rundir::Summary;
 use crate::trainer::Trainer;
@@ -41,6 +42,38 @@ struct Ingest {
     lag_sum: f64,
     lag_n: u64,
     rejected: u64,
+    /// `(actor_id, replaced incarnation)` of restarts seen in this batch.
+    restarts: Vec<(u32, u64)>,
+}
+
+/// Where actors keep their episode ledgers (`erher-actor run --ledger`).
+pub fn ledger_dir(run_dir: &Path) -> std::path::PathBuf {
+    run_dir.join("ledger")
+}
+
+/// Whether a process runs (exists and is not a zombie).
+fn pid_alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        // `pid (comm) S ...`: the state follows the last ')'.
+        s.rsplit_once(')')
+            .and_then(|(_, rest)| rest.trim_start().chars().next())
+            .is_some_and(|c| !matches!(c, 'Z' | 'X'))
+    })
+}
+
+/// Accounts the run's ledgers against what this learner received (see [`crate::losses`]).
+fn account_losses(book: &LossBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
+    match erher_common::ledger::read_dir(&ledger_dir(run_dir)) {
+        Ok(entries) => Some(book.account(&entries, pid_alive, started_ms)),
+        Err(e) => {
+            warn!(error = %e, "cannot read the episode ledgers; lost episodes are not counted");
+            None
+        }
+    }
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
 /// Builds the weights message of the trainer's current policy.
@@ -70,6 +103,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut publisher = node.weights_publisher()?;
     publisher.publish(&weights_msg(&trainer))?;
     let mut metrics = MetricsWriter::open(run_dir)?;
+    let started_ms = unix_ms();
+    let ledgers = ledger_dir(run_dir);
+    std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
+    let mut losses = LossBook::new();
     let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
     let start = Instant::now();
     let wall_offset = summary.wall_secs;
@@ -98,11 +135,15 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             ingest.episodes.clear();
             let version = trainer.counters.policy_version;
             let eps = &mut ingest;
+            let book = &mut losses;
             received = source.recv(cfg.train.episodes_per_cycle.max(1), &mut |r| match r {
                 Ok(ep) => {
                     eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
                     eps.lag_n += 1;
                     actors_seen.insert(ep.meta.actor_id, ep.meta.incarnation);
+                    if let Some(old) = book.observe(ep.meta.actor_id, ep.meta.incarnation, ep.meta.seq) {
+                        eps.restarts.push((ep.meta.actor_id, old));
+                    }
                     eps.episodes.push(ep.clone());
                 }
                 Err(rej) => {
@@ -112,6 +153,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             })?;
             if !ingest.episodes.is_empty() {
                 trainer.ingest(&ingest.episodes)?;
+            }
+            for (actor, old) in ingest.restarts.drain(..) {
+                log_restart(&losses, run_dir, started_ms, actor, old);
             }
         }
         let mut worked = received > 0;
@@ -180,6 +224,20 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
         }
     };
     let st = source.stats();
+    let lost = account_losses(&losses, run_dir, started_ms);
+    if let Some(l) = &lost {
+        let log = if l.lost > 0 { "episodes were lost in flight (actors died)" } else { "no episode lost in flight" };
+        info!(
+            produced = l.produced,
+            received = l.received,
+            lost = l.lost,
+            lost_in_outbox = l.lost_in_outbox,
+            lost_in_flight = l.lost_in_flight,
+            unconsumed_at_stop = l.unconsumed,
+            earlier_learner = l.before,
+            "{log}"
+        );
+    }
     info!(reason = stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
         rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped, "learner stopping");
     summary.wall_secs = wall();
@@ -192,9 +250,35 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
             "duplicates_dropped": st.duplicates_dropped, "incarnations": st.seq.incarnations,
-            "restarts": st.seq.restarts, "stale": st.seq.stale,
+            "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
         }))?
         .as_bytes(),
     )?;
     Ok(summary)
+}
+
+/// Logs what the replaced incarnation of a restarted actor produced, and how much of it is lost.
+fn log_restart(book: &LossBook, run_dir: &Path, started_ms: u64, actor: u32, old: u64) {
+    let Some(r) = account_losses(book, run_dir, started_ms) else { return };
+    match r.incarnations.iter().find(|c| c.actor_id == actor && c.incarnation == old) {
+        Some(c) if c.lost_in_outbox + c.lost_in_flight > 0 => warn!(
+            actor,
+            incarnation = format!("{old:016x}"),
+            produced = c.produced,
+            received = c.received,
+            lost_in_outbox = c.lost_in_outbox,
+            lost_in_flight = c.lost_in_flight,
+            "actor restarted; episodes of its previous process were lost"
+        ),
+        Some(c) => info!(
+            actor,
+            incarnation = format!("{old:016x}"),
+            produced = c.produced,
+            received = c.received,
+            "actor restarted; nothing of its previous process was lost"
+        ),
+        None => {
+            info!(actor, incarnation = format!("{old:016x}"), "actor restarted (its previous process kept no ledger)")
+        }
+    }
 }

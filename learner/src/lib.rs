@@ -14,6 +14,7 @@ pub mod cli;
 pub mod control;
 pub mod ddpg;
 pub mod distributed;
+pub mod losses;
 pub mod metrics;
 pub mod plot;
 pub mod ranking;

@@ -128,10 +128,54 @@ impl Harness {
     }
 
     /// Starts `erher-actor run` for the learner of `run_dir`.
+    /// Starts `deploy/launch.sh ARGS` (in debug mode under a debug test build), with stdout in
+    /// `launch-stdout.out` and stderr in `launch-stderr.out`; returns its pid and the run id it
+    /// announced.
+    fn spawn_launch(&mut self, args: &[&str]) -> (u32, String) {
+        let target = erher_tests::target_dir().expect("target dir");
+        let profile = erher_tests::profile_dir().expect("profile dir");
+        let mut cmd = Command::new("bash");
+        cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh");
+        if profile.file_name().is_some_and(|n| n == "debug") {
+            cmd.arg("--debug");
+        }
+        cmd.args(args)
+            .env("CARGO_TARGET_DIR", &target)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(self.path("launch-stdout.out")).unwrap())
+            .stderr(Stdio::piped());
+        let pid = self.procs.spawn("launch.sh", &mut cmd, true).expect("start deploy/launch.sh");
+        // Copy stderr to a file, and pick up the run id from `launch: run <id>: ...`.
+        let stderr = self.procs.take_stderr(pid).expect("launch.sh stderr");
+        let (tx, rx) = mpsc::channel();
+        let mut log = std::fs::File::create(self.path("launch-stderr.out")).unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = writeln!(log, "{line}");
+                if let Some(rest) = line.strip_prefix("launch: run ")
+                    && let Some((id, _)) = rest.split_once(':')
+                {
+                    let _ = tx.send(id.to_string());
+                }
+            }
+        });
+        let mut run_id = None;
+        self.poll_until("launch.sh to start the run", Duration::from_secs(180), &[pid], || {
+            run_id = rx.try_recv().ok();
+            run_id.is_some()
+        });
+        let run_id = run_id.unwrap();
+        self.runs.push(run_id.clone());
+        assert!(erher_common::transport::ipc::validate_run_id(&run_id).is_ok(), "run id `{run_id}`");
+        (pid, run_id)
+    }
+
     fn start_actor(&self, name: &str, run_id: &str, run_dir: &Path, actor_id: u32) -> u32 {
         let mut cmd = Command::new(&self.actor);
         cmd.args(["run", "--run-id", run_id, "--actor-id", &actor_id.to_string(), "--config"])
-            .arg(run_dir.join("config.toml"));
+            .arg(run_dir.join("config.toml"))
+            .arg("--ledger")
+            .arg(run_dir.join("ledger"));
         self.spawn(name, &mut cmd)
     }
 
@@ -238,42 +282,18 @@ fn log_has(path: &Path, needle: &str) -> bool {
 fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     let mut h = Harness::new("launch");
     let run_dir = h.path("run");
-    let target = erher_tests::target_dir().expect("target dir");
-    let profile = erher_tests::profile_dir().expect("profile dir");
-    let mut cmd = Command::new("bash");
-    cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh");
-    if profile.file_name().is_some_and(|n| n == "debug") {
-        cmd.arg("--debug");
-    }
-    cmd.args(["--actors", "1", "--target-success", "0.9", "--env-steps", "20000", "--threads", "1", "--run-dir"])
-        .arg(&run_dir)
-        .env("CARGO_TARGET_DIR", &target)
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(h.path("launch-stdout.out")).unwrap())
-        .stderr(Stdio::piped());
-    let pid = h.procs.spawn("launch.sh", &mut cmd, true).expect("start deploy/launch.sh");
-    // Copy stderr to a file, and pick up the run id from `launch: run <id>: ...`.
-    let stderr = h.procs.take_stderr(pid).expect("launch.sh stderr");
-    let (tx, rx) = mpsc::channel();
-    let mut log = std::fs::File::create(h.path("launch-stderr.out")).unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = writeln!(log, "{line}");
-            if let Some(rest) = line.strip_prefix("launch: run ")
-                && let Some((id, _)) = rest.split_once(':')
-            {
-                let _ = tx.send(id.to_string());
-            }
-        }
-    });
-    let mut run_id = None;
-    h.poll_until("launch.sh to start the run", Duration::from_secs(180), &[pid], || {
-        run_id = rx.try_recv().ok();
-        run_id.is_some()
-    });
-    let run_id = run_id.unwrap();
-    h.runs.push(run_id.clone());
-    assert!(erher_common::transport::ipc::validate_run_id(&run_id).is_ok(), "run id `{run_id}`");
+    let (pid, run_id) = h.spawn_launch(&[
+        "--actors",
+        "1",
+        "--target-success",
+        "0.9",
+        "--env-steps",
+        "20000",
+        "--threads",
+        "1",
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+    ]);
 
     let status = h.wait_exit("launch.sh", pid);
     assert!(status.success(), "launch.sh failed ({})\n{}", describe_status(&status), h.logs());
@@ -307,6 +327,68 @@ fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     assert!(log_has(&actor_log, "actor finished"), "{}", tail(&actor_log, 20));
 
     // The launcher cleaned up by itself.
+    assert_nothing_left(&run_id);
+    h.finish();
+}
+
+/// An actor that keeps dying: the launcher restarts it with a growing backoff (1, 2, 4, 8, 16 s),
+/// gives up after the sixth quick death with a message that says so, stops the learner (which
+/// checkpoints), exits non-zero and leaves nothing behind.
+#[test]
+fn launch_gives_up_on_an_actor_that_keeps_dying() {
+    let mut h = Harness::new("give-up");
+    let run_dir = h.path("run");
+    let (pid, run_id) = h.spawn_launch(&[
+        "--actors",
+        "1",
+        "--wall-secs",
+        "600",
+        "--threads",
+        "1",
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+    ]);
+    let needle = format!("erher-actor run --run-id {run_id}");
+    let mut killed = Vec::new();
+    let gave_up = |h: &Harness| log_has(&h.path("launch-stderr.out"), "giving up on it");
+    h.poll_until("six actor deaths and the launcher giving up", Duration::from_secs(150), &[pid], || {
+        for (p, _) in processes_with(&needle) {
+            let kill = || Command::new("kill").args(["-KILL", &p.to_string()]).status().is_ok_and(|s| s.success());
+            if !killed.contains(&p) && kill() {
+                killed.push(p);
+            }
+        }
+        gave_up(&h)
+    });
+    let status = h.wait_exit("launch.sh", pid);
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "the launcher must fail when it gave up ({})\n{}",
+        describe_status(&status),
+        h.logs()
+    );
+    let err = std::fs::read_to_string(h.path("launch-stderr.out")).unwrap();
+    assert_eq!(killed.len(), 6, "six actor processes were started and killed: {killed:?}\n{err}");
+    for (death, delay) in [(1, 1), (2, 2), (3, 4), (4, 8), (5, 16)] {
+        let line = format!("launch: actor 0 exited (137); restarting in {delay}s (death {death})");
+        assert!(err.contains(&line), "missing `{line}`:\n{err}");
+    }
+    assert!(err.contains("actor 0 died 6 times (last exit 137); giving up on it"), "{err}");
+    assert!(err.contains("launch: no actor left"), "{err}");
+    // The learner was stopped, not killed: its final checkpoint and summary are there.
+    assert!(run_dir.join("summary.json").exists(), "no summary\n{err}\n{}", tail(&run_dir.join("learner.log"), 20));
+    let s = read_json(&run_dir.join("summary.json"));
+    assert_eq!(s["stop_reason"], "signal", "{s}");
+    assert!(std::fs::read_dir(run_dir.join("checkpoint")).unwrap().next().is_some(), "no checkpoint");
+    // Six processes of actor 0 died; the learner's report names each that it heard from as ended.
+    let t = read_json(&run_dir.join("transport.json"));
+    let files = erher_common::ledger::read_dir(&run_dir.join("ledger")).unwrap();
+    assert!(files.len() <= 6, "at most one ledger per actor process: {files:?}");
+    for c in t["ledger"]["incarnations"].as_array().unwrap() {
+        assert_eq!(c["ended"], serde_json::json!(true), "{c}");
+        assert_eq!(u64_of(c, "unconsumed"), 0, "{c}");
+    }
     assert_nothing_left(&run_id);
     h.finish();
 }
@@ -457,7 +539,33 @@ fn killed_actor_is_replaced_and_training_continues() {
     assert_eq!(u64_of(&t, "rejected"), 0, "{t}");
     assert!(log_has(&h.path("actor0-second.out"), "first weights received"), "{}", h.logs());
     assert!(h.procs.alive(second), "the second actor died\n{}", h.logs());
+    assert_losses_balance(&t, &dir);
+    assert!(log_has(&dir.join("learner.log"), "actor restarted"), "the restart was not reported\n{}", h.logs());
     h.finish();
+}
+
+/// The learner's loss report (`transport.json` → `ledger`) against the actors' own ledger files:
+/// every incarnation of actor 0 is there, the killed one ended, its `produced` is its final ledger
+/// count, every episode is accounted for, and what was received adds up to what was accepted.
+fn assert_losses_balance(t: &serde_json::Value, run_dir: &Path) {
+    let l = &t["ledger"];
+    let incs = l["incarnations"].as_array().unwrap_or_else(|| panic!("no ledger report: {t}"));
+    let files = erher_common::ledger::read_dir(&run_dir.join("ledger")).unwrap();
+    assert!(incs.len() >= 2 && files.len() >= 2, "two incarnations expected: {l}");
+    let first = &files[0];
+    let c = incs
+        .iter()
+        .find(|c| c["incarnation"].as_u64() == Some(first.incarnation))
+        .unwrap_or_else(|| panic!("the killed incarnation is not in the report: {l}"));
+    assert_eq!(c["ended"], serde_json::json!(true), "{c}");
+    assert_eq!(u64_of(c, "produced"), first.produced, "the dead actor's final ledger count: {c}");
+    let parts = ["before", "received", "lost_in_outbox", "lost_in_flight", "unconsumed"];
+    for c in incs {
+        let sum: u64 = parts.iter().map(|k| u64_of(c, k)).sum();
+        assert_eq!(sum, u64_of(c, "produced"), "episodes unaccounted for: {c}");
+    }
+    assert_eq!(u64_of(l, "received") + u64_of(l, "received_without_ledger"), u64_of(t, "accepted"), "{t}");
+    assert_eq!(u64_of(l, "lost"), u64_of(l, "lost_in_outbox") + u64_of(l, "lost_in_flight"), "{l}");
 }
 
 /// Two runs at once on one host: each learner only ever sees its own actor.

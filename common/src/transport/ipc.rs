@@ -53,7 +53,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -663,14 +663,19 @@ impl EpisodeSource for IpcEpisodeSource {
 
     fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
         let has = self.subscriber.has_samples().map_err(|e| TransportError::ipc("has_samples", e))?;
+        // A signal (SIGTERM to stop the learner) interrupts the wait: that is a wake-up, not a
+        // failure, so the caller gets to see its stop flag and checkpoint.
         let woken = if has {
-            self.listener.try_wait(|_| {}).map_err(|e| TransportError::ipc("listener try_wait", e))?;
-            true
+            match self.listener.try_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => true,
+                Err(e) => return Err(TransportError::ipc("listener try_wait", e)),
+            }
         } else {
-            self.listener
-                .timed_wait(|_| {}, timeout.min(super::MAX_WAIT))
-                .map_err(|e| TransportError::ipc("listener timed_wait", e))?
-                > 0
+            match self.listener.timed_wait(|_| {}, timeout.min(super::MAX_WAIT)) {
+                Ok(n) => n > 0,
+                Err(ListenerWaitError::InterruptSignal) => false,
+                Err(e) => return Err(TransportError::ipc("listener timed_wait", e)),
+            }
         };
         // Complete connections of actors that appeared (their first sends may have reached
         // nobody); harmless when nothing changed.

@@ -1,0 +1,219 @@
+//! Counting episodes lost in flight: what each actor incarnation produced (its ledger, see
+//! [`erher_common::ledger`]) against what this learner process received from it.
+//!
+//! For one incarnation, of its `produced` episodes (numbered `0..produced`):
+//! - `before` = the first `seq` this learner saw: those went to an earlier learner process of the
+//!   run (or were lost at its death; a resumed learner cannot tell);
+//! - `received` = the distinct episodes this learner received (accepted or rejected);
+//! - the rest is missing. For an incarnation that ended (its process is gone, or a newer
+//!   incarnation of the same actor id arrived) the missing ones are **lost**: `produced -
+//!   delivered` of them never left the actor's outbox, the others were handed to iceoryx2 and
+//!   never read. For a live one they are **unconsumed**: still queued when the learner stopped.
+//! - An incarnation this learner never heard from counts as lost entirely if it started after this
+//!   learner did, and is ignored otherwise (an earlier learner's business).
+//!
+//! Pure bookkeeping; the caller reads the ledger folder and says which pids are alive.
+
+use std::collections::BTreeMap;
+
+use erher_common::ledger::LedgerEntry;
+use serde::Serialize;
+
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    first_seq: u64,
+    received: u64,
+}
+
+/// What this learner received, per `(actor_id, incarnation)`.
+#[derive(Debug, Clone, Default)]
+pub struct LossBook {
+    seen: BTreeMap<(u32, u64), Seen>,
+    /// The newest incarnation seen per actor id.
+    current: BTreeMap<u32, u64>,
+}
+
+/// The accounting of one incarnation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct IncarnationCount {
+    pub actor_id: u32,
+    pub incarnation: u64,
+    pub ended: bool,
+    pub produced: u64,
+    pub delivered: u64,
+    pub before: u64,
+    pub received: u64,
+    /// Ended incarnations: lost in the actor's outbox / in flight.
+    pub lost_in_outbox: u64,
+    pub lost_in_flight: u64,
+    /// Live incarnations: produced but not (yet) received.
+    pub unconsumed: u64,
+}
+
+/// Totals over all incarnations.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct LossReport {
+    pub produced: u64,
+    pub before: u64,
+    pub received: u64,
+    pub lost: u64,
+    pub lost_in_outbox: u64,
+    pub lost_in_flight: u64,
+    pub unconsumed: u64,
+    /// Received from incarnations without a ledger file (actors run without `--ledger`, or
+    /// foreign publishers).
+    pub received_without_ledger: u64,
+    pub incarnations: Vec<IncarnationCount>,
+}
+
+impl LossBook {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records one received (non-duplicate) episode. Returns the incarnation it replaces when it
+    /// is the first of a new incarnation of a known actor id (a restart).
+    pub fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> Option<u64> {
+        let s = self.seen.entry((actor_id, incarnation)).or_insert(Seen { first_seq: seq, received: 0 });
+        s.first_seq = s.first_seq.min(seq);
+        s.received += 1;
+        match self.current.insert(actor_id, incarnation) {
+            Some(prev) if prev != incarnation && s.received == 1 => Some(prev),
+            Some(prev) if prev != incarnation => {
+                // A late episode of an older incarnation: keep the newer one as current.
+                self.current.insert(actor_id, prev);
+                None
+            }
+            _ => None,
+        }
+    }
+
+    /// Accounts every ledger entry. `alive(pid)` says whether an actor process still runs;
+    /// `learner_started_ms` is when this learner started (Unix ms).
+    pub fn account(&self, ledger: &[LedgerEntry], alive: impl Fn(u32) -> bool, learner_started_ms: u64) -> LossReport {
+        let mut r = LossReport::default();
+        let mut with_ledger = 0;
+        for e in ledger {
+            let seen = self.seen.get(&(e.actor_id, e.incarnation)).copied();
+            if seen.is_none() && e.started_ms < learner_started_ms {
+                continue;
+            }
+            let replaced = self.current.get(&e.actor_id).is_some_and(|&c| c != e.incarnation);
+            let ended = replaced || !alive(e.pid);
+            let (before, received) = seen.map_or((0, 0), |s| (s.first_seq.min(e.produced), s.received));
+            with_ledger += received;
+            let missing = e.produced.saturating_sub(before).saturating_sub(received);
+            let in_outbox = if ended { missing.min(e.produced - e.delivered) } else { 0 };
+            let c = IncarnationCount {
+                actor_id: e.actor_id,
+                incarnation: e.incarnation,
+                ended,
+                produced: e.produced,
+                delivered: e.delivered,
+                before,
+                received,
+                lost_in_outbox: in_outbox,
+                lost_in_flight: if ended { missing - in_outbox } else { 0 },
+                unconsumed: if ended { 0 } else { missing },
+            };
+            r.produced += c.produced;
+            r.before += c.before;
+            r.received += c.received;
+            r.lost_in_outbox += c.lost_in_outbox;
+            r.lost_in_flight += c.lost_in_flight;
+            r.unconsumed += c.unconsumed;
+            r.incarnations.push(c);
+        }
+        r.lost = r.lost_in_outbox + r.lost_in_flight;
+        r.received_without_ledger = self.seen.values().map(|s| s.received).sum::<u64>() - with_ledger;
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ledger(
+        actor_id: u32,
+        incarnation: u64,
+        pid: u32,
+        started_ms: u64,
+        produced: u64,
+        delivered: u64,
+    ) -> LedgerEntry {
+        LedgerEntry { actor_id, incarnation, pid, started_ms, produced, delivered }
+    }
+
+    #[test]
+    fn a_killed_incarnation_loses_what_was_not_received() {
+        let mut b = LossBook::new();
+        for seq in 0..10 {
+            assert_eq!(b.observe(0, 11, seq), None);
+        }
+        // The actor was killed after producing 14 and delivering 12; its restart arrives.
+        assert_eq!(b.observe(0, 22, 0), Some(11), "first episode of a new incarnation reports the restart");
+        assert_eq!(b.observe(0, 22, 1), None);
+        let alive = |pid| pid == 200;
+        let r = b.account(&[ledger(0, 11, 100, 10, 14, 12), ledger(0, 22, 200, 20, 3, 3)], alive, 0);
+        assert_eq!(
+            r.incarnations[0],
+            IncarnationCount {
+                actor_id: 0,
+                incarnation: 11,
+                ended: true,
+                produced: 14,
+                delivered: 12,
+                before: 0,
+                received: 10,
+                lost_in_outbox: 2,
+                lost_in_flight: 2,
+                unconsumed: 0,
+            }
+        );
+        assert!(!r.incarnations[1].ended);
+        assert_eq!((r.lost, r.unconsumed, r.received, r.produced), (4, 1, 12, 17));
+        // The books balance: everything produced was before, received, lost or unconsumed.
+        assert_eq!(r.produced, r.before + r.received + r.lost + r.unconsumed);
+    }
+
+    #[test]
+    fn a_dead_process_ends_its_incarnation_even_without_a_restart() {
+        let mut b = LossBook::new();
+        b.observe(1, 5, 0);
+        let r = b.account(&[ledger(1, 5, 300, 10, 3, 3)], |_| false, 0);
+        assert!(r.incarnations[0].ended);
+        assert_eq!((r.lost_in_outbox, r.lost_in_flight, r.unconsumed), (0, 2, 0));
+        let r = b.account(&[ledger(1, 5, 300, 10, 3, 3)], |_| true, 0);
+        assert_eq!((r.lost, r.unconsumed), (0, 2), "a live actor's backlog is not lost");
+    }
+
+    #[test]
+    fn a_resumed_learner_counts_only_from_the_first_seq_it_saw() {
+        let mut b = LossBook::new();
+        for seq in 40..45 {
+            b.observe(0, 7, seq);
+        }
+        // Started before this learner (ms 50 < 100): episodes 0..40 belong to the old learner.
+        let old_unseen = ledger(1, 8, 400, 50, 30, 30);
+        let r = b.account(&[ledger(0, 7, 401, 50, 46, 46), old_unseen], |_| false, 100);
+        assert_eq!(r.incarnations.len(), 1, "an incarnation older than this learner and never seen is not ours");
+        assert_eq!((r.before, r.received, r.lost_in_flight), (40, 5, 1));
+        // One that started after this learner and was never heard from lost everything.
+        let r = b.account(&[ledger(2, 9, 402, 150, 4, 1)], |_| false, 100);
+        assert_eq!((r.lost_in_outbox, r.lost_in_flight, r.received_without_ledger), (3, 1, 5));
+    }
+
+    #[test]
+    fn late_episodes_of_an_old_incarnation_do_not_flip_the_current_one() {
+        let mut b = LossBook::new();
+        b.observe(0, 1, 0);
+        assert_eq!(b.observe(0, 2, 0), Some(1));
+        assert_eq!(b.observe(0, 1, 1), None);
+        assert_eq!(b.observe(0, 2, 1), None, "incarnation 2 is still the current one");
+        let r = b.account(&[ledger(0, 1, 1, 0, 2, 2), ledger(0, 2, 2, 0, 2, 2)], |_| true, 0);
+        assert!(r.incarnations[0].ended, "replaced by a newer incarnation");
+        assert!(!r.incarnations[1].ended);
+        assert_eq!(r.lost + r.unconsumed, 0);
+    }
+}
