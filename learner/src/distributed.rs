@@ -193,7 +193,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             ingest.lag_n = 0;
             let rates = clock.lap(trainer.counters.episodes, trainer.counters.updates);
             let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, lag);
-            metrics.write(&row)?;
+            metrics.write_logged(&row);
             if let Some(s) = row.eval_success {
                 summary.observe_eval(row.env_steps, s);
             }
@@ -223,6 +223,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             source.wait(Duration::from_millis(20))?;
         }
     };
+    if let Err(e) = metrics.retry() {
+        tracing::error!("{e}");
+    }
     let st = source.stats();
     let lost = account_losses(&losses, run_dir, started_ms);
     if let Some(l) = &lost {

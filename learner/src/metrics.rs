@@ -1,7 +1,7 @@
 //! Metrics of a run: one row per epoch-equivalent, written as CSV and JSON lines in the run folder.
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::Path;
 
 use serde::Serialize;
@@ -84,11 +84,65 @@ impl MetricsRow {
     }
 }
 
-/// Appends rows to `metrics.csv` and `metrics.jsonl`, flushing after each row.
+/// Appends rows to `metrics.csv` and `metrics.jsonl`, one whole line at a time.
+///
+/// A row that cannot be written (a full disk) is not an error that stops training: the file is
+/// cut back to its last whole line, the row is kept in memory with any earlier pending ones, and
+/// the next [`MetricsWriter::write`] tries them all again, in order. So the files never hold half
+/// a line, and no row is lost once space is back.
 #[derive(Debug)]
 pub struct MetricsWriter {
-    csv: BufWriter<File>,
-    jsonl: BufWriter<File>,
+    csv: AppendFile,
+    jsonl: AppendFile,
+}
+
+/// What one [`MetricsWriter::write`] did.
+#[derive(Debug)]
+pub enum WriteOutcome {
+    /// This row and every pending one are on disk.
+    Written,
+    /// Not all written; `pending` rows (this one included) wait for the next attempt.
+    Deferred { pending: usize, error: std::io::Error },
+}
+
+/// An append-only file whose appends are all-or-nothing, with a queue of lines not yet written.
+#[derive(Debug)]
+struct AppendFile {
+    file: File,
+    path: std::path::PathBuf,
+    queue: String,
+    queued: usize,
+}
+
+impl AppendFile {
+    fn open(path: std::path::PathBuf) -> std::io::Result<Self> {
+        let file = File::options().create(true).append(true).open(&path)?;
+        Ok(Self { file, path, queue: String::new(), queued: 0 })
+    }
+
+    /// Queues `line` (with its `\n`) and writes the whole queue; on failure truncates the file
+    /// back to its length before and keeps the queue. The error names the file.
+    fn push(&mut self, line: &str) -> std::io::Result<()> {
+        self.queue.push_str(line);
+        self.queue.push('\n');
+        self.queued += 1;
+        self.flush()
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.queued == 0 {
+            return Ok(());
+        }
+        let named = |e: std::io::Error, path: &Path| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+        let before = self.file.metadata().map_err(|e| named(e, &self.path))?.len();
+        if let Err(e) = self.file.write_all(self.queue.as_bytes()) {
+            let _ = self.file.set_len(before);
+            return Err(named(e, &self.path));
+        }
+        self.queue.clear();
+        self.queued = 0;
+        Ok(())
+    }
 }
 
 impl MetricsWriter {
@@ -96,20 +150,44 @@ impl MetricsWriter {
     pub fn open(dir: &Path) -> std::io::Result<Self> {
         let csv_path = dir.join("metrics.csv");
         let new = !csv_path.exists();
-        let mut csv = BufWriter::new(File::options().create(true).append(true).open(&csv_path)?);
+        let mut csv = AppendFile::open(csv_path)?;
         if new {
-            writeln!(csv, "{}", COLUMNS.join(","))?;
+            csv.push(&COLUMNS.join(","))?;
         }
-        let jsonl = BufWriter::new(File::options().create(true).append(true).open(dir.join("metrics.jsonl"))?);
+        let jsonl = AppendFile::open(dir.join("metrics.jsonl"))?;
         Ok(MetricsWriter { csv, jsonl })
     }
 
-    pub fn write(&mut self, row: &MetricsRow) -> std::io::Result<()> {
-        writeln!(self.csv, "{}", row.csv_line())?;
-        serde_json::to_writer(&mut self.jsonl, row)?;
-        writeln!(self.jsonl)?;
-        self.csv.flush()?;
-        self.jsonl.flush()
+    /// Writes `row` after any rows still pending; see [`WriteOutcome`].
+    pub fn write(&mut self, row: &MetricsRow) -> WriteOutcome {
+        let json = serde_json::to_string(row).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
+        let csv = self.csv.push(&row.csv_line());
+        let jsonl = self.jsonl.push(&json);
+        match csv.and(jsonl) {
+            Ok(()) => WriteOutcome::Written,
+            Err(error) => WriteOutcome::Deferred { pending: self.pending(), error },
+        }
+    }
+
+    /// Writes a row, logging (not failing) when it has to wait for disk space.
+    pub fn write_logged(&mut self, row: &MetricsRow) {
+        if let WriteOutcome::Deferred { pending, error } = self.write(row) {
+            tracing::error!(
+                "cannot write metrics ({error}); {pending} row(s) kept in memory, retried at the next epoch"
+            );
+        }
+    }
+
+    /// Tries the pending rows again (at shutdown); the error says how many are still unwritten.
+    pub fn retry(&mut self) -> std::io::Result<()> {
+        let (csv, jsonl) = (self.csv.flush(), self.jsonl.flush());
+        csv.and(jsonl)
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{e}; {} metrics row(s) lost", self.pending())))
+    }
+
+    /// Rows waiting for the disk (in either file).
+    pub fn pending(&self) -> usize {
+        self.csv.queued.max(self.jsonl.queued)
     }
 }
 
@@ -122,7 +200,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let mut w = MetricsWriter::open(dir.path()).expect("open");
         let row = MetricsRow { epoch: 3, eval_success: Some(0.5), ..MetricsRow::default() };
-        w.write(&row).expect("write");
+        assert!(matches!(w.write(&row), WriteOutcome::Written));
         drop(w);
         let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).expect("csv");
         let mut lines = csv.lines();

@@ -90,7 +90,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         let c = trainer.counters;
         let rates = clock.lap(c.episodes, c.updates);
         let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, Some(0.0));
-        metrics.write(&row)?;
+        metrics.write_logged(&row);
         if let Some(s) = row.eval_success {
             summary.observe_eval(c.env_steps, s);
         }
@@ -119,6 +119,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
             break;
         }
         epoch += 1;
+    }
+    if let Err(e) = metrics.retry() {
+        tracing::error!("{e}");
     }
     summary.wall_secs = wall();
     let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };

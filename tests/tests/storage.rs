@@ -1,0 +1,135 @@
+//! A literally full disk: `erher-learner serial` writes its run folder on a small tmpfs (in a
+//! private mount namespace), the test fills the tmpfs while it trains, then frees the space.
+//!
+//! While the disk is full, checkpoints and metrics rows fail with a clear error naming the file and
+//! training goes on with its state in memory; once space is back, the pending metrics rows are
+//! written (none lost, no half line) and the final checkpoint is whole and loads.
+
+use std::path::Path;
+use std::process::Command;
+
+use erher_tests::{learner_bin, tail};
+
+/// Runs inside `unshare --mount`: $1 the mount point, $2 the learner, $3 its config, $4 a folder
+/// outside the tmpfs for the results. Prints `phase: ...` lines the test checks.
+const SCRIPT: &str = r#"
+set -u
+mnt=$1 learner=$2 config=$3 out=$4
+mount -t tmpfs -o size=32m tmpfs "$mnt" || exit 90
+run="$mnt/run"
+"$learner" serial --config "$config" --run-dir "$run" --env-steps 5000 --threads 1 >"$out/learner.out" 2>&1 &
+pid=$!
+rows() { [ -f "$run/metrics.csv" ] && echo $(( $(wc -l <"$run/metrics.csv") - 1 )) || echo 0; }
+waitfor() { # $1 = what, then the condition
+  local what=$1; shift
+  for _ in $(seq 1 1200); do "$@" && return 0; kill -0 "$pid" 2>/dev/null || { echo "phase: learner exited before $what"; return 1; }; sleep 0.1; done
+  echo "phase: timed out waiting for $what"; return 1
+}
+has_rows() { (( $(rows) >= 2 )); }
+waitfor "two metrics rows" has_rows || { cp -r "$run" "$out/"; exit 91; }
+echo "phase: rows before the disk filled: $(rows)"
+dd if=/dev/zero of="$mnt/filler" bs=64k 2>/dev/null
+echo "phase: disk full: $(df --output=avail -k "$mnt" | tail -n1 | tr -d ' ') KiB available"
+failed() { grep -q "checkpoint failed" "$out/learner.out" && grep -q "cannot write metrics" "$out/learner.out"; }
+waitfor "a failed checkpoint and a failed metrics row" failed || { rm -f "$mnt/filler"; wait "$pid"; cp -r "$run" "$out/"; exit 92; }
+echo "phase: rows while the disk was full: $(rows)"
+rm -f "$mnt/filler"
+echo "phase: space freed"
+wait "$pid"; rc=$?
+echo "phase: learner exited with $rc"
+cp -r "$run" "$out/"
+exit $rc
+"#;
+
+fn count_lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0)
+}
+
+#[test]
+fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (mnt, out) = (tmp.path().join("mnt"), tmp.path().join("out"));
+    std::fs::create_dir_all(&mnt).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    // Short epochs (200 env steps, 80 updates), so metrics rows come often enough to fill the
+    // last page of the metrics files while the disk is full; checkpoints every 1.2 s.
+    let config = tmp.path().join("config.toml");
+    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    assert!(base.contains("cycles_per_epoch = 10"), "{base}");
+    let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
+    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
+    let learner = learner_bin().expect("erher-learner");
+    let res = Command::new("unshare")
+        .args(["--mount", "--propagation", "private", "bash", "-c", SCRIPT, "full-disk"])
+        .args([&mnt, &learner, &config, &out])
+        .output()
+        .expect("run unshare (util-linux)");
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    let log = std::fs::read_to_string(out.join("learner.out")).unwrap_or_default();
+    assert_ne!(
+        res.status.code(),
+        Some(90),
+        "cannot mount a tmpfs in a private mount namespace (needs root or user namespaces): {}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(
+        res.status.success(),
+        "status {:?}\n{stdout}\n{}\nlearner:\n{log}",
+        res.status,
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(stdout.contains("phase: disk full: 0 KiB available"), "{stdout}");
+
+    // Clear errors naming the file and the cause; training went on.
+    let ckpt_err = log.lines().find(|l| l.contains("checkpoint failed")).expect("a failed checkpoint is logged");
+    assert!(ckpt_err.contains("No space left on device") && ckpt_err.contains("ckpt-"), "{ckpt_err}");
+    assert!(ckpt_err.contains("training state kept in memory"), "{ckpt_err}");
+    let metrics_err = log.lines().find(|l| l.contains("cannot write metrics")).expect("a failed metrics row is logged");
+    assert!(metrics_err.contains("metrics.csv") || metrics_err.contains("metrics.jsonl"), "{metrics_err}");
+    assert!(metrics_err.contains("No space left on device") && metrics_err.contains("kept in memory"), "{metrics_err}");
+
+    // Every epoch's row is there once, in order, whole; both files have all of them.
+    let run = out.join("run");
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    let lines: Vec<&str> = csv.lines().collect();
+    let width = lines[0].split(',').count();
+    let epochs: Vec<u64> = lines[1..]
+        .iter()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            assert_eq!(cells.len(), width, "a half-written row: {l:?}");
+            cells[0].parse().expect("epoch")
+        })
+        .collect();
+    assert_eq!(epochs, (0..25).collect::<Vec<_>>(), "a metrics row was lost or doubled:\n{csv}");
+    assert_eq!(count_lines(&run.join("metrics.jsonl")), 25);
+
+    // The final checkpoint holds the whole run, loads, and no temp file was left behind.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary")).unwrap();
+    let updates = summary["updates"].as_u64().expect("updates");
+    assert_eq!(updates, 25 * 80, "{summary}");
+    let names: Vec<String> = std::fs::read_dir(run.join("checkpoint"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.contains(&format!("ckpt-{updates:012}.erher")), "{names:?}");
+    assert!(names.iter().all(|n| n.starts_with("ckpt-") && n.ends_with(".erher")), "temp files left: {names:?}");
+    // It loads: resuming with the same budget reads it (checksum included) and stops at once.
+    let resumed = Command::new(&learner)
+        .args(["serial", "--threads", "1", "--resume"])
+        .arg(&run)
+        .output()
+        .expect("run erher-learner --resume");
+    assert!(
+        resumed.status.success(),
+        "the final checkpoint does not load: {}\n{}",
+        String::from_utf8_lossy(&resumed.stderr),
+        tail(&run.join("learner.log"), 20)
+    );
+    assert!(
+        String::from_utf8_lossy(&resumed.stderr).contains(&format!("ckpt-{updates:012}.erher")),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+}
