@@ -5,6 +5,7 @@
 
 use std::path::PathBuf;
 
+use crate::progress::ProgressMode;
 use anyhow::{Context, bail};
 use erher_common::TaskId;
 use erher_common::config::{Config, HerMode, RankRule, check_threshold};
@@ -68,6 +69,9 @@ pub struct TrainArgs {
     /// thread flags may be given to extend it).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// Live progress line on the terminal: auto (when stderr is a terminal) or never.
+    #[arg(long, value_enum, default_value_t = ProgressMode::Auto)]
+    pub progress: ProgressMode,
 }
 
 fn parse_rule(s: &str) -> Result<RankRule, String> {

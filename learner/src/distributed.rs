@@ -22,6 +22,7 @@ use crate::checkpoint::{self, Checkpoint, LoopState};
 use crate::control::Control;
 use crate::losses::{LossBook, LossReport};
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
+use crate::progress::{Progress, ProgressMode};
 use crate::rundir::Summary;
 use crate::trainer::Trainer;
 
@@ -33,6 +34,8 @@ pub struct LearnerOptions<'a> {
     pub target_success: Option<f64>,
     /// Continue from this checkpoint.
     pub resume: Option<&'a Checkpoint>,
+    /// The live progress line.
+    pub progress: ProgressMode,
 }
 
 /// Counts of what arrived, for the log and the summary.
@@ -112,6 +115,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let wall_offset = summary.wall_secs;
     let wall = || wall_offset + start.elapsed().as_secs_f64();
     let mut clock = RateClock::new(trainer.counters.episodes, trainer.counters.updates);
+    let progress = Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters.env_steps);
     let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
@@ -153,6 +157,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             })?;
             if !ingest.episodes.is_empty() {
                 trainer.ingest(&ingest.episodes)?;
+                progress.tick(trainer.counters.env_steps);
             }
             for (actor, old) in ingest.restarts.drain(..) {
                 log_restart(&losses, run_dir, started_ms, actor, old);
@@ -194,6 +199,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             let rates = clock.lap(trainer.counters.episodes, trainer.counters.updates);
             let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, lag);
             metrics.write_logged(&row);
+            progress.on_row(&row);
             if let Some(s) = row.eval_success {
                 summary.observe_eval(row.env_steps, s);
             }

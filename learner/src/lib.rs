@@ -17,6 +17,7 @@ pub mod distributed;
 pub mod losses;
 pub mod metrics;
 pub mod plot;
+pub mod progress;
 pub mod ranking;
 pub mod replay;
 pub mod rundir;

@@ -116,7 +116,11 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
 
 fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
     let (cfg, dir, ck) = prepare(args)?;
-    let s = serial::run(&cfg, &dir, serial::SerialOptions { target_success, resume: ck.as_ref() })?;
+    let s = serial::run(
+        &cfg,
+        &dir,
+        serial::SerialOptions { target_success, resume: ck.as_ref(), progress: args.progress },
+    )?;
     print_summary(&dir, &s);
     Ok(())
 }
@@ -124,7 +128,12 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
 fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
     erher_common::transport::ipc::validate_run_id(&run_id)?;
     let (cfg, dir, ck) = prepare(args)?;
-    let opts = erher_learner::distributed::LearnerOptions { run_id, target_success, resume: ck.as_ref() };
+    let opts = erher_learner::distributed::LearnerOptions {
+        run_id,
+        target_success,
+        resume: ck.as_ref(),
+        progress: args.progress,
+    };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);
     Ok(())

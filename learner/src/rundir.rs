@@ -124,7 +124,11 @@ pub fn init_tracing(dir: Option<&Path>, name: &str) {
     use tracing_subscriber::EnvFilter;
     use tracing_subscriber::prelude::*;
     let filter = || EnvFilter::try_from_env("ERHER_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter(filter());
+    let stderr = tracing_subscriber::fmt::layer()
+        .with_writer(crate::progress::progress_stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .with_filter(filter());
     let file = dir
         .and_then(|d| std::fs::File::options().create(true).append(true).open(d.join(format!("{name}.log"))).ok())
         .map(|f| {

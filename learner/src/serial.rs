@@ -19,6 +19,7 @@ use tracing::info;
 
 use crate::checkpoint::{self, Checkpoint, LoopState, RngState};
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
+use crate::progress::{Progress, ProgressMode};
 use crate::rundir::Summary;
 
 /// Options of a serial run beyond the config.
@@ -28,6 +29,8 @@ pub struct SerialOptions<'a> {
     pub target_success: Option<f64>,
     /// Continue from this checkpoint.
     pub resume: Option<&'a Checkpoint>,
+    /// The live progress line.
+    pub progress: ProgressMode,
 }
 
 /// Runs a whole serial training into `run_dir` and returns its summary.
@@ -60,6 +63,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let wall_offset = resumed.as_ref().map_or(0.0, |l| l.summary.wall_secs);
     let wall = || wall_offset + start.elapsed().as_secs_f64();
     let mut clock = RateClock::new(trainer.counters.episodes, trainer.counters.updates);
+    let progress = Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters.env_steps);
     info!(task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0), mode = ?cfg.her.mode, "serial training");
     let mut stop = None;
     let mut epoch = first_epoch;
@@ -71,6 +75,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
                 ep.meta.policy_version = trainer.counters.policy_version;
             }
             trainer.ingest(&eps)?;
+            progress.tick(trainer.counters.env_steps);
             while trainer.updates_due() > 0 {
                 trainer.train_step();
             }
@@ -91,6 +96,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         let rates = clock.lap(c.episodes, c.updates);
         let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, Some(0.0));
         metrics.write_logged(&row);
+        progress.on_row(&row);
         if let Some(s) = row.eval_success {
             summary.observe_eval(c.env_steps, s);
         }

@@ -264,3 +264,26 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     check_png(&out.join("comparison.png"));
     assert!(so.contains("summary.md") && so.contains("comparison.png"), "{so}");
 }
+
+/// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
+/// against the budget and the latest epoch's success rates and rates. The log file gets the
+/// same tracing lines without the bar.
+#[test]
+fn serial_on_a_terminal_shows_a_live_progress_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let learner = erher_tests::learner_bin().unwrap();
+    let cmd = format!("{} serial --env-steps 1000 --threads 1 --run-dir {}", learner.display(), run.display());
+    let out = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .env("TERM", "xterm")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("run script (util-linux)");
+    let term = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{term}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(term.contains("/1,000 steps, eta"), "no progress bar on the terminal:\n{term}");
+    assert!(term.contains("epoch 0 · eval ") && term.contains("upd/s"), "no status line:\n{term}");
+    let log = std::fs::read_to_string(run.join("learner.log")).unwrap();
+    assert!(log.contains("epoch=0") && !log.contains("steps, eta"), "{log}");
+}
