@@ -287,3 +287,36 @@ fn serial_on_a_terminal_shows_a_live_progress_line() {
     let log = std::fs::read_to_string(run.join("learner.log")).unwrap();
     assert!(log.contains("epoch=0") && !log.contains("steps, eta"), "{log}");
 }
+
+/// The grid's default mode: every run goes through `deploy/launch.sh` (a learner and one actor
+/// over iceoryx2), and the summary covers both groups.
+#[test]
+fn experiment_runs_a_short_distributed_grid() {
+    erher_tests::runtime_bins().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("grid");
+    let debug = erher_tests::profile_dir().and_then(|p| p.file_name().map(|n| n == "debug")).unwrap_or(true);
+    let mut args = vec!["--task", "fetch-reach", "--seeds", "1", "--thresholds", "none,0.3"];
+    args.extend(["--budget", "2000", "--mode", "distributed", "--actors", "1"]);
+    if debug {
+        args.push("--debug");
+    }
+    let o = experiment(&args, Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    for name in ["HER-s0", "ER_HER_0.3-s0"] {
+        let run = out.join(name);
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        assert!(s["env_steps"].as_u64().unwrap() >= 2000, "{name}: {s}");
+        // Distributed: the learner's transport report and one actor's log are in the run folder.
+        let t: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("transport.json")).unwrap()).unwrap();
+        assert!(t["accepted"].as_u64().unwrap() >= 40 && t["rejected"] == 0, "{name}: {t}");
+        assert!(run.join("actor-0.log").exists(), "{name}");
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
+    assert!(rows.len() == 2 && rows[0].starts_with("| HER | 1 |") && rows[1].starts_with("| ER_HER 0.3 | 1 |"), "{md}");
+    check_png(&out.join("comparison.png"));
+}
