@@ -52,6 +52,10 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
+if [ -z "$resume" ] && [ -e "$run_dir/config.toml" ]; then
+  echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
+  exit 2
+fi
 mkdir -p "$(dirname "$run_dir")"
 
 learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); failed=0; stopping=0

@@ -22,4 +22,5 @@ pub mod ranking;
 pub mod replay;
 pub mod rundir;
 pub mod serial;
+pub mod tensorboard;
 pub mod trainer;

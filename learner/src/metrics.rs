@@ -6,6 +6,8 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use crate::tensorboard;
+
 /// One metrics row. Optional values are empty in CSV and `null` in JSON.
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct MetricsRow {
@@ -94,6 +96,8 @@ impl MetricsRow {
 pub struct MetricsWriter {
     csv: AppendFile,
     jsonl: AppendFile,
+    /// TensorBoard scalars (see [`crate::tensorboard`]), same all-or-nothing appends.
+    tb: AppendFile,
 }
 
 /// What one [`MetricsWriter::write`] did.
@@ -105,26 +109,30 @@ pub enum WriteOutcome {
     Deferred { pending: usize, error: std::io::Error },
 }
 
-/// An append-only file whose appends are all-or-nothing, with a queue of lines not yet written.
+/// An append-only file whose appends are all-or-nothing, with a queue of records not yet written.
 #[derive(Debug)]
 struct AppendFile {
     file: File,
     path: std::path::PathBuf,
-    queue: String,
+    queue: Vec<u8>,
     queued: usize,
 }
 
 impl AppendFile {
     fn open(path: std::path::PathBuf) -> std::io::Result<Self> {
         let file = File::options().create(true).append(true).open(&path)?;
-        Ok(Self { file, path, queue: String::new(), queued: 0 })
+        Ok(Self { file, path, queue: Vec::new(), queued: 0 })
     }
 
-    /// Queues `line` (with its `\n`) and writes the whole queue; on failure truncates the file
-    /// back to its length before and keeps the queue. The error names the file.
+    /// Queues a text record (a whole line, `\n` included) and writes the queue.
     fn push(&mut self, line: &str) -> std::io::Result<()> {
-        self.queue.push_str(line);
-        self.queue.push('\n');
+        self.push_bytes(line.as_bytes())
+    }
+
+    /// Queues one record and writes the whole queue; on failure truncates the file back to its
+    /// length before and keeps the queue. The error names the file.
+    fn push_bytes(&mut self, record: &[u8]) -> std::io::Result<()> {
+        self.queue.extend_from_slice(record);
         self.queued += 1;
         self.flush()
     }
@@ -135,7 +143,7 @@ impl AppendFile {
         }
         let named = |e: std::io::Error, path: &Path| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
         let before = self.file.metadata().map_err(|e| named(e, &self.path))?.len();
-        if let Err(e) = self.file.write_all(self.queue.as_bytes()) {
+        if let Err(e) = self.file.write_all(&self.queue) {
             let _ = self.file.set_len(before);
             return Err(named(e, &self.path));
         }
@@ -152,18 +160,26 @@ impl MetricsWriter {
         let new = !csv_path.exists();
         let mut csv = AppendFile::open(csv_path)?;
         if new {
-            csv.push(&COLUMNS.join(","))?;
+            csv.push(&(COLUMNS.join(",") + "\n"))?;
         }
         let jsonl = AppendFile::open(dir.join("metrics.jsonl"))?;
-        Ok(MetricsWriter { csv, jsonl })
+        let tb_dir = dir.join("tb");
+        std::fs::create_dir_all(&tb_dir)?;
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        let mut tb = AppendFile::open(tb_dir.join(tensorboard::file_name(now.as_secs())))?;
+        tb.push_bytes(&tensorboard::record(&tensorboard::file_version_event(now.as_secs_f64())))?;
+        Ok(MetricsWriter { csv, jsonl, tb })
     }
 
     /// Writes `row` after any rows still pending; see [`WriteOutcome`].
     pub fn write(&mut self, row: &MetricsRow) -> WriteOutcome {
         let json = serde_json::to_string(row).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
-        let csv = self.csv.push(&row.csv_line());
-        let jsonl = self.jsonl.push(&json);
-        match csv.and(jsonl) {
+        let csv = self.csv.push(&(row.csv_line() + "\n"));
+        let jsonl = self.jsonl.push(&(json + "\n"));
+        let wall = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_secs_f64();
+        let event = tensorboard::scalars_event(wall, row.env_steps as i64, &tensorboard::row_scalars(row));
+        let tb = self.tb.push_bytes(&tensorboard::record(&event));
+        match csv.and(jsonl).and(tb) {
             Ok(()) => WriteOutcome::Written,
             Err(error) => WriteOutcome::Deferred { pending: self.pending(), error },
         }
@@ -180,14 +196,15 @@ impl MetricsWriter {
 
     /// Tries the pending rows again (at shutdown); the error says how many are still unwritten.
     pub fn retry(&mut self) -> std::io::Result<()> {
-        let (csv, jsonl) = (self.csv.flush(), self.jsonl.flush());
+        let (csv, jsonl, tb) = (self.csv.flush(), self.jsonl.flush(), self.tb.flush());
         csv.and(jsonl)
+            .and(tb)
             .map_err(|e| std::io::Error::new(e.kind(), format!("{e}; {} metrics row(s) lost", self.pending())))
     }
 
     /// Rows waiting for the disk (in either file).
     pub fn pending(&self) -> usize {
-        self.csv.queued.max(self.jsonl.queued)
+        self.csv.queued.max(self.jsonl.queued).max(self.tb.queued)
     }
 }
 

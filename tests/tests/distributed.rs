@@ -697,3 +697,33 @@ fn sigterm_checkpoints_and_resume_continues_with_the_same_actor() {
     assert!(h.procs.alive(actor), "the actor died\n{}", h.logs());
     h.finish();
 }
+
+/// Bad launcher input is refused with exit 2 and a message naming the flag, before any process of
+/// a run starts: an unknown flag, an actor count out of range, and a run folder that already
+/// holds a run (which must be resumed, not overwritten).
+#[test]
+fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
+    let tmp = tempfile::tempdir().unwrap();
+    let occupied = tmp.path().join("old-run");
+    std::fs::create_dir_all(&occupied).unwrap();
+    std::fs::write(occupied.join("config.toml"), "task = \"fetch-reach\"\n").unwrap();
+    let debug = erher_tests::profile_dir().is_some_and(|p| p.file_name().is_some_and(|n| n == "debug"));
+    let target = erher_tests::target_dir().expect("target dir");
+    let occupied_s = occupied.to_str().unwrap();
+    for (args, needle) in [
+        (&["--bogus"][..], "unknown flag --bogus"),
+        (&["--actors", "0"][..], "--actors must be 1..16, got 0"),
+        (&["--actors", "1", "--run-dir", occupied_s][..], "already holds a run"),
+    ] {
+        let mut cmd = Command::new("bash");
+        cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh").args(args);
+        if debug {
+            cmd.arg("--debug");
+        }
+        let out = cmd.env("CARGO_TARGET_DIR", &target).stdin(Stdio::null()).output().expect("run launch.sh");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    assert_eq!(std::fs::read_dir(&occupied).unwrap().count(), 1, "the old run folder was touched");
+}

@@ -1,6 +1,7 @@
 //! The short soak from the default test run: `deploy/soak.sh --minutes 1` (learner + 2 actors,
 //! actors SIGKILLed at random and restarted by the launcher) must pass its own checks: the curve
-//! rises, the learner's memory stays bounded, and received = accepted + rejected + duplicates.
+//! rises, the learner's memory stays bounded, received = accepted + rejected + duplicates, and
+//! each actor process's ledger balances (produced = received + lost + still queued).
 
 use std::process::Command;
 
@@ -28,4 +29,9 @@ fn short_soak_survives_random_actor_kills() {
         serde_json::from_str(&std::fs::read_to_string(run.join("transport.json")).expect("transport.json"))
             .expect("json");
     assert!(t["restarts"].as_u64().expect("restarts") >= 1, "{t}");
+    // The actors' ledgers are accounted: both actors' processes and at least one restart.
+    assert!(stdout.contains("soak: actors produced"), "{stdout}");
+    let incs = t["ledger"]["incarnations"].as_array().expect("ledger report");
+    assert!(incs.len() >= 3, "{t}");
+    assert!(incs.iter().any(|c| c["ended"] == true), "no killed process accounted: {t}");
 }

@@ -3,7 +3,8 @@
 //!
 //! While the disk is full, checkpoints and metrics rows fail with a clear error naming the file and
 //! training goes on with its state in memory; once space is back, the pending metrics rows are
-//! written (none lost, no half line) and the final checkpoint is whole and loads.
+//! written (none lost, no half line, in the CSV, the JSON lines and the TensorBoard file) and the
+//! final checkpoint is whole and loads.
 
 use std::path::Path;
 use std::process::Command;
@@ -103,6 +104,19 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
         .collect();
     assert_eq!(epochs, (0..25).collect::<Vec<_>>(), "a metrics row was lost or doubled:\n{csv}");
     assert_eq!(count_lines(&run.join("metrics.jsonl")), 25);
+    // The TensorBoard file: whole records only, the file-version event and one per row.
+    let tb: Vec<_> = std::fs::read_dir(run.join("tb")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(tb.len(), 1, "{tb:?}");
+    let bytes = std::fs::read(&tb[0]).unwrap();
+    let (mut at, mut records) = (0, 0);
+    while at < bytes.len() {
+        assert!(at + 12 <= bytes.len(), "a cut record header at byte {at}");
+        let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+        assert!(at + 16 + len <= bytes.len(), "a cut record at byte {at}");
+        at += 16 + len;
+        records += 1;
+    }
+    assert_eq!(records, 1 + 25);
 
     // The final checkpoint holds the whole run, loads, and no temp file was left behind.
     let summary: serde_json::Value =
