@@ -149,6 +149,7 @@ pub fn progress_stderr() -> ProgressStderr {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -106,6 +106,7 @@ pub fn file_name(unix_secs: u64) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -156,8 +157,8 @@ mod tests {
     fn crc32c_matches_the_standard_check_value_and_tfrecord_masking() {
         // CRC-32C("123456789") = 0xE3069283 (the Castagnoli check value).
         assert_eq!(crc32c::crc32c(b"123456789"), 0xE306_9283);
-        let crc = 0xE306_9283u32;
-        assert_eq!(masked_crc32c(b"123456789"), ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8));
+        // TFRecord's mask, ((crc >> 15) | (crc << 17)) + 0xa282ead8 mod 2^32, worked by hand.
+        assert_eq!(masked_crc32c(b"123456789"), 0xC78A_B0E5);
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //! written (none lost, no half line, in the CSV, the JSON lines and the TensorBoard file) and the
 //! final checkpoint is whole and loads.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 use std::process::Command;
 
