@@ -67,6 +67,11 @@ early, late = sum(succ[:half]) / half, sum(succ[half:]) / max(1, len(succ) - hal
 print(f"soak: {len(rows)} metric rows, train success first half {early:.2f}, second half {late:.2f}")
 if len(succ) < 2 or not (late > early or late >= 0.8):
     fail.append("the learning curve did not rise")
+lags = [float(r["policy_lag"]) for r in rows if r.get("policy_lag")]
+if lags:
+    print(f"soak: policy lag mean {sum(lags) / len(lags):.2f}, max {max(lags):.2f} weights versions")
+    if sum(lags) / len(lags) > 2:
+        fail.append("actors ran on stale weights (the learner's per-actor episode quota did not hold)")
 if rss:
     h = len(rss) // 2
     a, b = max(rss[:max(1, h)]), max(rss[h:] or rss)

@@ -328,6 +328,16 @@ fn drain(
     Ok(true)
 }
 
+/// Training episodes this actor may make per weights version: the learner's `quota` (its share
+/// of what the learner consumes) and the config's `max` (0 = no limit), whichever is smaller.
+pub fn per_version_limit(max: u32, quota: u32) -> u32 {
+    match (max, quota) {
+        (0, q) => q,
+        (m, 0) => m,
+        (m, q) => m.min(q),
+    }
+}
+
 /// Updates the ledger; a ledger that cannot be written is dropped with one warning (the counts are
 /// bookkeeping, not a reason to stop producing).
 fn note_ledger(ledger: &mut Option<LedgerWriter>, s: &RunSummary) {
@@ -364,6 +374,7 @@ pub fn actor_loop(
         setup.max_u,
     )?;
     let mut version = first.version;
+    let mut quota = first.episode_quota;
     summary.weights_versions = 1;
     tracing::info!(version, "first weights received");
 
@@ -387,13 +398,12 @@ pub fn actor_loop(
             }
             train_with_version = 0;
             version = w.version;
-            tracing::debug!(version, "new weights");
+            quota = w.episode_quota;
+            tracing::debug!(version, quota, "new weights");
         }
         let kind = episode_kind(seq, setup.eval_every);
-        if kind == EpisodeKind::Train
-            && setup.max_episodes_per_version > 0
-            && train_with_version >= setup.max_episodes_per_version
-        {
+        let limit = per_version_limit(setup.max_episodes_per_version, quota);
+        if kind == EpisodeKind::Train && limit > 0 && train_with_version >= limit {
             // Deliver what is queued (the learner needs it to make new weights), then wait.
             if !drain(sink, 0, stop, &mut summary)? {
                 break;
@@ -409,11 +419,12 @@ pub fn actor_loop(
                     policy.update(&w.params, o, g)?;
                     summary.weights_versions += u64::from(w.version != version);
                     version = w.version;
+                    quota = w.episode_quota;
                     train_with_version = 0;
                     break;
                 }
                 if log.due() {
-                    tracing::info!(version, "waiting for newer weights (actors.max_episodes_per_version)");
+                    tracing::info!(version, limit, "waiting for newer weights (per-version episode limit)");
                 }
             }
         }
@@ -484,6 +495,15 @@ mod tests {
     }
 
     #[test]
+    fn the_per_version_limit_is_the_smaller_of_quota_and_config() {
+        assert_eq!(per_version_limit(2, 0), 2, "no quota from the learner");
+        assert_eq!(per_version_limit(2, 1), 1, "two actors share what one would make");
+        assert_eq!(per_version_limit(2, 5), 2, "the config caps a generous quota");
+        assert_eq!(per_version_limit(0, 3), 3);
+        assert_eq!(per_version_limit(0, 0), 0, "no limit at all");
+    }
+
+    #[test]
     fn every_eval_every_th_episode_is_an_evaluation() {
         let kinds: Vec<_> = (0..6).map(|s| episode_kind(s, 3)).collect();
         use EpisodeKind::{Eval, Train};
@@ -533,6 +553,7 @@ mod tests {
                 obs_std: vec![1.0; spec.obs_dim],
                 goal_mean: vec![0.0; spec.goal_dim],
                 goal_std: vec![1.0; spec.goal_dim],
+                episode_quota: 0,
             })
             .unwrap();
         let stop = AtomicBool::new(false);
@@ -568,20 +589,23 @@ mod tests {
     /// (sleeping) until stopped, and reports the undelivered ones as lost.
     #[test]
     fn without_a_learner_production_pauses_at_the_outbox_bound() {
-        let Some(s) = run_without_learner(0) else { return };
+        let Some(s) = run_without_learner(0, 0) else { return };
         assert_eq!(s.episodes, OUTBOX_BOUND as u64 + 1, "{s:?}");
         assert_eq!((s.delivered, s.pending_lost, s.signalled), (0, s.episodes, true), "{s:?}");
     }
 
     #[test]
     fn without_new_weights_production_pauses_at_the_per_version_limit() {
-        let Some(s) = run_without_learner(2) else { return };
+        let Some(s) = run_without_learner(2, 0) else { return };
         assert_eq!(s.episodes, 2, "{s:?}");
         assert!(s.signalled);
+        // The learner's quota (its share for this actor) lowers the limit.
+        let Some(s) = run_without_learner(2, 1) else { return };
+        assert_eq!(s.episodes, 1, "{s:?}");
     }
 
     /// Runs the actor loop for 1.5 s with weights once published and no learner reading.
-    fn run_without_learner(per_version: u32) -> Option<RunSummary> {
+    fn run_without_learner(per_version: u32, quota: u32) -> Option<RunSummary> {
         let Ok(assets) = tasks::find_assets_dir() else {
             println!("note: MuJoCo assets not installed; skipping");
             return None;
@@ -608,6 +632,7 @@ mod tests {
             obs_std: vec![1.0; spec.obs_dim],
             goal_mean: vec![0.0; spec.goal_dim],
             goal_std: vec![1.0; spec.goal_dim],
+            episode_quota: quota,
         };
         publisher.publish(&msg).unwrap();
         let stop = Arc::new(AtomicBool::new(false));

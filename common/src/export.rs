@@ -189,6 +189,7 @@ impl PolicyExport {
             obs_std: self.obs_stats.std.clone(),
             goal_mean: self.goal_stats.mean.clone(),
             goal_std: self.goal_stats.std.clone(),
+            episode_quota: 0,
         }
     }
 

@@ -100,8 +100,8 @@ pub struct WeightsHeader {
     pub n_params: u32,
     /// Number of f32 in the payload; must equal [`weights_payload_len`]`(task, n_params)`.
     pub payload_len: u32,
-    /// Zero; keeps the struct free of implicit padding.
-    pub reserved: u32,
+    /// [`WeightsMsg::episode_quota`] (also keeps the struct free of implicit padding).
+    pub episode_quota: u32,
 }
 
 /// One weights broadcast: the actor network and the normalizer statistics it was trained with.
@@ -116,6 +116,11 @@ pub struct WeightsMsg {
     pub obs_std: Vec<f32>,
     pub goal_mean: Vec<f32>,
     pub goal_std: Vec<f32>,
+    /// Training episodes each actor may make with this version, set by the learner so that all
+    /// actors together make about what it consumes per version (policy lag stays near zero
+    /// whatever the actor count). 0: no quota from the learner; the actor's own
+    /// `actors.max_episodes_per_version` applies (the smaller of the two when both are set).
+    pub episode_quota: u32,
 }
 
 impl WeightsMsg {
@@ -129,6 +134,7 @@ impl WeightsMsg {
             obs_std: Vec::new(),
             goal_mean: Vec::new(),
             goal_std: Vec::new(),
+            episode_quota: 0,
         }
     }
 
@@ -444,13 +450,15 @@ pub fn encode_weights(
         goal_dim: s.goal_dim as u32,
         n_params,
         payload_len: to_u32("payload", buf.len(), u32::MAX)?,
-        reserved: 0,
+        episode_quota: 0,
     })
 }
 
-/// [`encode_weights`] of a whole [`WeightsMsg`].
+/// [`encode_weights`] of a whole [`WeightsMsg`], its episode quota included.
 pub fn encode_weights_msg(msg: &WeightsMsg, buf: &mut Vec<f32>) -> Result<WeightsHeader, WireError> {
-    encode_weights(msg.task, msg.version, &msg.params, msg.stats(), buf)
+    let mut h = encode_weights(msg.task, msg.version, &msg.params, msg.stats(), buf)?;
+    h.episode_quota = msg.episode_quota;
+    Ok(h)
 }
 
 /// Validates a weights message and decodes it into `out` (allocations reused).
@@ -494,6 +502,7 @@ pub fn decode_weights(
     }
     out.task = expected_task;
     out.version = h.policy_version;
+    out.episode_quota = h.episode_quota;
     for (dst, src) in [
         (&mut out.params, params),
         (&mut out.obs_mean, obs_mean),
@@ -537,6 +546,7 @@ pub(crate) mod tests {
             obs_std: vec![1.5; s.obs_dim],
             goal_mean: vec![-0.25; s.goal_dim],
             goal_std: vec![0.01; s.goal_dim],
+            episode_quota: (version % 5) as u32,
         }
     }
 
@@ -813,7 +823,7 @@ pub(crate) mod tests {
         ) {
             let h = WeightsHeader {
                 magic, version: WIRE_VERSION, task, obs_dim: dims.0, policy_version: 1,
-                goal_dim: dims.1, n_params, payload_len: len, reserved: 0,
+                goal_dim: dims.1, n_params, payload_len: len, episode_quota: 0,
             };
             let mut out = WeightsMsg::empty(TaskId::FetchReach);
             let _ = decode_weights(&h, &p, TaskId::FetchReach, expected, &mut out);

@@ -79,8 +79,9 @@ fn unix_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
-/// Builds the weights message of the trainer's current policy.
-pub fn weights_msg(t: &Trainer) -> WeightsMsg {
+/// Builds the weights message of the trainer's current policy, with each actor's quota of
+/// training episodes for this version (see [`episode_quota`]).
+pub fn weights_msg(t: &Trainer, n_actors: usize) -> WeightsMsg {
     let (params, o, g) = t.policy_snapshot();
     WeightsMsg {
         task: t.cfg.task,
@@ -90,7 +91,22 @@ pub fn weights_msg(t: &Trainer) -> WeightsMsg {
         obs_std: o.std,
         goal_mean: g.mean,
         goal_std: g.std,
+        episode_quota: episode_quota(&t.cfg, n_actors),
     }
+}
+
+/// Training episodes each of `n_actors` actors may make per weights version, so that together
+/// they make what the learner consumes per version (`weights_every_updates` updates at
+/// `episodes_per_cycle` episodes per `updates_per_cycle` updates), rounded up, at least 1. Without
+/// this each actor would make `actors.max_episodes_per_version`, and with N actors the surplus
+/// would queue up as policy lag. 0 (no quota) before any actor is known.
+pub fn episode_quota(cfg: &Config, n_actors: usize) -> u32 {
+    if n_actors == 0 {
+        return 0;
+    }
+    let per_version = cfg.actors.weights_every_updates as f64 * cfg.train.episodes_per_cycle as f64
+        / cfg.train.updates_per_cycle.max(1) as f64;
+    (per_version / n_actors as f64).ceil().clamp(1.0, f64::from(u32::MAX)) as u32
 }
 
 /// Runs the learner until a budget, the target success, or a signal; returns its summary.
@@ -104,7 +120,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let node = IpcNode::new(&icfg, "learner").context("cannot open the run's iceoryx2 node")?;
     let mut source = node.episode_source()?;
     let mut publisher = node.weights_publisher()?;
-    publisher.publish(&weights_msg(&trainer))?;
+    publisher.publish(&weights_msg(&trainer, 0))?;
     let mut metrics = MetricsWriter::open(run_dir)?;
     let started_ms = unix_ms();
     let ledgers = ledger_dir(run_dir);
@@ -171,7 +187,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             if since_broadcast >= cfg.actors.weights_every_updates {
                 since_broadcast = 0;
                 trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer))?;
+                publisher.publish(&weights_msg(&trainer, actors_seen.len()))?;
             }
             if trainer.updates_due() > 4 * max_lead && last_behind_log.elapsed() > Duration::from_secs(10) {
                 warn!(due = trainer.updates_due(), "learner is behind the configured update ratio");
@@ -224,7 +240,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             if since_broadcast > 0 {
                 since_broadcast = 0;
                 trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer))?;
+                publisher.publish(&weights_msg(&trainer, actors_seen.len()))?;
             }
             source.wait(Duration::from_millis(20))?;
         }
@@ -289,5 +305,27 @@ fn log_restart(book: &LossBook, run_dir: &Path, started_ms: u64, actor: u32, old
         None => {
             info!(actor, incarnation = format!("{old:016x}"), "actor restarted (its previous process kept no ledger)")
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actors_share_what_the_learner_consumes_per_version() {
+        let mut cfg = Config::default();
+        // Baselines: 2 episodes per 40 updates, weights every 40 updates: 2 episodes per version.
+        assert_eq!(
+            (cfg.train.episodes_per_cycle, cfg.train.updates_per_cycle, cfg.actors.weights_every_updates),
+            (2, 40, 40)
+        );
+        assert_eq!(episode_quota(&cfg, 0), 0, "no actor known yet: no quota");
+        assert_eq!(episode_quota(&cfg, 1), 2);
+        assert_eq!(episode_quota(&cfg, 2), 1);
+        assert_eq!(episode_quota(&cfg, 3), 1, "at least one each");
+        cfg.actors.weights_every_updates = 200; // 10 episodes per version
+        assert_eq!(episode_quota(&cfg, 3), 4, "rounded up");
+        assert_eq!(episode_quota(&cfg, 10), 1);
     }
 }

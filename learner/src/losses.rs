@@ -5,8 +5,8 @@
 //! - `before` = the first `seq` this learner saw: those went to an earlier learner process of the
 //!   run (or were lost at its death; a resumed learner cannot tell);
 //! - `received` = the distinct episodes this learner received (accepted or rejected);
-//! - the rest is missing. For an incarnation that ended (its process is gone, or a newer
-//!   incarnation of the same actor id arrived) the missing ones are **lost**: `produced -
+//! - the rest is missing. For an incarnation that ended (its process is gone, or a later process
+//!   of the same actor id started) the missing ones are **lost**: `produced -
 //!   delivered` of them never left the actor's outbox, the others were handed to iceoryx2 and
 //!   never read. For a live one they are **unconsumed**: still queued when the learner stopped.
 //! - An incarnation this learner never heard from counts as lost entirely if it started after this
@@ -98,7 +98,9 @@ impl LossBook {
             if seen.is_none() && e.started_ms < learner_started_ms {
                 continue;
             }
-            let replaced = self.current.get(&e.actor_id).is_some_and(|&c| c != e.incarnation);
+            // A later process of the same actor id means this one died (the launcher restarts an
+            // actor only after it exited), even if its pid was reused since.
+            let replaced = ledger.iter().any(|o| o.actor_id == e.actor_id && o.started_ms > e.started_ms);
             let ended = replaced || !alive(e.pid);
             let (before, received) = seen.map_or((0, 0), |s| (s.first_seq.min(e.produced), s.received));
             with_ledger += received;
@@ -206,13 +208,24 @@ mod tests {
     }
 
     #[test]
+    fn a_live_process_this_learner_never_heard_from_is_unconsumed_not_lost() {
+        // Actor 0 restarted; its new process is alive, but all it sent is still queued.
+        let mut b = LossBook::new();
+        b.observe(0, 1, 0);
+        let alive = |pid| pid == 2;
+        let r = b.account(&[ledger(0, 1, 1, 10, 1, 1), ledger(0, 2, 2, 20, 6, 5)], alive, 0);
+        assert!(r.incarnations[0].ended && !r.incarnations[1].ended);
+        assert_eq!((r.lost, r.unconsumed), (0, 6));
+    }
+
+    #[test]
     fn late_episodes_of_an_old_incarnation_do_not_flip_the_current_one() {
         let mut b = LossBook::new();
         b.observe(0, 1, 0);
         assert_eq!(b.observe(0, 2, 0), Some(1));
         assert_eq!(b.observe(0, 1, 1), None);
         assert_eq!(b.observe(0, 2, 1), None, "incarnation 2 is still the current one");
-        let r = b.account(&[ledger(0, 1, 1, 0, 2, 2), ledger(0, 2, 2, 0, 2, 2)], |_| true, 0);
+        let r = b.account(&[ledger(0, 1, 1, 0, 2, 2), ledger(0, 2, 2, 5, 2, 2)], |_| true, 0);
         assert!(r.incarnations[0].ended, "replaced by a newer incarnation");
         assert!(!r.incarnations[1].ended);
         assert_eq!(r.lost + r.unconsumed, 0);

@@ -364,6 +364,7 @@ fn synthetic_weights(task: TaskId) -> WeightsMsg {
         obs_std: vec![1.0; s.obs_dim],
         goal_mean: vec![0.2; s.goal_dim],
         goal_std: vec![1.0; s.goal_dim],
+        episode_quota: 0,
     }
 }
 
@@ -543,7 +544,7 @@ fn put_weights_header(h: &WeightsHeader, out: &mut Vec<u8>) {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out.extend_from_slice(&h.policy_version.to_le_bytes());
-    for v in [h.goal_dim, h.n_params, h.payload_len, h.reserved] {
+    for v in [h.goal_dim, h.n_params, h.payload_len, h.episode_quota] {
         out.extend_from_slice(&v.to_le_bytes());
     }
 }
@@ -559,7 +560,7 @@ fn get_weights_header(bytes: &[u8; WEIGHTS_HEADER_BYTES]) -> WeightsHeader {
         goal_dim: f.u32(),
         n_params: f.u32(),
         payload_len: f.u32(),
-        reserved: f.u32(),
+        episode_quota: f.u32(),
     }
 }
 
