@@ -8,8 +8,9 @@
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. Installs what is missing (deploy/setup.sh) and builds the release binaries first.
-# Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff; gives up
-# after 5 quick deaths), exits non-zero if any part failed, and removes the run's shared memory.
+# Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff 1, 2, 4, 8,
+# 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
+# and removes the run's shared memory.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -27,11 +28,15 @@ while (($#)); do
     --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode)
       [ $# -ge 2 ] || { echo "launch: $1 needs a value" >&2; exit 2; }
       learner_args+=("$1" "$2"); shift 2 ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) echo "launch: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=1; fi
+if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
+  echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
+  exit 2
+fi
 [[ "$actors" =~ ^[0-9]+$ ]] && ((actors >= 1 && actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors" >&2; exit 2; }
 
 bash deploy/setup.sh
@@ -52,10 +57,6 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
-if [ -z "$resume" ] && [ -e "$run_dir/config.toml" ]; then
-  echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
-  exit 2
-fi
 mkdir -p "$(dirname "$run_dir")"
 
 learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); failed=0; stopping=0

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Bounded soak: the learner with 2 actors while actors are SIGKILLed at random intervals (the
 # launcher restarts them), then checks that the learning curve kept rising, the learner's memory
-# stayed bounded, and the episode counts add up: received = accepted + rejected + duplicates, and per
-# actor process produced = received + lost in flight + still queued (from the actors' ledgers).
+# stayed bounded, policy lag stayed low, and the episode counts add up: received = accepted +
+# rejected + duplicates, and per actor process (from the actors' ledgers) produced = taken by an
+# earlier learner + received + lost in the outbox + lost in flight + still queued at stop.
 #
 #   deploy/soak.sh [--minutes M] [--task T] [--debug] [--run-dir DIR]
 set -euo pipefail

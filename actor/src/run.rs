@@ -340,9 +340,9 @@ pub fn per_version_limit(max: u32, quota: u32) -> u32 {
 
 /// Updates the ledger; a ledger that cannot be written is dropped with one warning (the counts are
 /// bookkeeping, not a reason to stop producing).
-fn note_ledger(ledger: &mut Option<LedgerWriter>, s: &RunSummary) {
+fn note_ledger(ledger: &mut Option<LedgerWriter>, produced: u64, delivered: u64) {
     if let Some(w) = ledger
-        && let Err(e) = w.record(s.episodes, s.delivered)
+        && let Err(e) = w.record(produced, delivered)
     {
         tracing::warn!(error = %e, "cannot update the episode ledger; lost episodes of this actor will not be counted");
         *ledger = None;
@@ -390,6 +390,7 @@ pub fn actor_loop(
         if sink.pending() > OUTBOX_BOUND && !drain(sink, OUTBOX_BOUND, stop, &mut summary)? {
             break;
         }
+        note_ledger(ledger, seq, summary.delivered);
         if let Some(mut w) = weights.latest()? {
             let (o, g) = stats_of(&mut w);
             policy.update(&w.params, o, g)?;
@@ -437,6 +438,8 @@ pub fn actor_loop(
             policy_version: version,
             kind,
         };
+        // Counted as produced before it is handed over: a kill from here on loses it visibly.
+        note_ledger(ledger, seq + 1, summary.delivered);
         loop {
             match sink.send(&ep) {
                 Ok(r) => {
@@ -462,7 +465,7 @@ pub fn actor_loop(
         if kind == EpisodeKind::Eval {
             summary.eval_episodes += 1;
         }
-        note_ledger(ledger, &summary);
+        note_ledger(ledger, seq, summary.delivered);
     }
     // With --max-episodes, deliver everything (until signalled); then a bounded final flush.
     drain(sink, 0, stop, &mut summary)?;
@@ -470,7 +473,7 @@ pub fn actor_loop(
         let r = sink.flush(setup.send_timeout)?;
         summary.delivered += r.delivered as u64;
     }
-    note_ledger(ledger, &summary);
+    note_ledger(ledger, seq, summary.delivered);
     summary.pending_lost += sink.pending() as u64;
     summary.last_version = Some(version);
     summary.signalled = stop.load(Ordering::Relaxed);

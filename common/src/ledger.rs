@@ -7,7 +7,7 @@
 //! line in `<run dir>/ledger/actor-<id>-<incarnation>.ledger` after each episode:
 //!
 //! ```text
-//! erher-ledger 1 actor=0000000000 incarnation=00000000000000ff pid=0000012345 started_ms=0001765000000000 produced=00000000000000000042 delivered=00000000000000000041
+//! erher-ledger 1 actor=0000000000 incarnation=00000000000000ff pid=0000012345 started_ms=00000001765000000000 produced=00000000000000000042 delivered=00000000000000000041
 //! ```
 //!
 //! One `pwrite` at offset 0 replaces the whole line (the kernel copies it whole, so a SIGKILL
@@ -55,7 +55,7 @@ impl LedgerEntry {
     /// The fixed-width line (same length for every value, ending in `\n`).
     pub fn line(&self) -> String {
         format!(
-            "{MAGIC} {LEDGER_VERSION} actor={:010} incarnation={:016x} pid={:010} started_ms={:016} produced={:020} delivered={:020}\n",
+            "{MAGIC} {LEDGER_VERSION} actor={:010} incarnation={:016x} pid={:010} started_ms={:020} produced={:020} delivered={:020}\n",
             self.actor_id, self.incarnation, self.pid, self.started_ms, self.produced, self.delivered
         )
     }
@@ -101,25 +101,45 @@ pub fn parse(text: &str) -> Result<LedgerEntry, String> {
     Ok(LedgerEntry { actor_id, incarnation, pid, started_ms, produced, delivered })
 }
 
-/// Reads every `*.ledger` file of a folder (a missing folder is an empty ledger).
-pub fn read_dir(dir: &Path) -> Result<Vec<LedgerEntry>, LedgerError> {
+/// What [`read_dir`] found: the entries, one per actor process, and the files it could not read.
+#[derive(Debug, Default)]
+pub struct LedgerScan {
+    pub entries: Vec<LedgerEntry>,
+    pub unreadable: Vec<LedgerError>,
+}
+
+/// Reads every `*.ledger` file of a folder (a missing folder is an empty ledger). A file that does
+/// not parse is read once more after a moment (it may have been caught mid-write) and otherwise
+/// listed in [`LedgerScan::unreadable`], so one bad file does not hide the others.
+pub fn read_dir(dir: &Path) -> Result<LedgerScan, LedgerError> {
     let io = |path: &Path, source| LedgerError::Io { path: path.to_path_buf(), source };
     let rd = match std::fs::read_dir(dir) {
         Ok(rd) => rd,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(LedgerScan::default()),
         Err(e) => return Err(io(dir, e)),
     };
-    let mut out = Vec::new();
+    let mut scan = LedgerScan::default();
     for entry in rd {
         let path = entry.map_err(|e| io(dir, e))?.path();
         if path.extension().and_then(|e| e.to_str()) != Some(EXTENSION) {
             continue;
         }
-        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
-        out.push(parse(&text).map_err(|why| LedgerError::Malformed { path: path.clone(), why })?);
+        let read = |path: &Path| {
+            let text = std::fs::read_to_string(path).map_err(|e| io(path, e))?;
+            parse(&text).map_err(|why| LedgerError::Malformed { path: path.to_path_buf(), why })
+        };
+        match read(&path).or_else(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+            read(&path)
+        }) {
+            Ok(e) => scan.entries.push(e),
+            Err(e) => scan.unreadable.push(e),
+        }
     }
-    out.sort_by_key(|e| (e.actor_id, e.started_ms, e.incarnation));
-    Ok(out)
+    scan.entries.sort_by_key(|e| (e.actor_id, e.incarnation, e.started_ms));
+    scan.entries.dedup_by_key(|e| (e.actor_id, e.incarnation));
+    scan.entries.sort_by_key(|e| (e.actor_id, e.started_ms, e.incarnation));
+    Ok(scan)
 }
 
 /// The actor's side: creates its ledger file and rewrites it in place.
@@ -133,26 +153,32 @@ pub struct LedgerWriter {
 impl LedgerWriter {
     /// Creates `dir` if needed and this incarnation's file, with zero counts.
     pub fn create(dir: &Path, actor_id: u32, incarnation: u64) -> Result<Self, LedgerError> {
-        std::fs::create_dir_all(dir).map_err(|source| LedgerError::Io { path: dir.to_path_buf(), source })?;
+        let io = |path: &Path, source| LedgerError::Io { path: path.to_path_buf(), source };
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
         let path = dir.join(LedgerEntry::file_name(actor_id, incarnation));
-        let file = File::create(&path).map_err(|source| LedgerError::Io { path: path.clone(), source })?;
         let started_ms = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
         let entry =
             LedgerEntry { actor_id, incarnation, pid: std::process::id(), started_ms, produced: 0, delivered: 0 };
-        let mut w = Self { file, path, entry };
-        w.record(0, 0)?;
-        Ok(w)
+        // The first line appears whole (temp file + rename): a reader never sees an empty file.
+        let tmp = dir.join(format!(".{}.tmp", LedgerEntry::file_name(actor_id, incarnation)));
+        std::fs::write(&tmp, entry.line()).map_err(|e| io(&tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| io(&path, e))?;
+        let file = File::options().write(true).open(&path).map_err(|e| io(&path, e))?;
+        Ok(Self { file, path, entry })
     }
 
-    /// Rewrites the counts (skipped when unchanged).
+    /// Rewrites the counts. Both only grow: a smaller value than recorded is ignored, and an
+    /// unchanged pair is not rewritten.
     pub fn record(&mut self, produced: u64, delivered: u64) -> Result<(), LedgerError> {
-        if (produced, delivered) == (self.entry.produced, self.entry.delivered) && produced > 0 {
+        let produced = produced.max(self.entry.produced);
+        let delivered = delivered.max(self.entry.delivered).min(produced);
+        if (produced, delivered) == (self.entry.produced, self.entry.delivered) {
             return Ok(());
         }
         self.entry.produced = produced;
-        self.entry.delivered = delivered.min(produced);
+        self.entry.delivered = delivered;
         self.file
             .write_all_at(self.entry.line().as_bytes(), 0)
             .map_err(|source| LedgerError::Io { path: self.path.clone(), source })
@@ -191,7 +217,7 @@ mod tests {
             actor_id: u32::MAX,
             incarnation: u64::MAX,
             pid: u32::MAX,
-            started_ms: 9_999_999_999_999_999,
+            started_ms: u64::MAX,
             produced: u64::MAX,
             delivered: u64::MAX,
         };
@@ -227,21 +253,29 @@ mod tests {
     fn writer_rewrites_in_place_and_read_dir_finds_it() {
         let dir = tempfile::tempdir().unwrap();
         let ledger = dir.path().join("ledger");
-        assert!(read_dir(&ledger).unwrap().is_empty(), "a missing folder is an empty ledger");
+        assert!(read_dir(&ledger).unwrap().entries.is_empty(), "a missing folder is an empty ledger");
         let mut w = LedgerWriter::create(&ledger, 7, 0xabc).unwrap();
+        assert_eq!(read_dir(&ledger).unwrap().entries[0].produced, 0, "readable from creation on");
         w.record(5, 3).unwrap();
         w.record(6, 6).unwrap();
+        w.record(4, 2).unwrap();
+        assert_eq!((w.entry().produced, w.entry().delivered), (6, 6), "counts never go back");
         let mut other = LedgerWriter::create(&ledger, 1, 9).unwrap();
         other.record(2, 1).unwrap();
         std::fs::write(ledger.join("notes.txt"), "ignored").unwrap();
-        let all = read_dir(&ledger).unwrap();
+        let all = read_dir(&ledger).unwrap().entries;
         assert_eq!(all.len(), 2);
         assert_eq!((all[0].actor_id, all[0].produced, all[0].delivered), (1, 2, 1));
         assert_eq!((all[1].actor_id, all[1].incarnation, all[1].produced, all[1].delivered), (7, 0xabc, 6, 6));
         assert_eq!(all[1].pid, std::process::id());
         assert_eq!(std::fs::read_to_string(w.path()).unwrap(), w.entry().line());
         std::fs::write(ledger.join("bad.ledger"), "garbage").unwrap();
-        let err = read_dir(&ledger).unwrap_err().to_string();
-        assert!(err.contains("bad.ledger") && err.contains("not an erher ledger"), "{err}");
+        let scan = read_dir(&ledger).unwrap();
+        assert_eq!(scan.entries.len(), 2, "a bad file does not hide the others");
+        let err = scan.unreadable[0].to_string();
+        assert!(
+            scan.unreadable.len() == 1 && err.contains("bad.ledger") && err.contains("not an erher ledger"),
+            "{err}"
+        );
     }
 }

@@ -36,6 +36,9 @@ pub struct LearnerOptions<'a> {
     pub resume: Option<&'a Checkpoint>,
     /// The live progress line.
     pub progress: ProgressMode,
+    /// When this learner process started (Unix ms; 0: when [`run`] starts). Actor processes
+    /// started before it that it never heard from are an earlier learner's business.
+    pub started_ms: u64,
 }
 
 /// Counts of what arrived, for the log and the summary.
@@ -67,7 +70,12 @@ fn pid_alive(pid: u32) -> bool {
 /// Accounts the run's ledgers against what this learner received (see [`crate::losses`]).
 fn account_losses(book: &LossBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
     match erher_common::ledger::read_dir(&ledger_dir(run_dir)) {
-        Ok(entries) => Some(book.account(&entries, pid_alive, started_ms)),
+        Ok(scan) => {
+            for e in &scan.unreadable {
+                warn!(error = %e, "skipping an unreadable episode ledger");
+            }
+            Some(book.account(&scan.entries, pid_alive, started_ms))
+        }
         Err(e) => {
             warn!(error = %e, "cannot read the episode ledgers; lost episodes are not counted");
             None
@@ -75,7 +83,8 @@ fn account_losses(book: &LossBook, run_dir: &Path, started_ms: u64) -> Option<Lo
     }
 }
 
-fn unix_ms() -> u64 {
+/// Now, in ms since the Unix epoch.
+pub fn unix_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
@@ -91,23 +100,47 @@ pub fn weights_msg(t: &Trainer, n_actors: usize) -> WeightsMsg {
         obs_std: o.std,
         goal_mean: g.mean,
         goal_std: g.std,
-        episode_quota: episode_quota(&t.cfg, n_actors),
+        episode_quota: broadcast_plan(&t.cfg, n_actors).quota,
     }
 }
 
-/// Training episodes each of `n_actors` actors may make per weights version, so that together
-/// they make what the learner consumes per version (`weights_every_updates` updates at
-/// `episodes_per_cycle` episodes per `updates_per_cycle` updates), rounded up, at least 1. Without
-/// this each actor would make `actors.max_episodes_per_version`, and with N actors the surplus
-/// would queue up as policy lag. 0 (no quota) before any actor is known.
-pub fn episode_quota(cfg: &Config, n_actors: usize) -> u32 {
-    if n_actors == 0 {
-        return 0;
-    }
-    let per_version = cfg.actors.weights_every_updates as f64 * cfg.train.episodes_per_cycle as f64
-        / cfg.train.updates_per_cycle.max(1) as f64;
-    (per_version / n_actors as f64).ceil().clamp(1.0, f64::from(u32::MAX)) as u32
+/// How often the learner broadcasts and how many training episodes each actor may make per
+/// version.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BroadcastPlan {
+    /// Updates between two weights versions.
+    pub every_updates: u64,
+    /// Training episodes per actor per version (0: no quota, before any actor is known).
+    pub quota: u32,
 }
+
+/// The actors together make what the learner consumes per version: a version lasts
+/// `actors.weights_every_updates` updates, stretched to one episode's worth of updates per actor
+/// when more actors are known than that (so each may make at least one), and each actor's quota
+/// is its share of the episodes those updates consume, rounded up. Without a quota each actor
+/// would make `actors.max_episodes_per_version`, and with N actors the surplus would queue up as
+/// policy lag.
+pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
+    let t = &cfg.train;
+    let updates_per_episode = t.updates_per_cycle as f64 / t.episodes_per_cycle.max(1) as f64;
+    let every_updates = cfg.actors.weights_every_updates.max((n_actors as f64 * updates_per_episode).ceil() as u64);
+    if n_actors == 0 {
+        return BroadcastPlan { every_updates, quota: 0 };
+    }
+    let per_version = every_updates as f64 / updates_per_episode.max(f64::MIN_POSITIVE);
+    let quota = (per_version / n_actors as f64 - 1e-9).ceil().clamp(1.0, f64::from(u32::MAX)) as u32;
+    BroadcastPlan { every_updates, quota }
+}
+
+/// Actor ids heard from in the last minute (dead or given-up actors stop counting).
+fn active_actors(seen: &BTreeMap<u32, Instant>) -> usize {
+    seen.values().filter(|t| t.elapsed() < ACTIVE_WINDOW).count()
+}
+
+const ACTIVE_WINDOW: Duration = Duration::from_secs(60);
+/// An idle learner re-sends its weights this often, releasing actors that wait for a version
+/// whose episodes were lost.
+const HEARTBEAT: Duration = Duration::from_secs(1);
 
 /// Runs the learner until a budget, the target success, or a signal; returns its summary.
 pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::Result<Summary> {
@@ -122,7 +155,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut publisher = node.weights_publisher()?;
     publisher.publish(&weights_msg(&trainer, 0))?;
     let mut metrics = MetricsWriter::open(run_dir)?;
-    let started_ms = unix_ms();
+    let started_ms = if opts.started_ms > 0 { opts.started_ms } else { unix_ms() };
     let ledgers = ledger_dir(run_dir);
     std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
     let mut losses = LossBook::new();
@@ -139,7 +172,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
     let mut since_broadcast = 0u64;
-    let mut actors_seen = BTreeMap::new();
+    let mut ingested_since_broadcast = 0usize;
+    let mut last_publish = Instant::now();
+    let mut actors_seen: BTreeMap<u32, Instant> = BTreeMap::new();
     info!(run_id = %opts.run_id, task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0),
         "learner waiting for actors");
     let stop_reason = loop {
@@ -160,7 +195,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
                 Ok(ep) => {
                     eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
                     eps.lag_n += 1;
-                    actors_seen.insert(ep.meta.actor_id, ep.meta.incarnation);
+                    actors_seen.insert(ep.meta.actor_id, Instant::now());
                     if let Some(old) = book.observe(ep.meta.actor_id, ep.meta.incarnation, ep.meta.seq) {
                         eps.restarts.push((ep.meta.actor_id, old));
                     }
@@ -172,6 +207,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
                 }
             })?;
             if !ingest.episodes.is_empty() {
+                ingested_since_broadcast += ingest.episodes.len();
                 trainer.ingest(&ingest.episodes)?;
                 progress.tick(trainer.counters.env_steps);
             }
@@ -184,10 +220,12 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             trainer.train_step();
             since_broadcast += 1;
             worked = true;
-            if since_broadcast >= cfg.actors.weights_every_updates {
-                since_broadcast = 0;
+            let n_actors = active_actors(&actors_seen);
+            if since_broadcast >= broadcast_plan(cfg, n_actors).every_updates {
+                (since_broadcast, ingested_since_broadcast) = (0, 0);
                 trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer, actors_seen.len()))?;
+                publisher.publish(&weights_msg(&trainer, n_actors))?;
+                last_publish = Instant::now();
             }
             if trainer.updates_due() > 4 * max_lead && last_behind_log.elapsed() > Duration::from_secs(10) {
                 warn!(due = trainer.updates_due(), "learner is behind the configured update ratio");
@@ -222,7 +260,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             let st = source.stats();
             info!(epoch, env_steps = row.env_steps, eval_success = ?row.eval_success, train_success = ?row.train_success,
                 updates = row.updates, eps_per_sec = format!("{:.1}", rates.0), upd_per_sec = format!("{:.1}", rates.1),
-                lag = ?row.policy_lag, rejected = st.rejected, gaps = st.seq.missing, actors = actors_seen.len(), "epoch");
+                lag = ?row.policy_lag, rejected = st.rejected, gaps = st.seq.missing, actors = active_actors(&actors_seen), "epoch");
             epoch += 1;
             if let (Some(t), Some(s)) = (opts.target_success, row.eval_success)
                 && s >= t
@@ -236,11 +274,17 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             checkpoint::save_logged(&trainer, &ls, run_dir);
         }
         if !worked {
-            // Caught up and idle: make sure actors waiting for newer weights get them.
-            if since_broadcast > 0 {
-                since_broadcast = 0;
+            // Caught up and idle: make sure actors waiting for newer weights get them (a new
+            // version after any training or data, else the same one now and then).
+            let n_actors = active_actors(&actors_seen);
+            if since_broadcast > 0 || ingested_since_broadcast > 0 {
+                (since_broadcast, ingested_since_broadcast) = (0, 0);
                 trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer, actors_seen.len()))?;
+                publisher.publish(&weights_msg(&trainer, n_actors))?;
+                last_publish = Instant::now();
+            } else if n_actors > 0 && last_publish.elapsed() > HEARTBEAT {
+                publisher.publish(&weights_msg(&trainer, n_actors))?;
+                last_publish = Instant::now();
             }
             source.wait(Duration::from_millis(20))?;
         }
@@ -312,20 +356,46 @@ fn log_restart(book: &LossBook, run_dir: &Path, started_ms: u64, actor: u32, old
 mod tests {
     use super::*;
 
+    fn plan(cfg: &Config, n: usize) -> (u64, u32) {
+        let p = broadcast_plan(cfg, n);
+        (p.every_updates, p.quota)
+    }
+
     #[test]
     fn actors_share_what_the_learner_consumes_per_version() {
         let mut cfg = Config::default();
         // Baselines: 2 episodes per 40 updates, weights every 40 updates: 2 episodes per version.
-        assert_eq!(
-            (cfg.train.episodes_per_cycle, cfg.train.updates_per_cycle, cfg.actors.weights_every_updates),
-            (2, 40, 40)
-        );
-        assert_eq!(episode_quota(&cfg, 0), 0, "no actor known yet: no quota");
-        assert_eq!(episode_quota(&cfg, 1), 2);
-        assert_eq!(episode_quota(&cfg, 2), 1);
-        assert_eq!(episode_quota(&cfg, 3), 1, "at least one each");
+        let t = (cfg.train.episodes_per_cycle, cfg.train.updates_per_cycle, cfg.actors.weights_every_updates);
+        assert_eq!(t, (2, 40, 40));
+        assert_eq!(plan(&cfg, 0), (40, 0), "no actor known yet: no quota");
+        assert_eq!(plan(&cfg, 1), (40, 2));
+        assert_eq!(plan(&cfg, 2), (40, 1));
+        // More actors than episodes per version: the version lasts one episode per actor.
+        assert_eq!(plan(&cfg, 3), (60, 1));
+        assert_eq!(plan(&cfg, 16), (320, 1));
         cfg.actors.weights_every_updates = 200; // 10 episodes per version
-        assert_eq!(episode_quota(&cfg, 3), 4, "rounded up");
-        assert_eq!(episode_quota(&cfg, 10), 1);
+        assert_eq!(plan(&cfg, 3), (200, 4), "rounded up");
+        assert_eq!(plan(&cfg, 10), (200, 1));
+        assert_eq!(plan(&cfg, 5), (200, 2), "exact shares are not rounded up");
+    }
+
+    #[test]
+    fn what_the_actors_make_per_version_matches_what_the_learner_consumes() {
+        for (epc, upc, every) in [(2, 40, 40), (2, 40, 200), (4, 10, 10), (1, 50, 50), (4, 2, 3)] {
+            let mut cfg = Config::default();
+            cfg.train.episodes_per_cycle = epc;
+            cfg.train.updates_per_cycle = upc;
+            cfg.actors.weights_every_updates = every;
+            for n in 1..=16usize {
+                let p = broadcast_plan(&cfg, n);
+                let consumed = p.every_updates as f64 * epc as f64 / upc as f64;
+                let made = (n as u64 * u64::from(p.quota)) as f64;
+                // Never short (the learner would starve), never more than one extra per actor.
+                assert!(
+                    made >= consumed - 1e-9 && made < consumed + n as f64,
+                    "{epc}/{upc}/{every}, {n} actors: {p:?}"
+                );
+            }
+        }
     }
 }

@@ -2,9 +2,11 @@
 //! [`erher_common::ledger`]) against what this learner process received from it.
 //!
 //! For one incarnation, of its `produced` episodes (numbered `0..produced`):
-//! - `before` = the first `seq` this learner saw: those went to an earlier learner process of the
-//!   run (or were lost at its death; a resumed learner cannot tell);
-//! - `received` = the distinct episodes this learner received (accepted or rejected);
+//! - `before` = for a process older than this learner, the first `seq` this learner saw: those
+//!   went to an earlier learner process of the run (or were lost at its death; a resumed learner
+//!   cannot tell); 0 for a process that started after this learner;
+//! - `received` = the distinct valid episodes this learner received (a rejected episode of a real
+//!   actor counts as missing: it cannot be trained on);
 //! - the rest is missing. For an incarnation that ended (its process is gone, or a later process
 //!   of the same actor id started) the missing ones are **lost**: `produced -
 //!   delivered` of them never left the actor's outbox, the others were handed to iceoryx2 and
@@ -102,16 +104,21 @@ impl LossBook {
             // actor only after it exited), even if its pid was reused since.
             let replaced = ledger.iter().any(|o| o.actor_id == e.actor_id && o.started_ms > e.started_ms);
             let ended = replaced || !alive(e.pid);
-            let (before, received) = seen.map_or((0, 0), |s| (s.first_seq.min(e.produced), s.received));
+            let older = e.started_ms < learner_started_ms;
+            let (before, received) = seen.map_or((0, 0), |s| (if older { s.first_seq } else { 0 }, s.received));
+            // The ledger is written before each send, but a kill between the two can leave it one
+            // behind what arrived: what arrived was produced.
+            let produced = e.produced.max(before + received);
+            let delivered = e.delivered.max(received.min(produced));
             with_ledger += received;
-            let missing = e.produced.saturating_sub(before).saturating_sub(received);
-            let in_outbox = if ended { missing.min(e.produced - e.delivered) } else { 0 };
+            let missing = produced - before - received;
+            let in_outbox = if ended { missing.min(produced - delivered) } else { 0 };
             let c = IncarnationCount {
                 actor_id: e.actor_id,
                 incarnation: e.incarnation,
                 ended,
-                produced: e.produced,
-                delivered: e.delivered,
+                produced,
+                delivered,
                 before,
                 received,
                 lost_in_outbox: in_outbox,
@@ -127,7 +134,7 @@ impl LossBook {
             r.incarnations.push(c);
         }
         r.lost = r.lost_in_outbox + r.lost_in_flight;
-        r.received_without_ledger = self.seen.values().map(|s| s.received).sum::<u64>() - with_ledger;
+        r.received_without_ledger = self.seen.values().map(|s| s.received).sum::<u64>().saturating_sub(with_ledger);
         r
     }
 }
@@ -205,6 +212,18 @@ mod tests {
         // One that started after this learner and was never heard from lost everything.
         let r = b.account(&[ledger(2, 9, 402, 150, 4, 1)], |_| false, 100);
         assert_eq!((r.lost_in_outbox, r.lost_in_flight, r.received_without_ledger), (3, 1, 5));
+    }
+
+    #[test]
+    fn a_ledger_one_behind_what_arrived_is_not_negative_loss() {
+        // Killed between handing an episode over and rewriting its ledger.
+        let mut b = LossBook::new();
+        for seq in 0..4 {
+            b.observe(0, 1, seq);
+        }
+        let r = b.account(&[ledger(0, 1, 1, 10, 3, 3)], |_| false, 0);
+        assert_eq!((r.incarnations[0].produced, r.incarnations[0].delivered), (4, 4));
+        assert_eq!((r.lost, r.received, r.produced), (0, 4, 4));
     }
 
     #[test]

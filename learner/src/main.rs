@@ -126,6 +126,8 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
 }
 
 fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
+    // Before the run folder exists: actors start when its config.toml appears.
+    let started_ms = erher_learner::distributed::unix_ms();
     erher_common::transport::ipc::validate_run_id(&run_id)?;
     let (cfg, dir, ck) = prepare(args)?;
     let opts = erher_learner::distributed::LearnerOptions {
@@ -133,6 +135,7 @@ fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> a
         target_success,
         resume: ck.as_ref(),
         progress: args.progress,
+        started_ms,
     };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);

@@ -157,7 +157,8 @@ impl MetricsWriter {
     /// Opens (appending) the files in `dir`; writes the CSV header if the file is new.
     pub fn open(dir: &Path) -> std::io::Result<Self> {
         let csv_path = dir.join("metrics.csv");
-        let new = !csv_path.exists();
+        // New, or created but its header never made it to disk (a full disk at start).
+        let new = std::fs::metadata(&csv_path).map_or(true, |m| m.len() == 0);
         let mut csv = AppendFile::open(csv_path)?;
         if new {
             csv.push(&(COLUMNS.join(",") + "\n"))?;

@@ -18,6 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use tracing::info;
 
 use crate::checkpoint::{self, Checkpoint, LoopState, RngState};
+use crate::control::Control;
 use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
 use crate::progress::{Progress, ProgressMode};
 use crate::rundir::Summary;
@@ -57,8 +58,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         MetricsWriter::open(run_dir).with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
     let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
     let first_epoch = resumed.as_ref().map_or(0, |l| l.epoch + 1);
-    let mut last_ckpt = Instant::now();
-    let ckpt_every = std::time::Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0);
+    // SIGTERM/Ctrl-C stop at the end of the current cycle, with a final checkpoint.
+    let control = Control::start(std::time::Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
     let start = Instant::now();
     let wall_offset = resumed.as_ref().map_or(0.0, |l| l.summary.wall_secs);
     let wall = || wall_offset + start.elapsed().as_secs_f64();
@@ -80,7 +81,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
                 trainer.train_step();
             }
             trainer.sync_policy(&mut policy)?;
-            stop = trainer.over_budget(std::time::Duration::from_secs_f64(wall()));
+            stop = trainer
+                .over_budget(std::time::Duration::from_secs_f64(wall()))
+                .or_else(|| control.stop_requested().then_some("signal"));
             if stop.is_some() {
                 break;
             }
@@ -115,11 +118,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         {
             stop = Some("target success reached");
         }
-        if last_ckpt.elapsed() >= ckpt_every {
+        if control.take_checkpoint_due() {
             summary.wall_secs = wall();
             let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
             checkpoint::save_logged(&trainer, &ls, run_dir);
-            last_ckpt = Instant::now();
         }
         if stop.is_some() {
             break;

@@ -351,10 +351,13 @@ fn launch_gives_up_on_an_actor_that_keeps_dying() {
     let needle = format!("erher-actor run --run-id {run_id}");
     let mut killed = Vec::new();
     let gave_up = |h: &Harness| log_has(&h.path("launch-stderr.out"), "giving up on it");
+    let ledgers = run_dir.join("ledger");
     h.poll_until("six actor deaths and the launcher giving up", Duration::from_secs(150), &[pid], || {
+        // Kill each actor process once its ledger exists, so every death is on the books.
+        let scan = erher_common::ledger::read_dir(&ledgers).unwrap();
         for (p, _) in processes_with(&needle) {
             let kill = || Command::new("kill").args(["-KILL", &p.to_string()]).status().is_ok_and(|s| s.success());
-            if !killed.contains(&p) && kill() {
+            if !killed.contains(&p) && scan.entries.iter().any(|e| e.pid == p) && kill() {
                 killed.push(p);
             }
         }
@@ -381,13 +384,19 @@ fn launch_gives_up_on_an_actor_that_keeps_dying() {
     let s = read_json(&run_dir.join("summary.json"));
     assert_eq!(s["stop_reason"], "signal", "{s}");
     assert!(std::fs::read_dir(run_dir.join("checkpoint")).unwrap().next().is_some(), "no checkpoint");
-    // Six processes of actor 0 died; the learner's report names each that it heard from as ended.
+    // Six processes of actor 0 died: each has a ledger, and the learner's report has each as
+    // ended, with every episode it produced received or lost.
     let t = read_json(&run_dir.join("transport.json"));
-    let files = erher_common::ledger::read_dir(&run_dir.join("ledger")).unwrap();
-    assert!(files.len() <= 6, "at most one ledger per actor process: {files:?}");
-    for c in t["ledger"]["incarnations"].as_array().unwrap() {
+    let files = erher_common::ledger::read_dir(&ledgers).unwrap().entries;
+    let pids: Vec<u32> = files.iter().map(|e| e.pid).collect();
+    assert_eq!(pids, killed, "one ledger per killed actor process, in order");
+    let incs = t["ledger"]["incarnations"].as_array().unwrap_or_else(|| panic!("no ledger report: {t}"));
+    assert_eq!(incs.len(), 6, "{t}");
+    for c in incs {
         assert_eq!(c["ended"], serde_json::json!(true), "{c}");
         assert_eq!(u64_of(c, "unconsumed"), 0, "{c}");
+        let sum: u64 = ["received", "lost_in_outbox", "lost_in_flight"].iter().map(|k| u64_of(c, k)).sum();
+        assert_eq!(sum, u64_of(c, "produced"), "{c}");
     }
     assert_nothing_left(&run_id);
     h.finish();
@@ -550,7 +559,7 @@ fn killed_actor_is_replaced_and_training_continues() {
 fn assert_losses_balance(t: &serde_json::Value, run_dir: &Path) {
     let l = &t["ledger"];
     let incs = l["incarnations"].as_array().unwrap_or_else(|| panic!("no ledger report: {t}"));
-    let files = erher_common::ledger::read_dir(&run_dir.join("ledger")).unwrap();
+    let files = erher_common::ledger::read_dir(&run_dir.join("ledger")).unwrap().entries;
     assert!(incs.len() >= 2 && files.len() >= 2, "two incarnations expected: {l}");
     let first = &files[0];
     let c = incs

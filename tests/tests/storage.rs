@@ -20,7 +20,7 @@ set -u
 mnt=$1 learner=$2 config=$3 out=$4
 mount -t tmpfs -o size=32m tmpfs "$mnt" || exit 90
 run="$mnt/run"
-"$learner" serial --config "$config" --run-dir "$run" --env-steps 5000 --threads 1 >"$out/learner.out" 2>&1 &
+"$learner" serial --config "$config" --run-dir "$run" --env-steps 1000000 --threads 1 >"$out/learner.out" 2>&1 &
 pid=$!
 rows() { [ -f "$run/metrics.csv" ] && echo $(( $(wc -l <"$run/metrics.csv") - 1 )) || echo 0; }
 waitfor() { # $1 = what, then the condition
@@ -37,7 +37,11 @@ failed() { grep -q "checkpoint failed" "$out/learner.out" && grep -q "cannot wri
 waitfor "a failed checkpoint and a failed metrics row" failed || { rm -f "$mnt/filler"; wait "$pid"; cp -r "$run" "$out/"; exit 92; }
 echo "phase: rows while the disk was full: $(rows)"
 rm -f "$mnt/filler"
-echo "phase: space freed"
+freed=$(rows)
+echo "phase: space freed at $freed rows"
+more_rows() { (( $(rows) >= freed + 2 )); }
+waitfor "two more rows after freeing space" more_rows || { wait "$pid"; cp -r "$run" "$out/"; exit 93; }
+kill -TERM "$pid"
 wait "$pid"; rc=$?
 echo "phase: learner exited with $rc"
 cp -r "$run" "$out/"
@@ -62,7 +66,13 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
     let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
     std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
     let learner = learner_bin().expect("erher-learner");
-    let res = Command::new("unshare")
+    // As root a private mount namespace suffices; otherwise map the user to root in a new user
+    // namespace (where the kernel allows unprivileged user namespaces).
+    let mut unshare = Command::new("unshare");
+    if effective_uid() != 0 {
+        unshare.arg("--map-root-user");
+    }
+    let res = unshare
         .args(["--mount", "--propagation", "private", "bash", "-c", SCRIPT, "full-disk"])
         .args([&mnt, &learner, &config, &out])
         .output()
@@ -72,7 +82,7 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
     assert_ne!(
         res.status.code(),
         Some(90),
-        "cannot mount a tmpfs in a private mount namespace (needs root or user namespaces): {}",
+        "cannot mount a tmpfs in a private mount namespace (needs root, or unprivileged user namespaces): {}",
         String::from_utf8_lossy(&res.stderr)
     );
     assert!(
@@ -104,8 +114,10 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
             cells[0].parse().expect("epoch")
         })
         .collect();
-    assert_eq!(epochs, (0..25).collect::<Vec<_>>(), "a metrics row was lost or doubled:\n{csv}");
-    assert_eq!(count_lines(&run.join("metrics.jsonl")), 25);
+    let n = epochs.len();
+    assert!(n >= 6, "too few rows:\n{stdout}\n{csv}");
+    assert_eq!(epochs, (0..n as u64).collect::<Vec<_>>(), "a metrics row was lost or doubled:\n{csv}");
+    assert_eq!(count_lines(&run.join("metrics.jsonl")), n);
     // The TensorBoard file: whole records only, the file-version event and one per row.
     let tb: Vec<_> = std::fs::read_dir(run.join("tb")).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(tb.len(), 1, "{tb:?}");
@@ -118,22 +130,24 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
         at += 16 + len;
         records += 1;
     }
-    assert_eq!(records, 1 + 25);
+    assert_eq!(records, 1 + n);
 
     // The final checkpoint holds the whole run, loads, and no temp file was left behind.
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary")).unwrap();
     let updates = summary["updates"].as_u64().expect("updates");
-    assert_eq!(updates, 25 * 80, "{summary}");
+    assert_eq!(summary["stop_reason"], "signal", "{summary}");
+    // The last row may be of a partial epoch: the signal stops at the end of a cycle.
+    assert!(updates > (n as u64 - 1) * 80 && updates <= n as u64 * 80, "{n} rows: {summary}");
     let names: Vec<String> = std::fs::read_dir(run.join("checkpoint"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert!(names.contains(&format!("ckpt-{updates:012}.erher")), "{names:?}");
     assert!(names.iter().all(|n| n.starts_with("ckpt-") && n.ends_with(".erher")), "temp files left: {names:?}");
-    // It loads: resuming with the same budget reads it (checksum included) and stops at once.
+    // It loads: resuming it (checksum checked) with a budget already spent stops after a cycle.
     let resumed = Command::new(&learner)
-        .args(["serial", "--threads", "1", "--resume"])
+        .args(["serial", "--threads", "1", "--env-steps", "1", "--resume"])
         .arg(&run)
         .output()
         .expect("run erher-learner --resume");
@@ -148,4 +162,12 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
         "{}",
         String::from_utf8_lossy(&resumed.stderr)
     );
+}
+
+/// The effective user id, from `/proc/self/status`.
+fn effective_uid() -> u32 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:")?.split_whitespace().nth(1)?.parse().ok()))
+        .unwrap_or(u32::MAX)
 }
