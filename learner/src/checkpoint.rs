@@ -92,6 +92,8 @@ pub struct ReplayMeta {
 /// What a loop saves beside the trainer.
 #[derive(Debug, Clone)]
 pub struct LoopState {
+    /// Epochs whose metrics rows are written: the next row's epoch. A resumed run continues
+    /// from it, and drops rows at or past it (written after this checkpoint, before a crash).
     pub epoch: u64,
     pub summary: Summary,
     pub extra_rngs: Vec<RngState>,

@@ -154,7 +154,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut source = node.episode_source()?;
     let mut publisher = node.weights_publisher()?;
     publisher.publish(&weights_msg(&trainer, 0))?;
-    let mut metrics = MetricsWriter::open(run_dir)?;
+    let mut metrics = MetricsWriter::open_from(run_dir, resumed.as_ref().map_or(0, |l| l.epoch))?;
     let started_ms = if opts.started_ms > 0 { opts.started_ms } else { unix_ms() };
     let ledgers = ledger_dir(run_dir);
     std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
@@ -168,7 +168,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
-    let mut epoch = resumed.as_ref().map_or(0, |l| l.epoch + 1);
+    let mut epoch = resumed.as_ref().map_or(0, |l| l.epoch);
     let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
     let mut since_broadcast = 0u64;

@@ -172,6 +172,25 @@ impl MetricsWriter {
         Ok(MetricsWriter { csv, jsonl, tb })
     }
 
+    /// Opens for a run that continues at epoch `next_epoch` (a resume): rows at or past it were
+    /// written after the checkpoint being resumed, before a crash, and are dropped first, so the
+    /// curve holds each epoch once. The TensorBoard reader drops such steps by itself.
+    pub fn open_from(dir: &Path, next_epoch: u64) -> std::io::Result<Self> {
+        let csv = drop_rows_from(&dir.join("metrics.csv"), next_epoch, |l| l.split(',').next()?.parse().ok())?;
+        let jsonl = drop_rows_from(&dir.join("metrics.jsonl"), next_epoch, |l| {
+            serde_json::from_str::<serde_json::Value>(l).ok()?["epoch"].as_u64()
+        })?;
+        if csv + jsonl > 0 {
+            tracing::warn!(
+                csv,
+                jsonl,
+                next_epoch,
+                "dropped metrics rows written after the checkpoint being resumed (the run had crashed)"
+            );
+        }
+        Self::open(dir)
+    }
+
     /// Writes `row` after any rows still pending; see [`WriteOutcome`].
     pub fn write(&mut self, row: &MetricsRow) -> WriteOutcome {
         let json = serde_json::to_string(row).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
@@ -209,6 +228,29 @@ impl MetricsWriter {
     }
 }
 
+/// Rewrites `path` (atomically) without the lines whose epoch is `next_epoch` or later; lines
+/// without an epoch (the CSV header) stay. Returns how many were dropped.
+fn drop_rows_from(path: &Path, next_epoch: u64, epoch_of: impl Fn(&str) -> Option<u64>) -> std::io::Result<usize> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))),
+    };
+    let (mut kept, mut dropped) = (String::with_capacity(text.len()), 0);
+    for line in text.lines() {
+        if epoch_of(line).is_some_and(|e| e >= next_epoch) {
+            dropped += 1;
+        } else {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    if dropped > 0 {
+        crate::rundir::write_atomic(path, kept.as_bytes()).map_err(|e| std::io::Error::other(format!("{e:#}")))?;
+    }
+    Ok(dropped)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -236,6 +278,25 @@ mod tests {
         for c in COLUMNS {
             assert!(v.get(c).is_some(), "{c}");
         }
+    }
+
+    #[test]
+    fn a_resume_drops_rows_written_after_its_checkpoint() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut w = MetricsWriter::open(dir.path()).expect("open");
+        for epoch in 0..5 {
+            assert!(matches!(w.write(&MetricsRow { epoch, ..MetricsRow::default() }), WriteOutcome::Written));
+        }
+        drop(w);
+        // The checkpoint being resumed had 3 rows written: rows 3 and 4 came after it.
+        let mut w = MetricsWriter::open_from(dir.path(), 3).expect("open_from");
+        assert!(matches!(w.write(&MetricsRow { epoch: 3, ..MetricsRow::default() }), WriteOutcome::Written));
+        let csv = std::fs::read_to_string(dir.path().join("metrics.csv")).expect("csv");
+        let epochs: Vec<&str> = csv.lines().map(|l| l.split(',').next().unwrap_or_default()).collect();
+        assert_eq!(epochs, ["epoch", "0", "1", "2", "3"]);
+        let jsonl = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("jsonl");
+        assert_eq!(jsonl.lines().count(), 4);
+        assert!(jsonl.lines().last().is_some_and(|l| l.starts_with("{\"epoch\":3,")), "{jsonl}");
     }
 }
 

@@ -54,10 +54,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let mut eval_eps: Vec<Episode> =
         (0..cfg.train.eval_episodes).map(|_| Episode::with_capacity(cfg.task, steps)).collect();
     let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
-    let mut metrics =
-        MetricsWriter::open(run_dir).with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
+    let mut metrics = MetricsWriter::open_from(run_dir, resumed.as_ref().map_or(0, |l| l.epoch))
+        .with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
     let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
-    let first_epoch = resumed.as_ref().map_or(0, |l| l.epoch + 1);
+    let first_epoch = resumed.as_ref().map_or(0, |l| l.epoch);
     // SIGTERM/Ctrl-C stop at the end of the current cycle, with a final checkpoint.
     let control = Control::start(std::time::Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
     let start = Instant::now();
@@ -120,7 +120,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         }
         if control.take_checkpoint_due() {
             summary.wall_secs = wall();
-            let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
+            let ls = LoopState { epoch: epoch + 1, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
             checkpoint::save_logged(&trainer, &ls, run_dir);
         }
         if stop.is_some() {
@@ -132,7 +132,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         tracing::error!("{e}");
     }
     summary.wall_secs = wall();
-    let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
+    // The loop ends right after writing the row of `epoch`.
+    let ls = LoopState { epoch: epoch + 1, summary: summary.clone(), extra_rngs: vec![RngState::of(&env_rng)] };
     checkpoint::save_logged(&trainer, &ls, run_dir);
     summary.finish(&trainer.counters, wall(), stop.unwrap_or("stopped"), run_dir)?;
     Ok(summary)

@@ -171,3 +171,61 @@ fn effective_uid() -> u32 {
         .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:")?.split_whitespace().nth(1)?.parse().ok()))
         .unwrap_or(u32::MAX)
 }
+
+/// A learner killed in the middle of writing a checkpoint: `strace` delivers SIGKILL at the
+/// `rename` that would publish the second checkpoint, after its bytes are written and synced.
+/// The first checkpoint stays the newest readable one, the half-published temp file is ignored,
+/// and `--resume` continues from the first checkpoint with the metrics rows written after it
+/// dropped, so the curve holds each epoch once.
+#[test]
+fn a_kill_while_a_checkpoint_is_written_leaves_the_previous_one_and_resume_continues() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    // A checkpoint at every epoch end (every 0.06 s of wall time is always due).
+    let config = tmp.path().join("config.toml");
+    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.001\nkeep = 5\n")).unwrap();
+    let learner = learner_bin().expect("erher-learner");
+    let second = run.join("checkpoint").join("ckpt-000000000800.erher");
+    let out = Command::new("strace")
+        .args(["-f", "-qq", "-o", "/dev/null", "-P"])
+        .arg(&second)
+        .args(["-e", "trace=rename,renameat,renameat2", "-e", "inject=rename,renameat,renameat2:signal=KILL"])
+        .arg(&learner)
+        .args(["serial", "--threads", "1", "--env-steps", "3000", "--progress", "never", "--config"])
+        .arg(&config)
+        .arg("--run-dir")
+        .arg(&run)
+        .output()
+        .expect("run strace (deploy/setup.sh installs it)");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the learner was not killed: {err}");
+    let names: Vec<String> = std::fs::read_dir(run.join("checkpoint"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.contains(&"ckpt-000000000400.erher".to_string()), "{names:?}\n{err}");
+    assert!(!second.exists(), "the second checkpoint was published: {names:?}");
+    assert!(names.iter().any(|n| n.starts_with(".tmp")), "no half-written temp file left: {names:?}");
+    let rows_before = std::fs::read_to_string(run.join("metrics.csv")).unwrap().lines().count() - 1;
+    assert_eq!(rows_before, 2, "epoch 1's row was written before its checkpoint");
+
+    let resumed = Command::new(&learner)
+        .args(["serial", "--threads", "1", "--progress", "never", "--resume"])
+        .arg(&run)
+        .output()
+        .expect("run erher-learner --resume");
+    let rerr = String::from_utf8_lossy(&resumed.stderr);
+    assert!(resumed.status.success(), "{rerr}");
+    assert!(rerr.contains("ckpt-000000000400.erher") && rerr.contains("resuming"), "{rerr}");
+    assert!(rerr.contains("dropped metrics rows"), "{rerr}");
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let col = |name: &str| -> Vec<String> {
+        let mut lines = csv.lines();
+        let i = lines.next().unwrap().split(',').position(|c| c == name).unwrap();
+        lines.map(|l| l.split(',').nth(i).unwrap().to_string()).collect()
+    };
+    assert_eq!(col("epoch"), ["0", "1", "2"], "{csv}");
+    assert_eq!(col("env_steps"), ["1000", "2000", "3000"], "{csv}");
+    assert_eq!(col("updates"), ["400", "800", "1200"], "{csv}");
+}
