@@ -449,20 +449,27 @@ pub struct SummarizeArgs {
     /// Folder for summary.md, summary.csv and comparison.png (+ .csv); created if missing.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub runs: RunSelection,
+}
+
+/// The runs `plot` and `summarize` read, how they are grouped, and the band drawn per group.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunSelection {
     /// An explicit group: NAME=DIR1,DIR2,... (repeatable). Without it, runs are grouped by rule
-    /// and threshold.
+    /// and threshold (`HER`, `ER_HER 0.3`).
     #[arg(long = "label", value_name = "NAME=DIRS")]
     pub labels: Vec<LabelArg>,
-    /// The band drawn around the mean in comparison.png.
+    /// The band drawn around the mean.
     #[arg(long, value_enum, default_value_t = Band::MinMax)]
     pub band: Band,
-    /// Run folders to group by rule and threshold.
+    /// Run folders (each with metrics.csv and config.toml or summary.json).
     pub dirs: Vec<PathBuf>,
 }
 
 /// Runs `summarize`: table (printed and written) and the comparison plot.
 pub fn run_summarize(args: &SummarizeArgs) -> Result<(), ToolError> {
-    let groups = collect_groups(&args.labels, &args.dirs)?;
+    let groups = collect_groups(&args.runs.labels, &args.runs.dirs)?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| ToolError::Output { path: args.out.clone(), msg: format!("cannot create folder: {e}") })?;
     let stats: Vec<GroupStats> = groups.iter().map(group_stats).collect();
@@ -476,7 +483,7 @@ pub fn run_summarize(args: &SummarizeArgs) -> Result<(), ToolError> {
     write_file(&args.out.join("summary.md"), md.as_bytes())?;
     write_file(&args.out.join("summary.csv"), summary_csv(&stats).as_bytes())?;
     let png = args.out.join("comparison.png");
-    plot::plot_groups(&groups, &png, args.band, title.as_deref())?;
+    plot::plot_groups(&groups, &png, args.runs.band, title.as_deref())?;
     print!("{table}");
     println!(
         "wrote {}, {}, {} and {}",

@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
-use crate::aggregate::{self, CurvePoint, Group, LabelArg, ToolError, csv_field};
+use crate::aggregate::{self, CurvePoint, Group, ToolError, csv_field};
 
 /// Environment variable naming the TTF font to render text with.
 pub const FONT_ENV: &str = "ERHER_FONT";
@@ -50,25 +50,18 @@ pub struct PlotArgs {
     /// The PNG to write; the aggregated curve goes next to it as FILE.csv.
     #[arg(long)]
     pub out: PathBuf,
-    /// An explicit group: NAME=DIR1,DIR2,... (repeatable). Without it, runs are grouped by rule
-    /// and threshold (`HER`, `ER_HER 0.3`).
-    #[arg(long = "label", value_name = "NAME=DIRS")]
-    pub labels: Vec<LabelArg>,
-    /// The band drawn around the mean.
-    #[arg(long, value_enum, default_value_t = Band::MinMax)]
-    pub band: Band,
     /// Figure title (default: the task's gym id).
     #[arg(long)]
     pub title: Option<String>,
-    /// Run folders (each with metrics.csv and config.toml or summary.json).
-    pub dirs: Vec<PathBuf>,
+    #[command(flatten)]
+    pub runs: aggregate::RunSelection,
 }
 
 /// Runs `plot`.
 pub fn run(args: &PlotArgs) -> Result<(), ToolError> {
-    let groups = aggregate::collect_groups(&args.labels, &args.dirs)?;
+    let groups = aggregate::collect_groups(&args.runs.labels, &args.runs.dirs)?;
     let title = args.title.clone().or_else(|| aggregate::task_title(&groups));
-    plot_groups(&groups, &args.out, args.band, title.as_deref())?;
+    plot_groups(&groups, &args.out, args.runs.band, title.as_deref())?;
     let runs: usize = groups.iter().map(|g| g.runs.len()).sum();
     println!(
         "wrote {} and {} ({} groups, {runs} runs)",

@@ -699,7 +699,7 @@ fn sigterm_checkpoints_and_resume_continues_with_the_same_actor() {
     let rows = metrics_rows(&dir);
     assert!(rows.len() > rows_a, "the resumed learner appended rows");
     let epochs: Vec<u64> = rows.iter().map(|r| r["epoch"].parse().expect("epoch")).collect();
-    assert!(epochs.windows(2).all(|w| w[1] > w[0]), "epochs continue: {epochs:?}");
+    assert_eq!(epochs, (0..rows.len() as u64).collect::<Vec<_>>(), "epochs continue, each once: {epochs:?}");
     assert!(log_has(&dir.join("learner.log"), "resuming"), "{}", h.logs());
     let log = std::fs::read_to_string(h.path("actor0.out")).unwrap_or_default();
     assert_eq!(log.matches("actor starting").count(), 1, "{log}");
