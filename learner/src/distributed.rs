@@ -132,6 +132,43 @@ pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
     BroadcastPlan { every_updates, quota }
 }
 
+/// The last weights broadcast and what happened since: updates done and episodes taken in.
+#[derive(Debug)]
+struct Broadcast {
+    updates: u64,
+    episodes: usize,
+    at: Instant,
+}
+
+impl Broadcast {
+    fn new() -> Self {
+        Broadcast { updates: 0, episodes: 0, at: Instant::now() }
+    }
+
+    /// Publishes the trainer's policy as a new version.
+    fn new_version(
+        &mut self,
+        t: &mut Trainer,
+        p: &mut impl WeightsPublisher,
+        n_actors: usize,
+    ) -> Result<(), erher_common::transport::TransportError> {
+        t.counters.policy_version += 1;
+        self.resend(t, p, n_actors)
+    }
+
+    /// Publishes the current version (again), and starts counting from zero.
+    fn resend(
+        &mut self,
+        t: &Trainer,
+        p: &mut impl WeightsPublisher,
+        n_actors: usize,
+    ) -> Result<(), erher_common::transport::TransportError> {
+        p.publish(&weights_msg(t, n_actors))?;
+        *self = Broadcast::new();
+        Ok(())
+    }
+}
+
 /// Actor ids heard from in the last minute (dead or given-up actors stop counting).
 fn active_actors(seen: &BTreeMap<u32, Instant>) -> usize {
     seen.values().filter(|t| t.elapsed() < ACTIVE_WINDOW).count()
@@ -171,9 +208,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut epoch = resumed.as_ref().map_or(0, |l| l.epoch);
     let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
-    let mut since_broadcast = 0u64;
-    let mut ingested_since_broadcast = 0usize;
-    let mut last_publish = Instant::now();
+    let mut broadcast = Broadcast::new();
     let mut actors_seen: BTreeMap<u32, Instant> = BTreeMap::new();
     info!(run_id = %opts.run_id, task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0),
         "learner waiting for actors");
@@ -207,7 +242,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
                 }
             })?;
             if !ingest.episodes.is_empty() {
-                ingested_since_broadcast += ingest.episodes.len();
+                broadcast.episodes += ingest.episodes.len();
                 trainer.ingest(&ingest.episodes)?;
                 progress.tick(trainer.counters.env_steps);
             }
@@ -218,14 +253,14 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
         let mut worked = received > 0;
         if trainer.updates_due() > 0 {
             trainer.train_step();
-            since_broadcast += 1;
+            broadcast.updates += 1;
             worked = true;
-            let n_actors = active_actors(&actors_seen);
-            if since_broadcast >= broadcast_plan(cfg, n_actors).every_updates {
-                (since_broadcast, ingested_since_broadcast) = (0, 0);
-                trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer, n_actors))?;
-                last_publish = Instant::now();
+            // The plan never shortens a version below `weights_every_updates`: look it up only then.
+            if broadcast.updates >= cfg.actors.weights_every_updates {
+                let n_actors = active_actors(&actors_seen);
+                if broadcast.updates >= broadcast_plan(cfg, n_actors).every_updates {
+                    broadcast.new_version(&mut trainer, &mut publisher, n_actors)?;
+                }
             }
             if trainer.updates_due() > 4 * max_lead && last_behind_log.elapsed() > Duration::from_secs(10) {
                 warn!(due = trainer.updates_due(), "learner is behind the configured update ratio");
@@ -277,14 +312,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             // Caught up and idle: make sure actors waiting for newer weights get them (a new
             // version after any training or data, else the same one now and then).
             let n_actors = active_actors(&actors_seen);
-            if since_broadcast > 0 || ingested_since_broadcast > 0 {
-                (since_broadcast, ingested_since_broadcast) = (0, 0);
-                trainer.counters.policy_version += 1;
-                publisher.publish(&weights_msg(&trainer, n_actors))?;
-                last_publish = Instant::now();
-            } else if n_actors > 0 && last_publish.elapsed() > HEARTBEAT {
-                publisher.publish(&weights_msg(&trainer, n_actors))?;
-                last_publish = Instant::now();
+            if broadcast.updates > 0 || broadcast.episodes > 0 {
+                broadcast.new_version(&mut trainer, &mut publisher, n_actors)?;
+            } else if n_actors > 0 && broadcast.at.elapsed() > HEARTBEAT {
+                broadcast.resend(&trainer, &mut publisher, n_actors)?;
             }
             source.wait(Duration::from_millis(20))?;
         }

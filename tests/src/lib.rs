@@ -47,6 +47,11 @@ pub fn profile_dir() -> Option<PathBuf> {
     Some(exe.parent()?.parent()?.to_path_buf())
 }
 
+/// Whether the running tests are a debug build (scripts then get `--debug`, to reuse its binaries).
+pub fn debug_build() -> bool {
+    profile_dir().is_none_or(|p| p.file_name().is_some_and(|n| n == "debug"))
+}
+
 /// The path of a workspace binary of the running profile (not built; see [`actor_bin`]).
 pub fn bin_path(name: &str) -> Option<PathBuf> {
     Some(profile_dir()?.join(format!("{name}{}", std::env::consts::EXE_SUFFIX)))

@@ -133,10 +133,9 @@ impl Harness {
     /// announced.
     fn spawn_launch(&mut self, args: &[&str]) -> (u32, String) {
         let target = erher_tests::target_dir().expect("target dir");
-        let profile = erher_tests::profile_dir().expect("profile dir");
         let mut cmd = Command::new("bash");
         cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh");
-        if profile.file_name().is_some_and(|n| n == "debug") {
+        if erher_tests::debug_build() {
             cmd.arg("--debug");
         }
         cmd.args(args)
@@ -716,7 +715,6 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
     let occupied = tmp.path().join("old-run");
     std::fs::create_dir_all(&occupied).unwrap();
     std::fs::write(occupied.join("config.toml"), "task = \"fetch-reach\"\n").unwrap();
-    let debug = erher_tests::profile_dir().is_some_and(|p| p.file_name().is_some_and(|n| n == "debug"));
     let target = erher_tests::target_dir().expect("target dir");
     let occupied_s = occupied.to_str().unwrap();
     for (args, needle) in [
@@ -726,7 +724,7 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
     ] {
         let mut cmd = Command::new("bash");
         cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh").args(args);
-        if debug {
+        if erher_tests::debug_build() {
             cmd.arg("--debug");
         }
         let out = cmd.env("CARGO_TARGET_DIR", &target).stdin(Stdio::null()).output().expect("run launch.sh");

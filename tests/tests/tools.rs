@@ -243,10 +243,9 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     erher_tests::learner_bin().unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("grid");
-    let debug = erher_tests::profile_dir().and_then(|p| p.file_name().map(|n| n == "debug")).unwrap_or(true);
     let mut args = vec!["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,0.3"];
     args.extend(["--budget", "3000", "--mode", "serial"]);
-    if debug {
+    if erher_tests::debug_build() {
         args.push("--debug");
     }
     let o = experiment(&args, Some(&out));
@@ -295,10 +294,9 @@ fn experiment_runs_a_short_distributed_grid() {
     erher_tests::runtime_bins().unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("grid");
-    let debug = erher_tests::profile_dir().and_then(|p| p.file_name().map(|n| n == "debug")).unwrap_or(true);
     let mut args = vec!["--task", "fetch-reach", "--seeds", "1", "--thresholds", "none,0.3"];
     args.extend(["--budget", "2000", "--mode", "distributed", "--actors", "1"]);
-    if debug {
+    if erher_tests::debug_build() {
         args.push("--debug");
     }
     let o = experiment(&args, Some(&out));
