@@ -27,7 +27,7 @@ enum Command {
     /// plus the mean reset cost.
     Bench(bench::BenchArgs),
     /// Run one actor of a distributed run: receive the learner's weights over iceoryx2, produce
-    /// episodes with exploration (every `actors.eval_every`-th deterministic) and send them back.
+    /// episodes with exploration (evaluation episodes first when the weights ask for them) and send them back.
     Run(run::RunArgs),
     /// Evaluate an exported policy: N deterministic episodes, success rate and final distance.
     Eval(eval::EvalArgs),

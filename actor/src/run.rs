@@ -2,8 +2,9 @@
 //!
 //! The actor loads the run's validated config and its task's model once, opens the run's iceoryx2
 //! transport (node `actor-<id>`), waits for the learner's first weights and then produces whole
-//! episodes: between episodes it takes newer weights, runs one episode with baselines'
-//! exploration (every `actors.eval_every`-th episode is a deterministic evaluation episode), stamps
+//! episodes: between episodes it takes newer weights, runs the evaluation episodes the weights ask
+//! of it first (deterministic, with the evaluated weights and the evaluation's own reset seeds;
+//! see [`erher_common::eval`]), else one training episode with baselines' exploration, stamps
 //! [`EpisodeMeta`] and hands the episode to the sink.
 //!
 //! - **Backpressure.** An episode the learner did not take stays in the sink's outbox. The actor
@@ -24,13 +25,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use erher_common::config::{Config, ConfigError};
+use erher_common::eval::eval_seed;
 use erher_common::ledger::{LedgerError, LedgerWriter};
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::{EpisodeSink, TransportError, WeightsSubscriber};
-use erher_common::wire::WeightsMsg;
-use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
+use erher_common::wire::{EvalRequest, PolicySnapshot, WeightsMsg};
+use erher_common::{Episode, EpisodeKind, EpisodeMeta, EvalTag, TaskId};
 use rand::SeedableRng;
 
 use crate::env::{EnvError, GoalEnv};
@@ -119,7 +121,8 @@ pub struct ActorSetup {
     pub clip: NormClip,
     pub max_u: f32,
     pub explore: Explore,
-    pub eval_every: u32,
+    /// The run seed (evaluation episodes reset with [`erher_common::eval::eval_seed`] of it).
+    pub run_seed: u64,
     /// Upper bound of the final flush at shutdown.
     pub send_timeout: Duration,
     pub max_episodes: Option<u64>,
@@ -140,7 +143,7 @@ impl ActorSetup {
             clip: NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 },
             max_u: d.max_u as f32,
             explore: Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: d.max_u },
-            eval_every: cfg.actors.eval_every,
+            run_seed: cfg.seed,
             send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
             max_episodes,
             max_episodes_per_version: cfg.actors.max_episodes_per_version,
@@ -179,16 +182,6 @@ fn splitmix64(mut z: u64) -> u64 {
 /// incarnation, so actors and restarts of one run never share a stream.
 pub fn actor_seed(seed: u64, actor_id: u32, incarnation: u64) -> u64 {
     splitmix64(splitmix64(splitmix64(seed) ^ u64::from(actor_id)) ^ incarnation)
-}
-
-/// Whether episode `seq` (from 0) is an evaluation episode: every `eval_every`-th one, i.e.
-/// `seq = k·eval_every − 1`.
-pub fn episode_kind(seq: u64, eval_every: u32) -> EpisodeKind {
-    if eval_every > 0 && (seq + 1).is_multiple_of(u64::from(eval_every)) {
-        EpisodeKind::Eval
-    } else {
-        EpisodeKind::Train
-    }
 }
 
 /// A random u64 from the OS.
@@ -276,10 +269,10 @@ impl Every {
     }
 }
 
-fn stats_of(msg: &mut WeightsMsg) -> (NormStats, NormStats) {
+fn stats_of(p: &mut PolicySnapshot) -> (NormStats, NormStats) {
     (
-        NormStats { mean: std::mem::take(&mut msg.obs_mean), std: std::mem::take(&mut msg.obs_std) },
-        NormStats { mean: std::mem::take(&mut msg.goal_mean), std: std::mem::take(&mut msg.goal_std) },
+        NormStats { mean: std::mem::take(&mut p.obs_mean), std: std::mem::take(&mut p.obs_std) },
+        NormStats { mean: std::mem::take(&mut p.goal_mean), std: std::mem::take(&mut p.goal_std) },
     )
 }
 
@@ -349,6 +342,99 @@ fn note_ledger(ledger: &mut Option<LedgerWriter>, produced: u64, delivered: u64)
     }
 }
 
+/// One evaluation episode to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct EvalJob {
+    epoch: u64,
+    version: u64,
+    index: u32,
+}
+
+/// What the actor holds of the learner's newest weights message: the training policy, its
+/// version and quota, and the open evaluation requests with what this process already ran.
+struct WeightsState {
+    policy: ActorPolicy,
+    version: u64,
+    learner: u64,
+    quota: u32,
+    train_with_version: u32,
+    evals: Vec<EvalRequest>,
+    eval_actors: Vec<u32>,
+    /// `(learner, epoch, index)` of the evaluation episodes this process made for open requests.
+    ran: Vec<(u64, u64, u32)>,
+    /// The policy of the evaluation last run, and which `(learner, version)` it holds.
+    eval_policy: ActorPolicy,
+    eval_policy_of: Option<(u64, u64)>,
+}
+
+impl WeightsState {
+    fn new(setup: &ActorSetup, first: &mut WeightsMsg) -> Result<Self, RunError> {
+        let (o, g) = stats_of(&mut first.policy);
+        let policy = ActorPolicy::new(
+            setup.shape.clone(),
+            std::mem::take(&mut first.policy.params),
+            o,
+            g,
+            setup.clip,
+            setup.max_u,
+        )?;
+        Ok(WeightsState {
+            eval_policy: policy.clone(),
+            eval_policy_of: None,
+            policy,
+            version: first.version,
+            learner: first.learner,
+            quota: first.episode_quota,
+            train_with_version: 0,
+            evals: std::mem::take(&mut first.evals),
+            eval_actors: std::mem::take(&mut first.eval_actors),
+            ran: Vec::new(),
+        })
+    }
+
+    /// Takes a newer message (every message releases the per-version wait); returns whether its
+    /// version differs from the one held.
+    fn apply(&mut self, w: &mut WeightsMsg) -> Result<bool, RunError> {
+        let (o, g) = stats_of(&mut w.policy);
+        self.policy.update(&w.policy.params, o, g)?;
+        let changed = w.version != self.version || w.learner != self.learner;
+        self.version = w.version;
+        self.learner = w.learner;
+        self.quota = w.episode_quota;
+        self.train_with_version = 0;
+        self.evals = std::mem::take(&mut w.evals);
+        self.eval_actors = std::mem::take(&mut w.eval_actors);
+        // Forget what was run for requests that are closed.
+        let (learner, evals) = (self.learner, &self.evals);
+        self.ran.retain(|&(l, e, _)| l == learner && evals.iter().any(|r| r.epoch == e));
+        tracing::debug!(version = self.version, quota = self.quota, evals = self.evals.len(), "new weights");
+        Ok(changed)
+    }
+
+    /// The next evaluation episode of this actor's share not yet run, oldest request first, with
+    /// [`Self::eval_policy`] holding the evaluated weights.
+    fn next_eval(&mut self, actor_id: u32) -> Result<Option<EvalJob>, RunError> {
+        let learner = self.learner;
+        for r in &self.evals {
+            let Some(index) = erher_common::eval::share(&self.eval_actors, actor_id, r.episodes, r.done)
+                .find(|&i| !self.ran.contains(&(learner, r.epoch, i)))
+            else {
+                continue;
+            };
+            self.ran.push((learner, r.epoch, index));
+            if self.eval_policy_of != Some((learner, r.version)) {
+                let p = &r.policy;
+                let o = NormStats { mean: p.obs_mean.clone(), std: p.obs_std.clone() };
+                let g = NormStats { mean: p.goal_mean.clone(), std: p.goal_std.clone() };
+                self.eval_policy.update(&p.params, o, g)?;
+                self.eval_policy_of = Some((learner, r.version));
+            }
+            return Ok(Some(EvalJob { epoch: r.epoch, version: r.version, index }));
+        }
+        Ok(None)
+    }
+}
+
 /// The episode loop over any transport: waits for the first weights, then produces episodes until
 /// `stop` is set or `setup.max_episodes` are delivered, then flushes for at most the send timeout.
 pub fn actor_loop(
@@ -364,25 +450,14 @@ pub fn actor_loop(
         summary.signalled = true;
         return Ok(summary);
     };
-    let (obs_stats, goal_stats) = stats_of(&mut first);
-    let mut policy = ActorPolicy::new(
-        setup.shape.clone(),
-        std::mem::take(&mut first.params),
-        obs_stats,
-        goal_stats,
-        setup.clip,
-        setup.max_u,
-    )?;
-    let mut version = first.version;
-    let mut quota = first.episode_quota;
+    let mut state = WeightsState::new(setup, &mut first)?;
     summary.weights_versions = 1;
-    tracing::info!(version, "first weights received");
+    tracing::info!(version = state.version, learner = format!("{:016x}", state.learner), "first weights received");
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(setup.rng_seed);
     let mut ep = Episode::with_capacity(setup.task, setup.task.spec().max_episode_steps);
     let mut scratch = Scratch::default();
     let mut seq = 0u64;
-    let mut train_with_version = 0u32;
     'episodes: loop {
         if stop.load(Ordering::Relaxed) || setup.max_episodes.is_some_and(|m| seq >= m) {
             break;
@@ -392,50 +467,55 @@ pub fn actor_loop(
         }
         note_ledger(ledger, seq, summary.delivered);
         if let Some(mut w) = weights.latest()? {
-            let (o, g) = stats_of(&mut w);
-            policy.update(&w.params, o, g)?;
-            if w.version != version {
-                summary.weights_versions += 1;
-            }
-            train_with_version = 0;
-            version = w.version;
-            quota = w.episode_quota;
-            tracing::debug!(version, quota, "new weights");
+            summary.weights_versions += u64::from(state.apply(&mut w)?);
         }
-        let kind = episode_kind(seq, setup.eval_every);
-        let limit = per_version_limit(setup.max_episodes_per_version, quota);
-        if kind == EpisodeKind::Train && limit > 0 && train_with_version >= limit {
-            // Deliver what is queued (the learner needs it to make new weights), then wait.
-            if !drain(sink, 0, stop, &mut summary)? {
-                break;
+        let kind = match state.next_eval(setup.actor_id)? {
+            Some(job) => {
+                // Evaluation first: deterministic, the evaluated weights, the evaluation's seed.
+                let mut eval_rng =
+                    rand_chacha::ChaCha8Rng::seed_from_u64(eval_seed(setup.run_seed, job.epoch, job.index));
+                rollout::run_episode(env, &mut state.eval_policy, None, &mut eval_rng, &mut scratch, &mut ep)?;
+                ep.meta.policy_version = job.version;
+                EpisodeKind::Eval(EvalTag { epoch: job.epoch, index: job.index })
             }
-            let mut log = Every { last: Some(Instant::now()) };
-            loop {
-                if stop.load(Ordering::Relaxed) {
-                    break 'episodes;
+            None => {
+                let limit = per_version_limit(setup.max_episodes_per_version, state.quota);
+                if limit > 0 && state.train_with_version >= limit {
+                    // Deliver what is queued (the learner needs it to make new weights), then wait.
+                    if !drain(sink, 0, stop, &mut summary)? {
+                        break;
+                    }
+                    let mut log = Every { last: Some(Instant::now()) };
+                    loop {
+                        if stop.load(Ordering::Relaxed) {
+                            break 'episodes;
+                        }
+                        // Every message is a new publish (a restarted learner may reuse a version number).
+                        if let Some(mut w) = weights.wait_latest(WAIT_SLICE)? {
+                            summary.weights_versions += u64::from(state.apply(&mut w)?);
+                            continue 'episodes;
+                        }
+                        if log.due() {
+                            tracing::info!(
+                                version = state.version,
+                                limit,
+                                "waiting for newer weights (per-version episode limit)"
+                            );
+                        }
+                    }
                 }
-                // Every message is a new publish (a restarted learner may reuse a version number).
-                if let Some(mut w) = weights.wait_latest(WAIT_SLICE)? {
-                    let (o, g) = stats_of(&mut w);
-                    policy.update(&w.params, o, g)?;
-                    summary.weights_versions += u64::from(w.version != version);
-                    version = w.version;
-                    quota = w.episode_quota;
-                    train_with_version = 0;
-                    break;
-                }
-                if log.due() {
-                    tracing::info!(version, limit, "waiting for newer weights (per-version episode limit)");
-                }
+                rollout::run_episode(env, &mut state.policy, Some(setup.explore), &mut rng, &mut scratch, &mut ep)?;
+                ep.meta.policy_version = state.version;
+                state.train_with_version += 1;
+                EpisodeKind::Train
             }
-        }
-        let explore = (kind == EpisodeKind::Train).then_some(setup.explore);
-        rollout::run_episode(env, &mut policy, explore, &mut rng, &mut scratch, &mut ep)?;
+        };
         ep.meta = EpisodeMeta {
             actor_id: setup.actor_id,
             incarnation: setup.incarnation,
             seq,
-            policy_version: version,
+            policy_version: ep.meta.policy_version,
+            learner: state.learner,
             kind,
         };
         // Counted as produced before it is handed over: a kill from here on loses it visibly.
@@ -458,11 +538,8 @@ pub fn actor_loop(
             }
         }
         seq += 1;
-        if kind == EpisodeKind::Train {
-            train_with_version += 1;
-        }
         summary.episodes = seq;
-        if kind == EpisodeKind::Eval {
+        if kind.is_eval() {
             summary.eval_episodes += 1;
         }
         note_ledger(ledger, seq, summary.delivered);
@@ -475,7 +552,7 @@ pub fn actor_loop(
     }
     note_ledger(ledger, seq, summary.delivered);
     summary.pending_lost += sink.pending() as u64;
-    summary.last_version = Some(version);
+    summary.last_version = Some(state.version);
     summary.signalled = stop.load(Ordering::Relaxed);
     Ok(summary)
 }
@@ -507,14 +584,6 @@ mod tests {
     }
 
     #[test]
-    fn every_eval_every_th_episode_is_an_evaluation() {
-        let kinds: Vec<_> = (0..6).map(|s| episode_kind(s, 3)).collect();
-        use EpisodeKind::{Eval, Train};
-        assert_eq!(kinds, [Train, Train, Eval, Train, Train, Eval]);
-        assert!((0..4).all(|s| episode_kind(s, 1) == Eval));
-    }
-
-    #[test]
     fn config_errors_name_the_file_and_key() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("bad.toml");
@@ -530,9 +599,22 @@ mod tests {
         assert!(msg.contains("missing.toml"), "{msg}");
     }
 
-    /// The whole loop over the in-process transport: weights first, then stamped episodes.
+    fn snapshot(n: usize, task: TaskId, w: f32) -> PolicySnapshot {
+        let spec = task.spec();
+        PolicySnapshot {
+            params: (0..n).map(|i| w * ((i % 7) as f32 - 3.0)).collect(),
+            obs_mean: vec![0.0; spec.obs_dim],
+            obs_std: vec![1.0; spec.obs_dim],
+            goal_mean: vec![0.0; spec.goal_dim],
+            goal_std: vec![1.0; spec.goal_dim],
+        }
+    }
+
+    /// The whole loop over the in-process transport: weights first, the evaluation episodes of
+    /// this actor's share before any training episode (with the evaluated weights and the
+    /// evaluation's seeds, exactly as a direct deterministic rollout), then training episodes.
     #[test]
-    fn loop_produces_stamped_episodes_with_the_published_weights() {
+    fn loop_runs_its_evaluation_share_first_then_stamped_training_episodes() {
         let Ok(assets) = tasks::find_assets_dir() else {
             println!("note: MuJoCo assets not installed; skipping");
             return;
@@ -540,52 +622,97 @@ mod tests {
         let mut cfg = Config { task: TaskId::FetchReach, seed: 3, ..Config::default() };
         cfg.ddpg.hidden = 8;
         cfg.ddpg.layers = 1;
-        cfg.actors.eval_every = 2;
-        let setup = ActorSetup::from_config(&cfg, 5, 99, Some(4));
-        let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
+        cfg.actors.max_episodes_per_version = 3;
+        let setup = ActorSetup::from_config(&cfg, 5, 99, Some(5));
+        let model = tasks::load_model(cfg.task, &assets).unwrap();
+        let mut env = tasks::make_env(cfg.task, model.clone()).unwrap();
         let n = setup.shape.n_params();
         let (mut sink, mut source) = inproc::episode_channel(InprocConfig::new(cfg.task));
         let (mut publisher, mut sub) = inproc::weights_channel(cfg.task, Some(n));
-        let spec = cfg.task.spec();
-        publisher
-            .publish(&WeightsMsg {
-                task: cfg.task,
-                version: 17,
-                params: vec![0.01; n],
-                obs_mean: vec![0.0; spec.obs_dim],
-                obs_std: vec![1.0; spec.obs_dim],
-                goal_mean: vec![0.0; spec.goal_dim],
-                goal_std: vec![1.0; spec.goal_dim],
-                episode_quota: 0,
-            })
-            .unwrap();
+        let eval_policy = snapshot(n, cfg.task, 0.3);
+        let msg = WeightsMsg {
+            task: cfg.task,
+            version: 17,
+            learner: 0xAB,
+            policy: snapshot(n, cfg.task, 0.01),
+            episode_quota: 0,
+            // Actor 5 shares with actor 2 (slot 0): it runs indices 1, 3 and 5, of which 3 is done.
+            evals: vec![EvalRequest { epoch: 4, version: 16, episodes: 6, done: 1 << 3, policy: eval_policy.clone() }],
+            eval_actors: vec![2, 5],
+        };
+        publisher.publish(&msg).unwrap();
         let stop = AtomicBool::new(false);
         let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut sub, &stop, &mut None).unwrap();
-        assert_eq!(
-            s,
-            RunSummary {
-                episodes: 4,
-                delivered: 4,
-                eval_episodes: 2,
-                weights_versions: 1,
-                last_version: Some(17),
-                pending_lost: 0,
-                signalled: false
-            }
-        );
+        let want = RunSummary {
+            episodes: 5,
+            delivered: 5,
+            eval_episodes: 2,
+            weights_versions: 1,
+            last_version: Some(17),
+            pending_lost: 0,
+            signalled: false,
+        };
+        assert_eq!(s, want);
         let mut got = Vec::new();
         source
             .recv(10, &mut |r| {
                 let ep = r.unwrap();
                 ep.check_shape().unwrap();
-                got.push(ep.meta);
+                got.push(ep.clone());
             })
             .unwrap();
-        assert_eq!(got.len(), 4);
-        for (i, m) in got.iter().enumerate() {
-            assert_eq!((m.actor_id, m.incarnation, m.seq, m.policy_version), (5, 99, i as u64, 17));
-            assert_eq!(m.kind, if i % 2 == 1 { EpisodeKind::Eval } else { EpisodeKind::Train });
+        let kinds: Vec<_> = got.iter().map(|e| e.meta.kind).collect();
+        let eval = |index| EpisodeKind::Eval(EvalTag { epoch: 4, index });
+        assert_eq!(kinds, [eval(1), eval(5), EpisodeKind::Train, EpisodeKind::Train, EpisodeKind::Train]);
+        for (i, e) in got.iter().enumerate() {
+            let m = e.meta;
+            assert_eq!((m.actor_id, m.incarnation, m.seq, m.learner), (5, 99, i as u64, 0xAB));
+            assert_eq!(m.policy_version, if i < 2 { 16 } else { 17 });
         }
+        // An evaluation episode is a deterministic rollout of the evaluated weights from the
+        // evaluation's seed, whoever runs it.
+        let mut direct_env = tasks::make_env(cfg.task, model).unwrap();
+        let mut p = eval_policy.clone();
+        let (o, g) = stats_of(&mut p);
+        let mut pol = ActorPolicy::new(setup.shape.clone(), p.params, o, g, setup.clip, setup.max_u).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(eval_seed(cfg.seed, 4, 5));
+        let mut direct = Episode::with_capacity(cfg.task, 50);
+        rollout::run_episode(direct_env.as_mut(), &mut pol, None, &mut rng, &mut Scratch::default(), &mut direct)
+            .unwrap();
+        assert_eq!((&direct.obs, &direct.actions, &direct.ag), (&got[1].obs, &got[1].actions, &got[1].ag));
+        assert_ne!(got[0].obs, got[1].obs, "each index has its own reset");
+    }
+
+    /// Evaluation episodes of a request are made once per process, even while the learner has
+    /// not marked them done yet; an actor outside the share runs none.
+    #[test]
+    fn evaluation_episodes_are_not_repeated_and_only_listed_actors_run_them() {
+        let mut cfg = Config { task: TaskId::FetchReach, ..Config::default() };
+        cfg.ddpg.hidden = 4;
+        cfg.ddpg.layers = 1;
+        let setup = ActorSetup::from_config(&cfg, 1, 2, None);
+        let n = setup.shape.n_params();
+        let mut msg = WeightsMsg {
+            task: cfg.task,
+            version: 3,
+            learner: 9,
+            policy: snapshot(n, cfg.task, 0.1),
+            episode_quota: 0,
+            evals: vec![EvalRequest { epoch: 0, version: 3, episodes: 2, done: 0, policy: snapshot(n, cfg.task, 0.2) }],
+            eval_actors: vec![1],
+        };
+        let mut st = WeightsState::new(&setup, &mut msg.clone()).unwrap();
+        let jobs: Vec<_> = std::iter::from_fn(|| st.next_eval(1).unwrap()).map(|j| j.index).collect();
+        assert_eq!(jobs, [0, 1]);
+        // The same request again (the learner has not seen the results yet): nothing new.
+        st.apply(&mut msg.clone()).unwrap();
+        assert_eq!(st.next_eval(1).unwrap(), None);
+        // The request closed, then a new one: its episodes run.
+        msg.evals[0].epoch = 1;
+        st.apply(&mut msg.clone()).unwrap();
+        assert_eq!(st.next_eval(1).unwrap().map(|j| (j.epoch, j.index)), Some((1, 0)));
+        assert_eq!(st.ran.len(), 1, "closed requests are forgotten");
+        assert_eq!(st.next_eval(7).unwrap(), None, "actor 7 is not in the share");
     }
 
     /// Without a learner the actor produces at most `OUTBOX_BOUND + 1` episodes, then only waits
@@ -626,16 +753,11 @@ mod tests {
         let (mut sink, source) = inproc::episode_channel(icfg);
         drop(source);
         let (mut publisher, mut sub) = inproc::weights_channel(cfg.task, Some(n));
-        let spec = cfg.task.spec();
         let msg = WeightsMsg {
-            task: cfg.task,
             version: 1,
-            params: vec![0.0; n],
-            obs_mean: vec![0.0; spec.obs_dim],
-            obs_std: vec![1.0; spec.obs_dim],
-            goal_mean: vec![0.0; spec.goal_dim],
-            goal_std: vec![1.0; spec.goal_dim],
+            policy: snapshot(n, cfg.task, 0.0),
             episode_quota: quota,
+            ..WeightsMsg::empty(cfg.task)
         };
         publisher.publish(&msg).unwrap();
         let stop = Arc::new(AtomicBool::new(false));

@@ -52,6 +52,41 @@ pub enum ScheduleKind {
     Exponential,
 }
 
+/// Numeric precision of the learner's DDPG update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Precision {
+    /// bf16 where the CPU has AMX-BF16 (or AVX512-BF16 and it measures faster), else fp32.
+    #[default]
+    Auto,
+    /// Everything in fp32.
+    Fp32,
+    /// Matmuls in bf16 with fp32 master weights, Adam state, targets and losses.
+    Bf16,
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::Auto => "auto",
+            Precision::Fp32 => "fp32",
+            Precision::Bf16 => "bf16",
+        })
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(Precision::Auto),
+            "fp32" => Ok(Precision::Fp32),
+            "bf16" => Ok(Precision::Bf16),
+            _ => Err(format!("`{s}`: expected auto, fp32 or bf16")),
+        }
+    }
+}
+
 /// A threshold schedule from `start` to `end` over `env_steps`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -91,6 +126,8 @@ pub struct DdpgConfig {
     pub clip_obs: f64,
     pub norm_eps: f64,
     pub norm_clip: f64,
+    /// Precision of the update: `auto` (default), `fp32` or `bf16`.
+    pub precision: Precision,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -104,7 +141,8 @@ pub struct TrainConfig {
     pub episodes_per_cycle: usize,
     /// Cycles per epoch (baselines' n_cycles: 50, 10 for FetchReach).
     pub cycles_per_epoch: usize,
-    /// Deterministic evaluation episodes per epoch (baselines' n_test_rollouts).
+    /// Deterministic evaluation episodes at the end of every epoch, with the weights of that
+    /// moment (baselines' n_test_rollouts), 1..=64.
     pub eval_episodes: usize,
     /// libtorch threads of the learner.
     pub threads: usize,
@@ -125,8 +163,6 @@ pub struct BudgetConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorsConfig {
-    /// One in `eval_every` episodes of each actor is a deterministic evaluation episode.
-    pub eval_every: u32,
     /// The learner broadcasts weights every this many updates.
     pub weights_every_updates: u64,
     /// An actor gives up a blocked send after this long and keeps the episode for later.
@@ -179,6 +215,7 @@ impl Default for DdpgConfig {
             clip_obs: 200.0,
             norm_eps: 0.01,
             norm_clip: 5.0,
+            precision: Precision::Auto,
         }
     }
 }
@@ -200,7 +237,7 @@ impl Default for TrainConfig {
 
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { eval_every: 10, weights_every_updates: 40, send_timeout_ms: 2000, max_episodes_per_version: 2 }
+        ActorsConfig { weights_every_updates: 40, send_timeout_ms: 2000, max_episodes_per_version: 2 }
     }
 }
 
@@ -341,6 +378,12 @@ impl Config {
                 format!("{} holds fewer than 2 episodes of {steps} steps", t.buffer_size),
             ));
         }
+        if t.eval_episodes == 0 || t.eval_episodes > crate::wire::MAX_EVAL_EPISODES as usize {
+            return Err(invalid(
+                "train.eval_episodes",
+                format!("{} is out of range 1..={}", t.eval_episodes, crate::wire::MAX_EVAL_EPISODES),
+            ));
+        }
         for (key, v) in [
             ("train.episodes_per_cycle", t.episodes_per_cycle),
             ("train.cycles_per_epoch", t.cycles_per_epoch),
@@ -362,9 +405,6 @@ impl Config {
             && !(w > 0.0 && w.is_finite())
         {
             return Err(invalid("budget.wall_secs", "must be a positive number of seconds"));
-        }
-        if self.actors.eval_every == 0 {
-            return Err(invalid("actors.eval_every", "must be at least 1 (1 = every episode is an evaluation)"));
         }
         if self.actors.weights_every_updates == 0 {
             return Err(invalid("actors.weights_every_updates", "must be at least 1"));

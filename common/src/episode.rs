@@ -11,7 +11,23 @@ use crate::task::TaskId;
 #[serde(rename_all = "kebab-case")]
 pub enum EpisodeKind {
     Train,
-    Eval,
+    /// Episode `index` of the evaluation of `epoch`'s final weights (see [`crate::eval`]).
+    Eval(EvalTag),
+}
+
+impl EpisodeKind {
+    pub fn is_eval(self) -> bool {
+        matches!(self, EpisodeKind::Eval(_))
+    }
+}
+
+/// Which evaluation an evaluation episode belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub struct EvalTag {
+    /// The epoch whose final weights are evaluated.
+    pub epoch: u64,
+    /// The episode's index within the evaluation (it fixes the reset seed).
+    pub index: u32,
 }
 
 /// Where an episode came from.
@@ -24,12 +40,14 @@ pub struct EpisodeMeta {
     pub seq: u64,
     /// Version of the weights that produced the episode.
     pub policy_version: u64,
+    /// Incarnation of the learner whose weights produced the episode (0: none known).
+    pub learner: u64,
     pub kind: EpisodeKind,
 }
 
 impl Default for EpisodeMeta {
     fn default() -> Self {
-        EpisodeMeta { actor_id: 0, incarnation: 0, seq: 0, policy_version: 0, kind: EpisodeKind::Train }
+        EpisodeMeta { actor_id: 0, incarnation: 0, seq: 0, policy_version: 0, learner: 0, kind: EpisodeKind::Train }
     }
 }
 

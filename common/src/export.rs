@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::normalizer::{NormClip, NormStats};
 use crate::policy::{ActorPolicy, MlpShape, PolicyError};
 use crate::task::TaskId;
-use crate::wire::WeightsMsg;
+use crate::wire::{PolicySnapshot, WeightsMsg};
 
 /// Value of the `format` field of both files.
 pub const FORMAT: &str = "erher-policy";
@@ -170,9 +170,9 @@ impl PolicyExport {
         PolicyExport {
             task: msg.task,
             shape,
-            params: msg.params.clone(),
-            obs_stats: NormStats { mean: msg.obs_mean.clone(), std: msg.obs_std.clone() },
-            goal_stats: NormStats { mean: msg.goal_mean.clone(), std: msg.goal_std.clone() },
+            params: msg.policy.params.clone(),
+            obs_stats: NormStats { mean: msg.policy.obs_mean.clone(), std: msg.policy.obs_std.clone() },
+            goal_stats: NormStats { mean: msg.policy.goal_mean.clone(), std: msg.policy.goal_std.clone() },
             clip,
             max_u,
             policy_version: msg.version,
@@ -182,14 +182,15 @@ impl PolicyExport {
     /// The weights message carrying this policy (what the learner broadcasts).
     pub fn to_weights_msg(&self) -> WeightsMsg {
         WeightsMsg {
-            task: self.task,
+            policy: PolicySnapshot {
+                params: self.params.clone(),
+                obs_mean: self.obs_stats.mean.clone(),
+                obs_std: self.obs_stats.std.clone(),
+                goal_mean: self.goal_stats.mean.clone(),
+                goal_std: self.goal_stats.std.clone(),
+            },
             version: self.policy_version,
-            params: self.params.clone(),
-            obs_mean: self.obs_stats.mean.clone(),
-            obs_std: self.obs_stats.std.clone(),
-            goal_mean: self.goal_stats.mean.clone(),
-            goal_std: self.goal_stats.std.clone(),
-            episode_quota: 0,
+            ..WeightsMsg::empty(self.task)
         }
     }
 

@@ -4,16 +4,20 @@
 //! - [`goal`]: goal distance, sparse reward and success, pure and batched (HER recomputes rewards
 //!   with these, without MuJoCo);
 //! - [`episode`]: one finished episode as actors produce it and the learner stores it;
+//! - [`eval`]: the evaluation protocol (requests on the weights, shares, seeds);
 //! - [`wire`]: the versioned episode and weights wire format;
 //! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
 //! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
+//! - [`cpu`]: the CPU model and its bf16/AMX features, read from /proc/cpuinfo;
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
 //! - [`export`]: the policy export (`policy.safetensors` + `policy.json`), loadable with numpy.
 
 pub mod config;
+pub mod cpu;
 pub mod episode;
+pub mod eval;
 pub mod export;
 pub mod goal;
 pub mod ledger;
@@ -23,5 +27,5 @@ pub mod task;
 pub mod transport;
 pub mod wire;
 
-pub use episode::{Episode, EpisodeKind, EpisodeMeta};
+pub use episode::{Episode, EpisodeKind, EpisodeMeta, EvalTag};
 pub use task::TaskId;

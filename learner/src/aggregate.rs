@@ -1,7 +1,9 @@
 //! Aggregation over seeds: reading run folders, grouping them, the mean curve and the summary table.
 //!
-//! A run folder (see [`crate::rundir`]) contributes its `metrics.csv` (the `env_steps` and
-//! `eval_success` columns) and, for grouping, its `config.toml` or `summary.json`. Groups are
+//! A run folder (see [`crate::rundir`]) contributes its `metrics.csv` (the `epoch`, `env_steps`,
+//! `wall_secs`, `eval_success` and `eval_complete` columns; rows whose evaluation is incomplete
+//! are left out, as in the run's own summary) and, for grouping, its `config.toml` or
+//! `summary.json`. Levels reached are read off the curve with the definitions of [`crate::curve`]. Groups are
 //! either given explicitly (`--label NAME=DIR1,DIR2`) or formed from the ranking rule and
 //! threshold of each run, labelled in the paper's legend style (`HER`, `ER_HER 0.3`).
 //!
@@ -20,6 +22,7 @@ use std::path::{Path, PathBuf};
 use erher_common::TaskId;
 use erher_common::config::{Config, RankRule};
 
+use crate::curve::{EvalPoint, SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
 use crate::plot::{self, Band};
 
 /// A problem with the tools' inputs or outputs; every message names the file (and line).
@@ -103,19 +106,24 @@ impl RunMeta {
 pub struct RunData {
     pub dir: PathBuf,
     pub meta: Option<RunMeta>,
-    /// `(env_steps, eval_success)` of every metrics row with an evaluation, by env steps.
-    pub points: Vec<(u64, f64)>,
+    /// Every complete evaluation, in epoch order.
+    pub points: Vec<EvalPoint>,
 }
 
 impl RunData {
     /// Env steps at the first evaluation with success ≥ `level`.
     pub fn steps_to(&self, level: f64) -> Option<u64> {
-        self.points.iter().find(|p| p.1 >= level).map(|p| p.0)
+        first_at_or_above(&self.points, level).map(|p| p.env_steps)
+    }
+
+    /// Env steps at the first epoch from which success stays ≥ `level` (see [`crate::curve`]).
+    pub fn sustained_steps_to(&self, level: f64) -> Option<u64> {
+        sustained_at_or_above(&self.points, level, SUSTAIN_EPOCHS).map(|p| p.env_steps)
     }
 
     /// The last evaluation's success.
     pub fn final_success(&self) -> Option<f64> {
-        self.points.last().map(|p| p.1)
+        self.points.last().map(|p| p.success)
     }
 }
 
@@ -139,8 +147,8 @@ impl Group {
     }
 }
 
-/// Reads `metrics.csv` of `dir`: the `env_steps` and `eval_success` columns.
-pub fn read_metrics(dir: &Path) -> Result<Vec<(u64, f64)>, ToolError> {
+/// Reads `metrics.csv` of `dir`: its complete evaluations.
+pub fn read_metrics(dir: &Path) -> Result<Vec<EvalPoint>, ToolError> {
     if !dir.is_dir() {
         return Err(input(dir, "no such run folder"));
     }
@@ -149,8 +157,11 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<(u64, f64)>, ToolError> {
     parse_metrics(&text, &path)
 }
 
-/// Parses the text of a `metrics.csv`; errors name `path` and the 1-based line.
-pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<(u64, f64)>, ToolError> {
+/// Parses the text of a `metrics.csv` into its complete evaluations (in epoch order); errors name
+/// `path` and the 1-based line. `env_steps` and `eval_success` are required; `epoch` (default:
+/// the row's position), `wall_secs` (default 0) and `eval_complete` (default: complete, as in
+/// files written before it existed) are read when present.
+pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolError> {
     let row_err = |line: usize, msg: String| ToolError::Row { path: path.to_path_buf(), line, msg };
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
     let (_, header) = lines.next().ok_or_else(|| row_err(1, "empty file: no CSV header".to_string()))?;
@@ -159,11 +170,10 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<(u64, f64)>, ToolErr
         cols.iter().position(|c| *c == name).ok_or_else(|| row_err(1, format!("header has no `{name}` column")))
     };
     let (i_steps, i_succ) = (find("env_steps")?, find("eval_success")?);
+    let optional = |name: &str| cols.iter().position(|c| *c == name);
+    let (i_epoch, i_wall, i_complete) = (optional("epoch"), optional("wall_secs"), optional("eval_complete"));
     let mut points = Vec::new();
-    for (n, line) in lines {
-        if line.trim().is_empty() {
-            continue;
-        }
+    for (row, (n, line)) in lines.filter(|(_, l)| !l.trim().is_empty()).enumerate() {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != cols.len() {
             return Err(row_err(n, format!("expected {} fields, found {}", cols.len(), fields.len())));
@@ -171,17 +181,34 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<(u64, f64)>, ToolErr
         let steps: u64 = fields[i_steps]
             .parse()
             .map_err(|_| row_err(n, format!("env_steps `{}` is not a non-negative integer", fields[i_steps])))?;
+        let epoch: u64 = match i_epoch {
+            Some(i) => fields[i].parse().map_err(|_| row_err(n, format!("epoch `{}` is not an integer", fields[i])))?,
+            None => row as u64,
+        };
+        let wall_secs: f64 = match i_wall {
+            Some(i) => fields[i]
+                .parse()
+                .ok()
+                .filter(|w: &f64| w.is_finite())
+                .ok_or_else(|| row_err(n, format!("wall_secs `{}` is not a number", fields[i])))?,
+            None => 0.0,
+        };
+        let complete = match i_complete.map(|i| fields[i]) {
+            None | Some("true") => true,
+            Some("false") => false,
+            Some(other) => return Err(row_err(n, format!("eval_complete `{other}` is not true or false"))),
+        };
         let s = fields[i_succ];
-        if s.is_empty() {
+        if s.is_empty() || !complete {
             continue;
         }
         let v: f64 = s.parse().map_err(|_| row_err(n, format!("eval_success `{s}` is not a number")))?;
         if !(0.0..=1.0).contains(&v) {
             return Err(row_err(n, format!("eval_success {v} is not in [0, 1]")));
         }
-        points.push((steps, v));
+        points.push(EvalPoint { epoch, env_steps: steps, wall_secs, success: v });
     }
-    points.sort_by_key(|p| p.0);
+    points.sort_by_key(|p| p.epoch);
     Ok(points)
 }
 
@@ -317,7 +344,7 @@ pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 /// The group's curve on the union of its runs' evaluation steps (step-wise hold, see the module
 /// docs).
 pub fn aggregate_curve(runs: &[RunData]) -> Vec<CurvePoint> {
-    let mut grid: Vec<u64> = runs.iter().flat_map(|r| r.points.iter().map(|p| p.0)).collect();
+    let mut grid: Vec<u64> = runs.iter().flat_map(|r| r.points.iter().map(|p| p.env_steps)).collect();
     grid.sort_unstable();
     grid.dedup();
     let mut out = Vec::with_capacity(grid.len());
@@ -325,9 +352,9 @@ pub fn aggregate_curve(runs: &[RunData]) -> Vec<CurvePoint> {
     for &x in &grid {
         vals.clear();
         for r in runs {
-            let i = r.points.partition_point(|p| p.0 <= x);
+            let i = r.points.partition_point(|p| p.env_steps <= x);
             if i > 0 {
-                vals.push(r.points[i - 1].1);
+                vals.push(r.points[i - 1].success);
             }
         }
         if let Some((mean, std)) = mean_std(&vals) {
@@ -343,9 +370,12 @@ pub fn aggregate_curve(runs: &[RunData]) -> Vec<CurvePoint> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reach {
     pub level: f64,
-    /// Mean env steps over the runs that reached the level.
+    /// Mean env steps over the runs that reached the level (first evaluation at or above it).
     pub mean_steps: Option<f64>,
     pub reached: usize,
+    /// The same for the sustained definition (see [`crate::curve`]).
+    pub sustained_mean_steps: Option<f64>,
+    pub sustained: usize,
     pub runs: usize,
 }
 
@@ -362,7 +392,15 @@ pub struct GroupStats {
 
 fn reach(runs: &[RunData], level: f64) -> Reach {
     let steps: Vec<f64> = runs.iter().filter_map(|r| r.steps_to(level)).map(|s| s as f64).collect();
-    Reach { level, mean_steps: mean_std(&steps).map(|m| m.0), reached: steps.len(), runs: runs.len() }
+    let sus: Vec<f64> = runs.iter().filter_map(|r| r.sustained_steps_to(level)).map(|s| s as f64).collect();
+    Reach {
+        level,
+        mean_steps: mean_std(&steps).map(|m| m.0),
+        reached: steps.len(),
+        sustained_mean_steps: mean_std(&sus).map(|m| m.0),
+        sustained: sus.len(),
+        runs: runs.len(),
+    }
 }
 
 /// The summary of one group.
@@ -379,29 +417,31 @@ pub fn group_stats(g: &Group) -> GroupStats {
     }
 }
 
-fn md_reach(r: &Reach) -> String {
-    match r.mean_steps {
-        Some(m) => format!("{m:.0} ({}/{})", r.reached, r.runs),
-        None => format!("— (0/{})", r.runs),
+fn md_reach(mean: Option<f64>, reached: usize, runs: usize) -> String {
+    match mean {
+        Some(m) => format!("{m:.0} ({reached}/{runs})"),
+        None => format!("— (0/{runs})"),
     }
 }
 
 /// The summary as a markdown table.
 pub fn markdown_table(stats: &[GroupStats]) -> String {
     let mut s = String::from(
-        "| group | runs | final eval success (mean ± std) | env steps to 0.5 (mean, reached) | env steps to 0.9 (mean, reached) |\n\
-         |---|---:|---:|---:|---:|\n",
+        "| group | runs | final eval success (mean ± std) | env steps to 0.5 (mean, reached) | env steps to 0.9 (mean, reached) | 0.9 sustained (mean, reached) |\n\
+         |---|---:|---:|---:|---:|---:|\n",
     );
     for g in stats {
+        let (h, m) = (&g.to_0_5, &g.to_0_9);
         let _ = writeln!(
             s,
-            "| {} | {} | {:.3} ± {:.3} | {} | {} |",
+            "| {} | {} | {:.3} ± {:.3} | {} | {} | {} |",
             g.label.replace('|', "\\|"),
             g.runs,
             g.final_mean,
             g.final_std,
-            md_reach(&g.to_0_5),
-            md_reach(&g.to_0_9)
+            md_reach(h.mean_steps, h.reached, h.runs),
+            md_reach(m.mean_steps, m.reached, m.runs),
+            md_reach(m.sustained_mean_steps, m.sustained, m.runs)
         );
     }
     s
@@ -418,12 +458,14 @@ fn opt(v: Option<f64>) -> String {
 
 /// The summary as CSV (empty cells where no run reached a level).
 pub fn summary_csv(stats: &[GroupStats]) -> String {
-    let mut s =
-        String::from("group,runs,final_mean,final_std,steps_to_0_5_mean,reached_0_5,steps_to_0_9_mean,reached_0_9\n");
+    let mut s = String::from(
+        "group,runs,final_mean,final_std,steps_to_0_5_mean,reached_0_5,steps_to_0_9_mean,reached_0_9,\
+         sustained_0_5_mean,sustained_0_5,sustained_0_9_mean,sustained_0_9\n",
+    );
     for g in stats {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             csv_field(&g.label),
             g.runs,
             g.final_mean,
@@ -431,7 +473,11 @@ pub fn summary_csv(stats: &[GroupStats]) -> String {
             opt(g.to_0_5.mean_steps),
             g.to_0_5.reached,
             opt(g.to_0_9.mean_steps),
-            g.to_0_9.reached
+            g.to_0_9.reached,
+            opt(g.to_0_5.sustained_mean_steps),
+            g.to_0_5.sustained,
+            opt(g.to_0_9.sustained_mean_steps),
+            g.to_0_9.sustained
         );
     }
     s
@@ -476,8 +522,9 @@ pub fn run_summarize(args: &SummarizeArgs) -> Result<(), ToolError> {
     let title = task_title(&groups);
     let table = markdown_table(&stats);
     let md = format!(
-        "# {}\n\nFinal eval success: last evaluation of each run, mean ± population std over runs. Env steps to a \
-         level: first evaluation at or above it, mean over the runs that reached it (reached/runs).\n\n{table}",
+        "# {}\n\nFinal eval success: last complete evaluation of each run, mean ± population std over runs. Env \
+         steps to a level: first evaluation at or above it; sustained: first epoch from which it stays at or above \
+         it for {SUSTAIN_EPOCHS} consecutive epochs; each a mean over the runs that reached it (reached/runs).\n\n{table}",
         title.as_deref().unwrap_or("Summary")
     );
     write_file(&args.out.join("summary.md"), md.as_bytes())?;
@@ -500,7 +547,12 @@ mod tests {
     use super::*;
 
     fn run(points: &[(u64, f64)]) -> RunData {
-        RunData { dir: PathBuf::from("x"), meta: None, points: points.to_vec() }
+        let points = points
+            .iter()
+            .enumerate()
+            .map(|(i, &(env_steps, success))| EvalPoint { epoch: i as u64, env_steps, wall_secs: 0.0, success })
+            .collect();
+        RunData { dir: PathBuf::from("x"), meta: None, points }
     }
 
     #[test]
@@ -529,7 +581,23 @@ mod tests {
         let e = parse_metrics("epoch,eval_success\n", p).err().map(|e| e.to_string());
         assert!(e.is_some_and(|e| e.contains(":1: header has no `env_steps`")));
         let ok = parse_metrics("env_steps,eval_success\n20,\n10,0.5\n", p).ok();
-        assert_eq!(ok, Some(vec![(10, 0.5)]));
+        assert_eq!(ok, Some(vec![EvalPoint { epoch: 1, env_steps: 10, wall_secs: 0.0, success: 0.5 }]));
+        let e = parse_metrics("env_steps,eval_success,eval_complete\n10,0.5,maybe\n", p).err().map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains(":2: eval_complete `maybe`")));
+    }
+
+    #[test]
+    fn incomplete_evaluations_are_not_points_and_sustained_follows_the_curve_module() {
+        let p = Path::new("r/metrics.csv");
+        let text = "epoch,wall_secs,env_steps,eval_success,eval_complete\n0,1.5,100,0.2,true\n1,3,200,0.9,true\n\
+                    2,4.5,300,0.95,true\n3,6,400,1.0,true\n4,7,500,0.4,false\n";
+        let points = parse_metrics(text, p).expect("parses");
+        assert_eq!(points.len(), 4, "the incomplete row is left out");
+        assert_eq!(points[1], EvalPoint { epoch: 1, env_steps: 200, wall_secs: 3.0, success: 0.9 });
+        let r = RunData { dir: PathBuf::from("x"), meta: None, points };
+        assert_eq!((r.steps_to(0.9), r.sustained_steps_to(0.9), r.final_success()), (Some(200), Some(200), Some(1.0)));
+        let g = group_stats(&Group { label: "HER".into(), runs: vec![r.clone(), run(&[(100, 0.95)])] });
+        assert_eq!((g.to_0_9.reached, g.to_0_9.sustained, g.to_0_9.sustained_mean_steps), (2, 1, Some(200.0)));
     }
 
     #[test]

@@ -1,35 +1,62 @@
 //! `erher-learner bench`: the learner's hot paths, each beside a baseline measured in the same run.
 //!
-//! - DDPG updates/s at batch 256 with 1 and 2 libtorch threads, beside the same update in PyTorch
-//!   from Python (`deploy/bench_ddpg.py`, run when a Python that imports torch is found);
+//! - the DDPG update in samples/s (batch × updates/s) for every `--batch` × `--precision` ×
+//!   `--threads`, beside the same update in PyTorch eager from Python (`deploy/bench_ddpg.py`, fp32
+//!   or bf16 autocast, run when a Python that imports torch is found), with the ratio and the
+//!   fraction of the CPU's peak (AMX for bf16, AVX-512 FMA for fp32) the update's FLOPs reach;
 //! - insert throughput (transitions/s through relabelling and ranking) and sample throughput
 //!   (rows/s), and their share of the learner's time at the configured update ratio.
+//!
+//! Every table starts with the CPU model and unit, since machines of one kind differ.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use erher_common::config::{Config, HerMode, RankRule};
+use erher_common::cpu::this_cpu;
 use erher_common::normalizer::NormStats;
+use erher_common::policy::MlpShape;
 use erher_common::{Episode, TaskId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::ddpg::{Ddpg, DdpgParams};
+use crate::ddpg::ResolvedPrecision;
+use crate::precision::{bench_batch, bench_ddpg};
 use crate::replay::{Batch, ReplayBuffer, ReplayConfig};
 
 /// `erher-learner bench` flags.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchArgs {
     /// Task whose dimensions to use.
-    #[arg(long, default_value = "fetch-reach")]
+    #[arg(long, default_value = "fetch-push")]
     pub task: TaskId,
-    /// Updates per timing repeat.
-    #[arg(long, default_value_t = 200)]
-    pub updates: usize,
+    /// Batch sizes (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "256,1024,4096")]
+    pub batch: Vec<usize>,
+    /// Precisions (comma-separated): fp32, bf16.
+    #[arg(long, value_delimiter = ',', default_value = "fp32,bf16", value_parser = parse_precision)]
+    pub precision: Vec<ResolvedPrecision>,
+    /// libtorch threads (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub threads: Vec<usize>,
+    /// Seconds per timing repeat (3 repeats per row and side, the median is shown).
+    #[arg(long, default_value_t = 2.0)]
+    pub seconds: f64,
     /// Python interpreter for the PyTorch baseline (default: .deps/pytorch-venv/bin/python, then python3).
     #[arg(long)]
     pub python: Option<PathBuf>,
+    /// Skip the replay-buffer table.
+    #[arg(long)]
+    pub no_buffer: bool,
+}
+
+fn parse_precision(s: &str) -> Result<ResolvedPrecision, String> {
+    match s {
+        "fp32" => Ok(ResolvedPrecision::Fp32),
+        "bf16" => Ok(ResolvedPrecision::Bf16),
+        _ => Err(format!("`{s}`: expected fp32 or bf16")),
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -58,42 +85,41 @@ fn synthetic_episode(task: TaskId, rng: &mut ChaCha8Rng) -> Episode {
     ep
 }
 
-fn rust_updates_per_sec(task: TaskId, threads: usize, updates: usize) -> f64 {
-    tch::set_num_threads(threads as i32);
-    let s = task.spec();
-    let cfg = Config::default();
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let params = DdpgParams {
-        gamma: cfg.gamma(),
-        polyak: cfg.ddpg.polyak,
-        action_l2: cfg.ddpg.action_l2,
-        actor_lr: cfg.ddpg.actor_lr,
-        critic_lr: cfg.ddpg.critic_lr,
-        max_u: cfg.ddpg.max_u,
-        clip: Default::default(),
+/// Multiply-add FLOPs of one update per sample: target actor and critic forward; critic forward,
+/// weight and input backward; actor forward, critic forward and input backward, actor weight and
+/// input backward (first-layer input gradients are not computed).
+pub fn update_flops_per_sample(cfg: &Config) -> f64 {
+    let s = cfg.task.spec();
+    let d = &cfg.ddpg;
+    let fwd = |shape: &MlpShape| -> (f64, f64) {
+        let f: f64 = shape.0.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
+        (f, 2.0 * (shape.0[0] * shape.0[1]) as f64)
     };
-    let mut d = Ddpg::new(s.obs_dim, s.goal_dim, s.act_dim, cfg.ddpg.hidden, cfg.ddpg.layers, params, &mut rng);
-    let n = cfg.ddpg.batch_size;
-    let mut b = Batch { n, ..Batch::default() };
-    b.o = (0..n * s.obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-    b.o2 = (0..n * s.obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-    b.g = (0..n * s.goal_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-    b.u = (0..n * s.act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
-    b.r = (0..n).map(|i| if i % 5 == 0 { 0.0 } else { -1.0 }).collect();
+    let (fa, fa1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim, d.hidden, d.layers, s.act_dim));
+    let (fc, fc1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim + s.act_dim, d.hidden, d.layers, 1));
+    4.0 * fa - fa1 + 6.0 * fc - fc1
+}
+
+/// Timing repeats of erher's update: median samples/s.
+fn erher_samples_per_sec(cfg: &Config, precision: ResolvedPrecision, seconds: f64) -> f64 {
+    let s = cfg.task.spec();
+    let mut d = bench_ddpg(cfg, precision, 7);
+    let b = bench_batch(cfg, cfg.ddpg.batch_size, 8);
     let (os, gs) = (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim));
-    for _ in 0..20 {
+    for _ in 0..5 {
         d.update(&b, &os, &gs);
     }
     let reps = (0..3)
         .map(|_| {
-            let t0 = Instant::now();
-            for i in 0..updates {
+            let (t0, mut n) = (Instant::now(), 0usize);
+            while t0.elapsed().as_secs_f64() < seconds {
                 d.update(&b, &os, &gs);
-                if (i + 1) % 40 == 0 {
+                n += 1;
+                if n.is_multiple_of(40) {
                     d.update_targets();
                 }
             }
-            updates as f64 / t0.elapsed().as_secs_f64()
+            (n * b.n) as f64 / t0.elapsed().as_secs_f64()
         })
         .collect();
     median(reps)
@@ -111,35 +137,46 @@ fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
     })
 }
 
-fn python_updates_per_sec(py: &Path, task: TaskId, threads: usize, updates: usize) -> Option<f64> {
+/// PyTorch eager's median samples/s for the same row, or `None` if it cannot run.
+fn pytorch_samples_per_sec(
+    py: &Path,
+    cfg: &Config,
+    precision: ResolvedPrecision,
+    threads: usize,
+    seconds: f64,
+) -> Option<f64> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).parent()?.join("deploy/bench_ddpg.py");
-    let s = task.spec();
+    let s = cfg.task.spec();
+    let d = &cfg.ddpg;
+    let args = [
+        ("--threads", threads.to_string()),
+        ("--seconds", seconds.to_string()),
+        ("--obs", s.obs_dim.to_string()),
+        ("--goal", s.goal_dim.to_string()),
+        ("--act", s.act_dim.to_string()),
+        ("--batch", d.batch_size.to_string()),
+        ("--hidden", d.hidden.to_string()),
+        ("--layers", d.layers.to_string()),
+        ("--precision", precision.to_string()),
+    ];
     let reps: Vec<f64> = (0..3)
         .filter_map(|_| {
             // The trimmed libtorch on LD_LIBRARY_PATH must not shadow the venv's full torch.
-            let out = Command::new(py)
-                .env_remove("LD_LIBRARY_PATH")
-                .arg(&script)
-                .args(["--threads", &threads.to_string(), "--updates", &updates.to_string()])
-                .args([
-                    "--obs",
-                    &s.obs_dim.to_string(),
-                    "--goal",
-                    &s.goal_dim.to_string(),
-                    "--act",
-                    &s.act_dim.to_string(),
-                ])
-                .output()
-                .ok()?;
+            let mut cmd = Command::new(py);
+            cmd.env_remove("LD_LIBRARY_PATH").arg(&script);
+            for (k, v) in &args {
+                cmd.arg(k).arg(v);
+            }
+            let out = cmd.output().ok()?;
             let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
-            v["updates_per_sec"].as_f64()
+            Some(v["updates_per_sec"].as_f64()? * d.batch_size as f64)
         })
         .collect();
     (!reps.is_empty()).then(|| median(reps))
 }
 
 /// Insert throughput (transitions/s) and sample throughput (rows/s) for one mode and rule.
-fn buffer_rates(task: TaskId, mode: HerMode, rule: RankRule, threshold: Option<f64>) -> (f64, f64) {
+fn buffer_rates(task: TaskId, mode: HerMode, rule: RankRule, threshold: Option<f64>, batch: usize) -> (f64, f64) {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let eps: Vec<Episode> = (0..64).map(|_| synthetic_episode(task, &mut rng)).collect();
     let cfg = ReplayConfig { task, capacity: 1_000_000, mode, k: 4, rule };
@@ -152,36 +189,73 @@ fn buffer_rates(task: TaskId, mode: HerMode, rule: RankRule, threshold: Option<f
     }
     let insert_rate = (n_insert * steps) as f64 / t0.elapsed().as_secs_f64();
     let mut b = Batch::default();
-    let n_sample = 2000;
+    let n_sample = (512_000 / batch).max(10);
     let t0 = Instant::now();
     for _ in 0..n_sample {
-        rb.sample(256, threshold, &mut rng, &mut b);
+        rb.sample(batch, threshold, &mut rng, &mut b);
     }
-    let sample_rate = (n_sample * 256) as f64 / t0.elapsed().as_secs_f64();
+    let sample_rate = (n_sample * batch) as f64 / t0.elapsed().as_secs_f64();
     (insert_rate, sample_rate)
 }
 
-/// Runs the benchmark and prints the table.
+/// Runs the benchmark and prints the tables.
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let task = args.task;
     let s = task.spec();
+    let cpu = this_cpu();
+    let mut cfg = Config { task, ..Config::default() };
+    println!("erher-learner bench on {}", cpu.describe());
     println!(
-        "erher-learner bench: {} (obs {}, goal {}, act {}), batch 256, 3 x 256 ReLU",
-        task, s.obs_dim, s.goal_dim, s.act_dim
+        "task {} (obs {}, goal {}, act {}), {} x {} ReLU, {:.2} MFLOP per sample and update",
+        task,
+        s.obs_dim,
+        s.goal_dim,
+        s.act_dim,
+        cfg.ddpg.layers,
+        cfg.ddpg.hidden,
+        update_flops_per_sample(&cfg) / 1e6
     );
     let py = find_python(args.python.as_deref());
-    println!("\nDDPG update (median of 3 x {} updates)", args.updates);
-    println!("{:>8} {:>14} {:>16} {:>8}", "threads", "rust upd/s", "pytorch upd/s", "ratio");
-    let mut rust_1 = 0.0;
-    for threads in [1, 2] {
-        let r = rust_updates_per_sec(task, threads, args.updates);
-        if threads == 1 {
-            rust_1 = r;
+    let amx_peak = cpu.amx_peak_flops_per_core();
+    // Two 512-bit FMA units: 64 fp32 FLOP per cycle.
+    let avx512_peak = cpu.avx512f.then_some(()).and(cpu.mhz).map(|m| 64.0 * m * 1e6);
+    println!(
+        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.0} s); peak = {} per core",
+        args.seconds,
+        match (amx_peak, avx512_peak) {
+            (Some(a), Some(v)) => format!("AMX {:.2} TFLOP/s bf16, AVX-512 {:.0} GFLOP/s fp32", a / 1e12, v / 1e9),
+            (None, Some(v)) => format!("AVX-512 {:.0} GFLOP/s fp32", v / 1e9),
+            _ => "unknown".to_string(),
         }
-        let p = py.as_deref().and_then(|py| python_updates_per_sec(py, task, threads, args.updates));
-        match p {
-            Some(p) => println!("{threads:>8} {r:>14.1} {p:>16.1} {:>7.2}x", r / p),
-            None => println!("{threads:>8} {r:>14.1} {:>16} {:>8}", "-", "-"),
+    );
+    println!(
+        "{:>6} {:>9} {:>7} {:>13} {:>15} {:>7} {:>10} {:>8}",
+        "batch", "precision", "threads", "erher smp/s", "pytorch smp/s", "ratio", "GFLOP/s", "of peak"
+    );
+    let flops = update_flops_per_sample(&cfg);
+    for &threads in &args.threads {
+        tch::set_num_threads(threads as i32);
+        for &batch in &args.batch {
+            for &precision in &args.precision {
+                cfg.ddpg.batch_size = batch;
+                let e = erher_samples_per_sec(&cfg, precision, args.seconds);
+                let p =
+                    py.as_deref().and_then(|py| pytorch_samples_per_sec(py, &cfg, precision, threads, args.seconds));
+                let gflops = e * flops / 1e9;
+                let peak = match precision {
+                    ResolvedPrecision::Bf16 => amx_peak,
+                    ResolvedPrecision::Fp32 => avx512_peak,
+                }
+                .map(|p| p * threads as f64);
+                let of_peak = peak.map_or_else(|| "-".to_string(), |p| format!("{:.1}%", 100.0 * gflops * 1e9 / p));
+                let (ps, ratio) = match p {
+                    Some(p) => (format!("{p:.0}"), format!("{:.2}x", e / p)),
+                    None => ("-".to_string(), "-".to_string()),
+                };
+                println!(
+                    "{batch:>6} {precision:>9} {threads:>7} {e:>13.0} {ps:>15} {ratio:>7} {gflops:>10.1} {of_peak:>8}"
+                );
+            }
         }
     }
     if py.is_none() {
@@ -189,27 +263,35 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
             "(PyTorch baseline skipped: no Python that imports torch; deploy/setup-pytorch-bench.sh installs one)"
         );
     }
-    println!("\nreplay buffer, 1e6 capacity, k = 4 (transitions/s through insert; rows/s through sample)");
-    println!("{:<32} {:>14} {:>14} {:>18}", "mode / rule", "insert tr/s", "sample rows/s", "share @ 20 upd/ep");
+    if args.no_buffer {
+        return Ok(());
+    }
+    let batch = args.batch.first().copied().unwrap_or(256);
+    cfg.ddpg.batch_size = batch;
+    println!(
+        "\nreplay buffer, 1e6 capacity, k = 4, batch {batch} (transitions/s through insert; rows/s through sample)"
+    );
+    println!("{:<32} {:>14} {:>14} {:>18}", "mode / rule", "insert tr/s", "sample rows/s", "share of learner");
     let cases = [
         ("insert / none", HerMode::Insert, RankRule::None, None),
         ("insert / paper 0.3", HerMode::Insert, RankRule::Paper, Some(0.3)),
         ("sample / none", HerMode::Sample, RankRule::None, None),
         ("sample / released-code 0.4", HerMode::Sample, RankRule::ReleasedCode, Some(0.4)),
     ];
-    let cfg = Config::default();
+    tch::set_num_threads(1);
+    let update_rate = erher_samples_per_sec(&cfg, ResolvedPrecision::Fp32, args.seconds.min(1.0)) / batch as f64;
     let upd_per_ep = cfg.train.updates_per_cycle as f64 / cfg.train.episodes_per_cycle as f64;
     for (name, mode, rule, thr) in cases {
-        let (ins, smp) = buffer_rates(task, mode, rule, thr);
-        // Per episode: insert T transitions, then upd_per_ep × (sample 256 + one update).
+        let (ins, smp) = buffer_rates(task, mode, rule, thr, batch);
+        // Per episode: insert T transitions, then upd_per_ep × (sample a batch + one update).
         let t_insert = s.max_episode_steps as f64 / ins;
-        let t_sample = upd_per_ep * 256.0 / smp;
-        let t_update = upd_per_ep / rust_1.max(1e-9);
+        let t_sample = upd_per_ep * batch as f64 / smp;
+        let t_update = upd_per_ep / update_rate.max(1e-9);
         let share = (t_insert + t_sample) / (t_insert + t_sample + t_update);
         println!("{name:<32} {ins:>14.0} {smp:>14.0} {:>17.2}%", share * 100.0);
     }
     println!(
-        "\n(share = insert + sample time as a fraction of the learner's time at the default ratio, 1 thread; target < 2%)"
+        "\n(share = insert + sample time as a fraction of the learner's time at the default ratio, fp32, 1 thread)"
     );
     Ok(())
 }

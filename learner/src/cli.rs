@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use crate::progress::ProgressMode;
 use anyhow::{Context, bail};
 use erher_common::TaskId;
-use erher_common::config::{Config, HerMode, RankRule, check_threshold};
+use erher_common::config::{Config, HerMode, Precision, RankRule, check_threshold};
 
 /// A ranking threshold flag: a distance, or `none` for plain HER.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,6 +62,9 @@ pub struct TrainArgs {
     /// libtorch threads for the learner.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16), fp32 or bf16.
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Run folder (default: runs/<task>-s<seed>-<unix time>).
     #[arg(long, conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
@@ -141,8 +144,11 @@ impl TrainArgs {
         Ok(cfg)
     }
 
-    /// Applies the budget and thread flags (the ones a resumed run may change).
+    /// Applies the budget, thread and precision flags (the ones a resumed run may change).
     fn apply_budget(&self, cfg: &mut Config) {
+        if let Some(p) = self.precision {
+            cfg.ddpg.precision = p;
+        }
         if let Some(n) = self.env_steps {
             cfg.budget.env_steps = Some(n);
         }

@@ -5,46 +5,53 @@
 //! is at most one cycle of updates behind the data it has; otherwise it trains and leaves episodes
 //! in the actors' queues, whose backpressure then slows the actors (they wait, they never drop).
 //! So the update ratio holds exactly whatever the actor count, and lag shows up as policy lag.
+//!
+//! Evaluation (see [`erher_common::eval`]): at every epoch's end the learner publishes a new
+//! version and opens its evaluation; the weights messages carry the request until its
+//! `train.eval_episodes` episodes have arrived, and the row is written then ([`Session`]). The
+//! learner keeps training meanwhile. At a budget or target stop it waits (up to
+//! [`EVAL_DRAIN`], training no more) for the evaluations still open; at a signal it does not.
+//!
+//! [`serve`] is the loop over any [`EpisodeSource`] and [`WeightsPublisher`] (the in-process
+//! transport in tests); [`run`] opens the run's iceoryx2 node and serves it.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use erher_common::Episode;
 use erher_common::config::Config;
 use erher_common::transport::ipc::{IpcConfig, IpcNode};
-use erher_common::transport::{EpisodeSource, WeightsPublisher};
-use erher_common::wire::WeightsMsg;
+use erher_common::transport::{EpisodeSource, TransportError, WeightsPublisher};
+use erher_common::wire::{MAX_EVAL_ACTORS, PolicySnapshot, WeightsMsg};
+use erher_common::{Episode, EpisodeKind};
 use tracing::{info, warn};
 
-use crate::checkpoint::{self, Checkpoint, LoopState};
-use crate::control::Control;
+use crate::checkpoint::{self, Checkpoint};
 use crate::losses::{LossBook, LossReport};
-use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
-use crate::progress::{Progress, ProgressMode};
 use crate::rundir::Summary;
+use crate::session::{Session, SessionOptions, StopReason};
 use crate::trainer::Trainer;
 
 /// Options of a distributed learner beyond the config.
 #[derive(Debug, Clone, Default)]
 pub struct LearnerOptions<'a> {
     pub run_id: String,
-    /// Stop at the first epoch whose evaluation success reaches this.
-    pub target_success: Option<f64>,
+    pub session: SessionOptions,
     /// Continue from this checkpoint.
     pub resume: Option<&'a Checkpoint>,
-    /// The live progress line.
-    pub progress: ProgressMode,
     /// When this learner process started (Unix ms; 0: when [`run`] starts). Actor processes
     /// started before it that it never heard from are an earlier learner's business.
     pub started_ms: u64,
+    /// This learner's incarnation (random per process; 0: drawn by [`run`]).
+    pub learner: u64,
 }
 
-/// Counts of what arrived, for the log and the summary.
+/// What one receive brought, for the loop to hand out.
 #[derive(Debug, Default)]
 struct Ingest {
-    episodes: Vec<Episode>,
+    train: Vec<Episode>,
+    eval: Vec<Episode>,
     lag_sum: f64,
     lag_n: u64,
     rejected: u64,
@@ -88,19 +95,47 @@ pub fn unix_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
-/// Builds the weights message of the trainer's current policy, with each actor's quota of
-/// training episodes for this version (see [`episode_quota`]).
-pub fn weights_msg(t: &Trainer, n_actors: usize) -> WeightsMsg {
+/// The trainer's current policy as a snapshot (what actors run and evaluations evaluate).
+pub fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
     let (params, o, g) = t.policy_snapshot();
+    PolicySnapshot { params, obs_mean: o.mean, obs_std: o.std, goal_mean: g.mean, goal_std: g.std }
+}
+
+/// Builds the weights message of the trainer's current policy, with each actor's quota of
+/// training episodes for this version (see [`broadcast_plan`]) and the open evaluations.
+pub fn weights_msg(t: &Trainer, actors: &Actors, session: &Session<'_>, learner: u64) -> WeightsMsg {
     WeightsMsg {
         task: t.cfg.task,
         version: t.counters.policy_version,
-        params,
-        obs_mean: o.mean,
-        obs_std: o.std,
-        goal_mean: g.mean,
-        goal_std: g.std,
-        episode_quota: broadcast_plan(&t.cfg, n_actors).quota,
+        learner,
+        policy: policy_snapshot(t),
+        episode_quota: broadcast_plan(&t.cfg, actors.active()).quota,
+        evals: session.eval_requests(),
+        eval_actors: actors.evaluators(),
+    }
+}
+
+/// Actor ids and when each was last heard from.
+#[derive(Debug, Default)]
+pub struct Actors {
+    seen: BTreeMap<u32, Instant>,
+}
+
+impl Actors {
+    fn heard(&mut self, id: u32) {
+        self.seen.insert(id, Instant::now());
+    }
+
+    /// Actors heard from in the last minute (dead or given-up actors stop counting).
+    pub fn active(&self) -> usize {
+        self.seen.values().filter(|t| t.elapsed() < ACTIVE_WINDOW).count()
+    }
+
+    /// The actors that share evaluation episodes: heard from in the last [`EVAL_WINDOW`], at most
+    /// [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its episodes go to
+    /// the others).
+    pub fn evaluators(&self) -> Vec<u32> {
+        self.seen.iter().filter(|(_, t)| t.elapsed() < EVAL_WINDOW).map(|(&id, _)| id).take(MAX_EVAL_ACTORS).collect()
     }
 }
 
@@ -150,180 +185,204 @@ impl Broadcast {
         &mut self,
         t: &mut Trainer,
         p: &mut impl WeightsPublisher,
-        n_actors: usize,
-    ) -> Result<(), erher_common::transport::TransportError> {
+        w: Who<'_, '_>,
+    ) -> Result<(), TransportError> {
         t.counters.policy_version += 1;
-        self.resend(t, p, n_actors)
+        self.resend(t, p, w)
     }
 
     /// Publishes the current version (again), and starts counting from zero.
-    fn resend(
-        &mut self,
-        t: &Trainer,
-        p: &mut impl WeightsPublisher,
-        n_actors: usize,
-    ) -> Result<(), erher_common::transport::TransportError> {
-        p.publish(&weights_msg(t, n_actors))?;
+    fn resend(&mut self, t: &Trainer, p: &mut impl WeightsPublisher, w: Who<'_, '_>) -> Result<(), TransportError> {
+        p.publish(&weights_msg(t, w.actors, w.session, w.learner))?;
         *self = Broadcast::new();
         Ok(())
     }
 }
 
-/// Actor ids heard from in the last minute (dead or given-up actors stop counting).
-fn active_actors(seen: &BTreeMap<u32, Instant>) -> usize {
-    seen.values().filter(|t| t.elapsed() < ACTIVE_WINDOW).count()
+/// What a weights message is addressed by: the actors, the open evaluations, the learner.
+#[derive(Clone, Copy)]
+struct Who<'s, 'a> {
+    actors: &'s Actors,
+    session: &'s Session<'a>,
+    learner: u64,
 }
 
 const ACTIVE_WINDOW: Duration = Duration::from_secs(60);
+/// Actors heard from this recently share the evaluation episodes.
+const EVAL_WINDOW: Duration = Duration::from_secs(10);
+/// How long a learner that stops on a budget or the target waits for open evaluations.
+pub const EVAL_DRAIN: Duration = Duration::from_secs(60);
 /// An idle learner re-sends its weights this often, releasing actors that wait for a version
 /// whose episodes were lost.
 const HEARTBEAT: Duration = Duration::from_secs(1);
 
-/// Runs the learner until a budget, the target success, or a signal; returns its summary.
+/// Opens the run's iceoryx2 node and serves it until a budget, the target success, or a signal;
+/// returns the run's summary.
 pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::Result<Summary> {
-    tch::set_num_threads(cfg.train.threads as i32);
-    let control = Control::start(Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
-    let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
-    let n_params = trainer.ddpg.actor.shape.n_params();
+    let n_params = erher_common::policy::MlpShape::new(
+        cfg.task.spec().obs_dim + cfg.task.spec().goal_dim,
+        cfg.ddpg.hidden,
+        cfg.ddpg.layers,
+        cfg.task.spec().act_dim,
+    )
+    .n_params();
     let mut icfg = IpcConfig::new(opts.run_id.clone(), cfg.task, n_params);
     icfg.send_timeout = Duration::from_millis(cfg.actors.send_timeout_ms);
     let node = IpcNode::new(&icfg, "learner").context("cannot open the run's iceoryx2 node")?;
     let mut source = node.episode_source()?;
     let mut publisher = node.weights_publisher()?;
-    publisher.publish(&weights_msg(&trainer, 0))?;
-    let mut metrics = MetricsWriter::open_from(run_dir, resumed.as_ref().map_or(0, |l| l.epoch))?;
+    let mut opts = opts.clone();
+    if opts.learner == 0 {
+        use rand::TryRngCore as _;
+        opts.learner = rand::rngs::OsRng.try_next_u64().context("cannot draw the learner incarnation")?.max(1);
+    }
+    let mut housekeeping = || {
+        let c = node.cleanup_dead();
+        if c.cleaned > 0 {
+            info!(cleaned = c.cleaned, "cleaned up dead actor nodes");
+        }
+    };
+    serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping)
+}
+
+/// The learner loop over any transport. `housekeeping` runs every few seconds (dead-node cleanup
+/// for iceoryx2).
+pub fn serve(
+    cfg: &Config,
+    run_dir: &Path,
+    opts: &LearnerOptions<'_>,
+    source: &mut impl EpisodeSource,
+    publisher: &mut impl WeightsPublisher,
+    housekeeping: &mut dyn FnMut(),
+) -> anyhow::Result<Summary> {
+    tch::set_num_threads(cfg.train.threads as i32);
+    let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
+    let learner = opts.learner;
+    let mut session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
+    let mut actors = Actors::default();
+    publisher.publish(&weights_msg(&trainer, &actors, &session, learner))?;
     let started_ms = if opts.started_ms > 0 { opts.started_ms } else { unix_ms() };
     let ledgers = ledger_dir(run_dir);
     std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
     let mut losses = LossBook::new();
-    let mut summary = resumed.as_ref().map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
-    let start = Instant::now();
-    let wall_offset = summary.wall_secs;
-    let wall = || wall_offset + start.elapsed().as_secs_f64();
-    let mut clock = RateClock::new(trainer.counters.episodes, trainer.counters.updates);
-    let progress = Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters.env_steps);
     let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
-    let mut epoch = resumed.as_ref().map_or(0, |l| l.epoch);
+    let (mut lag_sum, mut lag_n) = (0.0, 0u64);
     let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
     let mut broadcast = Broadcast::new();
-    let mut actors_seen: BTreeMap<u32, Instant> = BTreeMap::new();
+    let mut foreign_evals = 0u64;
     info!(run_id = %opts.run_id, task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0),
-        "learner waiting for actors");
+        learner = format!("{learner:016x}"), "learner waiting for actors");
+    let mut draining: Option<(StopReason, Instant)> = None;
     let stop_reason = loop {
-        if control.stop_requested() {
-            break "signal";
-        }
-        if let Some(r) = trainer.over_budget(Duration::from_secs_f64(wall())) {
-            break r;
+        // Stopping: a signal at once; a budget or the target once the open evaluations are in.
+        match (draining, session.stop_reason(&trainer)) {
+            (_, Some(StopReason::Signal)) => break StopReason::Signal,
+            (Some((r, since)), _) if session.evals_open() == 0 || since.elapsed() > EVAL_DRAIN => break r,
+            (None, Some(r)) if session.evals_open() == 0 => break r,
+            (None, Some(r)) => {
+                info!(open = session.evals_open(), reason = %r, "stopping once the open evaluations are in");
+                draining = Some((r, Instant::now()));
+            }
+            _ => {}
         }
         // Take data only while not behind; otherwise leave it queued (backpressure on actors).
         let mut received = 0;
-        if trainer.updates_due() <= max_lead {
-            ingest.episodes.clear();
+        if draining.is_some() || trainer.updates_due() <= max_lead {
             let version = trainer.counters.policy_version;
-            let eps = &mut ingest;
-            let book = &mut losses;
+            let (eps, book, seen) = (&mut ingest, &mut losses, &mut actors);
             received = source.recv(cfg.train.episodes_per_cycle.max(1), &mut |r| match r {
                 Ok(ep) => {
-                    eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
-                    eps.lag_n += 1;
-                    actors_seen.insert(ep.meta.actor_id, Instant::now());
+                    seen.heard(ep.meta.actor_id);
                     if let Some(old) = book.observe(ep.meta.actor_id, ep.meta.incarnation, ep.meta.seq) {
                         eps.restarts.push((ep.meta.actor_id, old));
                     }
-                    eps.episodes.push(ep.clone());
+                    if ep.meta.kind.is_eval() {
+                        eps.eval.push(ep.clone());
+                    } else {
+                        eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
+                        eps.lag_n += 1;
+                        eps.train.push(ep.clone());
+                    }
                 }
                 Err(rej) => {
                     eps.rejected += 1;
                     warn!(reason = rej.error.reason(), error = %rej.error, actor = rej.header.actor_id, "rejected an episode");
                 }
             })?;
-            if !ingest.episodes.is_empty() {
-                broadcast.episodes += ingest.episodes.len();
-                trainer.ingest(&ingest.episodes)?;
-                progress.tick(trainer.counters.env_steps);
+            for ep in ingest.eval.drain(..) {
+                match ep.meta.kind {
+                    EpisodeKind::Eval(tag) if ep.meta.learner == learner => {
+                        session.record_eval(&mut trainer, &ep, tag);
+                    }
+                    _ => foreign_evals += 1,
+                }
             }
+            // While draining, training data is received (the actors' books balance) but no
+            // longer trained on: the budget is used up.
+            if !ingest.train.is_empty() && draining.is_none() {
+                broadcast.episodes += ingest.train.len();
+                trainer.ingest(&ingest.train)?;
+                session.tick(trainer.counters.env_steps);
+                (lag_sum, lag_n) = (lag_sum + ingest.lag_sum, lag_n + ingest.lag_n);
+            }
+            ingest.train.clear();
+            (ingest.lag_sum, ingest.lag_n) = (0.0, 0);
             for (actor, old) in ingest.restarts.drain(..) {
                 log_restart(&losses, run_dir, started_ms, actor, old);
             }
         }
+        let who = Who { actors: &actors, session: &session, learner };
         let mut worked = received > 0;
-        if trainer.updates_due() > 0 {
+        if draining.is_none() && trainer.updates_due() > 0 {
             trainer.train_step();
             broadcast.updates += 1;
             worked = true;
             // The plan never shortens a version below `weights_every_updates`: look it up only then.
-            if broadcast.updates >= cfg.actors.weights_every_updates {
-                let n_actors = active_actors(&actors_seen);
-                if broadcast.updates >= broadcast_plan(cfg, n_actors).every_updates {
-                    broadcast.new_version(&mut trainer, &mut publisher, n_actors)?;
-                }
+            if broadcast.updates >= cfg.actors.weights_every_updates
+                && broadcast.updates >= broadcast_plan(cfg, actors.active()).every_updates
+            {
+                broadcast.new_version(&mut trainer, publisher, who)?;
             }
             if trainer.updates_due() > 4 * max_lead && last_behind_log.elapsed() > Duration::from_secs(10) {
                 warn!(due = trainer.updates_due(), "learner is behind the configured update ratio");
                 last_behind_log = Instant::now();
             }
         }
+        if draining.is_none() && trainer.counters.episodes >= next_row_at {
+            // The epoch ends: its row waits for the evaluation of the version published now.
+            next_row_at += episodes_per_epoch;
+            let lag = (lag_n > 0).then(|| lag_sum / lag_n as f64);
+            (lag_sum, lag_n) = (0.0, 0);
+            let row = session.end_epoch(&mut trainer, lag);
+            session.open_eval(row, trainer.counters.policy_version + 1, policy_snapshot(&trainer));
+            let who = Who { actors: &actors, session: &session, learner };
+            broadcast.new_version(&mut trainer, publisher, who)?;
+        }
         if last_tick.elapsed() > Duration::from_millis(20) {
             publisher.tick()?;
             last_tick = Instant::now();
         }
         if last_cleanup.elapsed() > Duration::from_secs(5) {
-            let c = node.cleanup_dead();
-            if c.cleaned > 0 {
-                info!(cleaned = c.cleaned, "cleaned up dead actor nodes");
-            }
+            housekeeping();
             last_cleanup = Instant::now();
         }
-        let train_eps = trainer.counters.episodes;
-        if train_eps >= next_row_at {
-            next_row_at += episodes_per_epoch;
-            let w = trainer.take_window();
-            let lag = (ingest.lag_n > 0).then(|| ingest.lag_sum / ingest.lag_n as f64);
-            ingest.lag_sum = 0.0;
-            ingest.lag_n = 0;
-            let rates = clock.lap(trainer.counters.episodes, trainer.counters.updates);
-            let row = MetricsRow::from_window(epoch, wall(), &trainer, &w, rates, lag);
-            metrics.write_logged(&row);
-            progress.on_row(&row);
-            if let Some(s) = row.eval_success {
-                summary.observe_eval(row.env_steps, s);
-            }
-            let st = source.stats();
-            info!(epoch, env_steps = row.env_steps, eval_success = ?row.eval_success, train_success = ?row.train_success,
-                updates = row.updates, eps_per_sec = format!("{:.1}", rates.0), upd_per_sec = format!("{:.1}", rates.1),
-                lag = ?row.policy_lag, rejected = st.rejected, gaps = st.seq.missing, actors = active_actors(&actors_seen), "epoch");
-            epoch += 1;
-            if let (Some(t), Some(s)) = (opts.target_success, row.eval_success)
-                && s >= t
-            {
-                break "target success reached";
-            }
-        }
-        if control.take_checkpoint_due() {
-            summary.wall_secs = wall();
-            let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: Vec::new() };
-            checkpoint::save_logged(&trainer, &ls, run_dir);
-        }
+        session.checkpoint_if_due(&trainer, &[]);
         if !worked {
             // Caught up and idle: make sure actors waiting for newer weights get them (a new
             // version after any training or data, else the same one now and then).
-            let n_actors = active_actors(&actors_seen);
-            if broadcast.updates > 0 || broadcast.episodes > 0 {
-                broadcast.new_version(&mut trainer, &mut publisher, n_actors)?;
-            } else if n_actors > 0 && broadcast.at.elapsed() > HEARTBEAT {
-                broadcast.resend(&trainer, &mut publisher, n_actors)?;
+            let who = Who { actors: &actors, session: &session, learner };
+            if draining.is_none() && (broadcast.updates > 0 || broadcast.episodes > 0) {
+                broadcast.new_version(&mut trainer, publisher, who)?;
+            } else if actors.active() > 0 && broadcast.at.elapsed() > HEARTBEAT {
+                broadcast.resend(&trainer, publisher, who)?;
             }
             source.wait(Duration::from_millis(20))?;
         }
     };
-    if let Err(e) = metrics.retry() {
-        tracing::error!("{e}");
-    }
-    let st = source.stats();
+    let st = source.stats().clone();
     let lost = account_losses(&losses, run_dir, started_ms);
     if let Some(l) = &lost {
         let log = if l.lost > 0 { "episodes were lost in flight (actors died)" } else { "no episode lost in flight" };
@@ -338,12 +397,11 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             "{log}"
         );
     }
-    info!(reason = stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
-        rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped, "learner stopping");
-    summary.wall_secs = wall();
-    let ls = LoopState { epoch, summary: summary.clone(), extra_rngs: Vec::new() };
-    checkpoint::save_logged(&trainer, &ls, run_dir);
-    summary.finish(&trainer.counters, wall(), stop_reason, run_dir)?;
+    info!(reason = %stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
+        rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped,
+        eval_refused = session.eval_refused, foreign_evals, "learner stopping");
+    let eval_refused = session.eval_refused;
+    let summary = session.finish(&trainer, stop_reason, &[])?;
     crate::rundir::write_atomic(
         &run_dir.join("transport.json"),
         serde_json::to_string_pretty(&serde_json::json!({
@@ -351,6 +409,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
             "duplicates_dropped": st.duplicates_dropped, "incarnations": st.seq.incarnations,
             "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
+            "eval_refused": eval_refused, "eval_foreign": foreign_evals,
         }))?
         .as_bytes(),
     )?;

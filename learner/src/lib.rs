@@ -2,9 +2,12 @@
 //! training loops (single process and distributed), checkpoints and the weight broadcast.
 //!
 //! - [`replay`] and [`ranking`]: storage, HER relabelling (insert or sample time), both ER rules;
-//! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update;
+//! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update in fp32 or bf16;
+//! - [`precision`]: `ddpg.precision` resolved against this CPU;
 //! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
-//! - [`serial`]: the single-process loop; [`cli`], [`rundir`], [`metrics`]: run plumbing.
+//! - [`session`]: what both loops share (metrics, evaluation rows, stop reasons, checkpoints);
+//! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
+//! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 
 pub mod aggregate;
 pub mod bench;
@@ -12,15 +15,19 @@ pub mod calibrate;
 pub mod checkpoint;
 pub mod cli;
 pub mod control;
+pub mod curve;
 pub mod ddpg;
 pub mod distributed;
+pub mod evaluation;
 pub mod losses;
 pub mod metrics;
 pub mod plot;
+pub mod precision;
 pub mod progress;
 pub mod ranking;
 pub mod replay;
 pub mod rundir;
 pub mod serial;
+pub mod session;
 pub mod tensorboard;
 pub mod trainer;

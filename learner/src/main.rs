@@ -102,12 +102,19 @@ fn prepare(args: &TrainArgs) -> anyhow::Result<(Config, PathBuf, Option<Checkpoi
 }
 
 fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
+    let rate = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"));
+    let reach = |steps: Option<u64>, secs: Option<f64>| match (steps, secs) {
+        (Some(n), Some(t)) => format!("{n} env steps, {t:.0} s"),
+        (Some(n), None) => format!("{n} env steps"),
+        _ => "not reached".to_string(),
+    };
     println!(
-        "run folder: {}\nfinal eval success {:?}, best {:?}, steps to 0.9: {:?} ({}, {} env steps, {:.0} s)",
+        "run folder: {}\nfinal eval success {}, best {}; 0.9 first at {}, sustained from {} ({}, {} env steps, {:.0} s)",
         dir.display(),
-        s.final_eval_success,
-        s.best_eval_success,
-        s.steps_to_0_9,
+        rate(s.final_eval_success),
+        rate(s.best_eval_success),
+        reach(s.steps_to_0_9, s.secs_to_0_9),
+        reach(s.sustained_steps_to_0_9, s.sustained_secs_to_0_9),
         s.stop_reason,
         s.env_steps,
         s.wall_secs
@@ -116,11 +123,8 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
 
 fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
     let (cfg, dir, ck) = prepare(args)?;
-    let s = serial::run(
-        &cfg,
-        &dir,
-        serial::SerialOptions { target_success, resume: ck.as_ref(), progress: args.progress },
-    )?;
+    let session = erher_learner::session::SessionOptions { target_success, progress: args.progress };
+    let s = serial::run(&cfg, &dir, serial::SerialOptions { session, resume: ck.as_ref() })?;
     print_summary(&dir, &s);
     Ok(())
 }
@@ -132,10 +136,10 @@ fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> a
     let (cfg, dir, ck) = prepare(args)?;
     let opts = erher_learner::distributed::LearnerOptions {
         run_id,
-        target_success,
+        session: erher_learner::session::SessionOptions { target_success, progress: args.progress },
         resume: ck.as_ref(),
-        progress: args.progress,
         started_ms,
+        learner: 0,
     };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);

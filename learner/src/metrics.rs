@@ -19,7 +19,13 @@ pub struct MetricsRow {
     pub train_success: Option<f64>,
     pub eval_success: Option<f64>,
     pub eval_final_distance: Option<f64>,
+    /// Evaluation episodes counted: `train.eval_episodes` when `eval_complete`.
     pub eval_episodes: u64,
+    /// The weights version evaluated (the one published at the end of this epoch).
+    pub eval_version: Option<u64>,
+    /// Whether all `train.eval_episodes` arrived; `false` only for rows written at stop (or given
+    /// up) with what had arrived, which curves and summaries leave out.
+    pub eval_complete: bool,
     pub rank_proposed: u64,
     pub rank_kept: u64,
     pub threshold: Option<f64>,
@@ -33,7 +39,7 @@ pub struct MetricsRow {
 }
 
 /// The CSV header, in field order.
-pub const COLUMNS: [&str; 19] = [
+pub const COLUMNS: [&str; 21] = [
     "epoch",
     "wall_secs",
     "env_steps",
@@ -43,6 +49,8 @@ pub const COLUMNS: [&str; 19] = [
     "eval_success",
     "eval_final_distance",
     "eval_episodes",
+    "eval_version",
+    "eval_complete",
     "rank_proposed",
     "rank_kept",
     "threshold",
@@ -71,6 +79,8 @@ impl MetricsRow {
             opt(self.eval_success),
             opt(self.eval_final_distance),
             self.eval_episodes.to_string(),
+            self.eval_version.map(|v| v.to_string()).unwrap_or_default(),
+            self.eval_complete.to_string(),
             self.rank_proposed.to_string(),
             self.rank_kept.to_string(),
             opt(self.threshold),
@@ -271,6 +281,7 @@ mod tests {
         assert_eq!(values[0], "3");
         assert_eq!(values[6], "0.5");
         assert_eq!(values[5], "");
+        assert_eq!((values[9], values[10]), ("", "false"));
         let json = std::fs::read_to_string(dir.path().join("metrics.jsonl")).expect("jsonl");
         let v: serde_json::Value = serde_json::from_str(json.trim()).expect("json");
         let keys: Vec<_> = v.as_object().expect("object").keys().cloned().collect();
@@ -323,7 +334,8 @@ impl RateClock {
 }
 
 impl MetricsRow {
-    /// A row from the trainer's counters and the window of statistics since the last row.
+    /// A row from the trainer's counters and the window of statistics since the last row (its
+    /// evaluation is filled in by [`crate::evaluation::EvalBook`]).
     pub fn from_window(
         epoch: u64,
         wall_secs: f64,
@@ -340,9 +352,11 @@ impl MetricsRow {
             episodes: c.episodes,
             updates: c.updates,
             train_success: w.train_success(),
-            eval_success: w.eval_success(),
-            eval_final_distance: w.eval_final_distance(),
-            eval_episodes: w.eval_episodes,
+            eval_success: None,
+            eval_final_distance: None,
+            eval_episodes: 0,
+            eval_version: None,
+            eval_complete: false,
             rank_proposed: w.rank.proposed,
             rank_kept: w.rank.kept,
             threshold: t.threshold(),

@@ -14,6 +14,8 @@ use anyhow::{Context, bail};
 use erher_common::config::Config;
 use serde::Serialize;
 
+use crate::curve::{EvalPoint, LevelReached};
+
 /// Creates a fresh run folder (refusing one that already holds a run) and saves the config.
 pub fn create(dir: &Path, cfg: &Config) -> anyhow::Result<PathBuf> {
     if dir.join("config.toml").exists() {
@@ -40,7 +42,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// What a run reached, written to `summary.json`.
+/// What a run reached, written to `summary.json`. Levels are read off the complete
+/// evaluations (see [`crate::curve`]); `evals` is that curve.
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Summary {
     pub task: String,
@@ -53,9 +56,35 @@ pub struct Summary {
     pub wall_secs: f64,
     pub final_eval_success: Option<f64>,
     pub best_eval_success: Option<f64>,
-    /// Training env steps at the first evaluation with success ≥ 0.5 / ≥ 0.9.
+    /// Training env steps at the first complete evaluation with success ≥ 0.5 / ≥ 0.9.
     pub steps_to_0_5: Option<u64>,
     pub steps_to_0_9: Option<u64>,
+    /// Wall seconds (from the run's start) at the end of that epoch.
+    #[serde(default)]
+    pub secs_to_0_5: Option<f64>,
+    #[serde(default)]
+    pub secs_to_0_9: Option<f64>,
+    /// The same for the first epoch from which the success stays at or above the level for
+    /// [`crate::curve::SUSTAIN_EPOCHS`] consecutive epochs.
+    #[serde(default)]
+    pub sustained_steps_to_0_5: Option<u64>,
+    #[serde(default)]
+    pub sustained_steps_to_0_9: Option<u64>,
+    #[serde(default)]
+    pub sustained_secs_to_0_5: Option<f64>,
+    #[serde(default)]
+    pub sustained_secs_to_0_9: Option<f64>,
+    /// Rows written with an incomplete evaluation (at stop, or given up).
+    #[serde(default)]
+    pub incomplete_evals: u64,
+    /// The precision the updates ran in, and the CPU.
+    #[serde(default)]
+    pub precision: Option<String>,
+    #[serde(default)]
+    pub cpu: Option<String>,
+    /// Every complete evaluation, in epoch order.
+    #[serde(default)]
+    pub evals: Vec<EvalPoint>,
     pub stop_reason: String,
 }
 
@@ -75,6 +104,16 @@ impl Summary {
             best_eval_success: None,
             steps_to_0_5: None,
             steps_to_0_9: None,
+            secs_to_0_5: None,
+            secs_to_0_9: None,
+            sustained_steps_to_0_5: None,
+            sustained_steps_to_0_9: None,
+            sustained_secs_to_0_5: None,
+            sustained_secs_to_0_9: None,
+            incomplete_evals: 0,
+            precision: None,
+            cpu: None,
+            evals: Vec::new(),
             stop_reason: String::new(),
         }
     }
@@ -106,16 +145,30 @@ impl Summary {
         serde_json::from_str(&text).with_context(|| format!("{}: malformed", p.display()))
     }
 
-    /// Folds one evaluation result in.
-    pub fn observe_eval(&mut self, env_steps: u64, success: f64) {
-        self.final_eval_success = Some(success);
-        self.best_eval_success = Some(self.best_eval_success.map_or(success, |b| b.max(success)));
-        if success >= 0.5 && self.steps_to_0_5.is_none() {
-            self.steps_to_0_5 = Some(env_steps);
+    /// Folds one written metrics row in: a complete evaluation is a point of the curve; an
+    /// incomplete one is only counted.
+    pub fn observe_row(&mut self, row: &crate::metrics::MetricsRow) {
+        match row.eval_success {
+            Some(success) if row.eval_complete => self.observe_eval(EvalPoint {
+                epoch: row.epoch,
+                env_steps: row.env_steps,
+                wall_secs: row.wall_secs,
+                success,
+            }),
+            _ => self.incomplete_evals += 1,
         }
-        if success >= 0.9 && self.steps_to_0_9.is_none() {
-            self.steps_to_0_9 = Some(env_steps);
-        }
+    }
+
+    /// Folds one complete evaluation in.
+    pub fn observe_eval(&mut self, p: EvalPoint) {
+        self.final_eval_success = Some(p.success);
+        self.best_eval_success = Some(self.best_eval_success.map_or(p.success, |b| b.max(p.success)));
+        self.evals.push(p);
+        let (half, most) = (LevelReached::of(&self.evals, 0.5), LevelReached::of(&self.evals, 0.9));
+        (self.steps_to_0_5, self.secs_to_0_5) = (half.first_steps, half.first_secs);
+        (self.steps_to_0_9, self.secs_to_0_9) = (most.first_steps, most.first_secs);
+        (self.sustained_steps_to_0_5, self.sustained_secs_to_0_5) = (half.sustained_steps, half.sustained_secs);
+        (self.sustained_steps_to_0_9, self.sustained_secs_to_0_9) = (most.sustained_steps, most.sustained_secs);
     }
 }
 

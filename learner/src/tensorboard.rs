@@ -79,9 +79,11 @@ pub fn scalars_event(wall_time: f64, step: i64, scalars: &[(&str, f32)]) -> Vec<
 /// The scalars of one metrics row (absent values are left out).
 pub fn row_scalars(row: &MetricsRow) -> Vec<(&'static str, f32)> {
     let kept = (row.rank_proposed > 0).then(|| row.rank_kept as f64 / row.rank_proposed as f64);
+    // An incomplete evaluation (written at stop) is not a point of the curve.
+    let eval = |v: Option<f64>| v.filter(|_| row.eval_complete);
     [
-        ("eval/success", row.eval_success),
-        ("eval/final_distance", row.eval_final_distance),
+        ("eval/success", eval(row.eval_success)),
+        ("eval/final_distance", eval(row.eval_final_distance)),
         ("train/success", row.train_success),
         ("loss/critic", row.critic_loss),
         ("loss/actor", row.actor_loss),
@@ -200,9 +202,17 @@ mod tests {
 
     #[test]
     fn row_scalars_leave_out_what_is_absent() {
-        let row = MetricsRow { eval_success: Some(0.5), rank_proposed: 4, rank_kept: 3, ..MetricsRow::default() };
+        let row = MetricsRow {
+            eval_success: Some(0.5),
+            eval_complete: true,
+            rank_proposed: 4,
+            rank_kept: 3,
+            ..MetricsRow::default()
+        };
         let s = row_scalars(&row);
         assert!(s.contains(&("eval/success", 0.5)) && s.contains(&("ranking/kept_fraction", 0.75)));
+        let partial = row_scalars(&MetricsRow { eval_complete: false, ..row });
+        assert!(!partial.iter().any(|(k, _)| *k == "eval/success"), "an incomplete evaluation is no point");
         assert!(!s.iter().any(|(k, _)| *k == "train/success" || *k == "policy_lag"));
     }
 }

@@ -14,6 +14,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::ddpg::{Ddpg, DdpgParams, UpdateStats};
+use crate::precision::PrecisionChoice;
 use crate::ranking::RankStats;
 use crate::replay::{Batch, ReplayBuffer, ReplayConfig, ReplayError};
 
@@ -24,7 +25,7 @@ pub struct Counters {
     pub env_steps: u64,
     /// Training episodes inserted.
     pub episodes: u64,
-    /// Evaluation episodes seen.
+    /// Evaluation episodes counted (never inserted, never env steps).
     pub eval_episodes: u64,
     /// Gradient updates done.
     pub updates: u64,
@@ -42,9 +43,6 @@ pub struct Window {
     pub rows: u64,
     pub train_episodes: u64,
     pub train_success: f64,
-    pub eval_episodes: u64,
-    pub eval_success: f64,
-    pub eval_final_distance: f64,
     pub rank: RankStats,
 }
 
@@ -73,12 +71,6 @@ impl Window {
     pub fn train_success(&self) -> Option<f64> {
         Self::mean(self.train_success, self.train_episodes)
     }
-    pub fn eval_success(&self) -> Option<f64> {
-        Self::mean(self.eval_success, self.eval_episodes)
-    }
-    pub fn eval_final_distance(&self) -> Option<f64> {
-        Self::mean(self.eval_final_distance, self.eval_episodes)
-    }
 }
 
 /// Errors building a trainer or feeding it.
@@ -94,6 +86,8 @@ pub enum TrainerError {
 #[derive(Debug)]
 pub struct Trainer {
     pub cfg: Config,
+    /// The precision the updates run in, and why.
+    pub precision: PrecisionChoice,
     pub buffer: ReplayBuffer,
     pub ddpg: Ddpg,
     pub o_norm: Normalizer,
@@ -114,6 +108,7 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6c65_6172_6e65_7200);
         let d = &cfg.ddpg;
         let clip = NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 };
+        let precision = crate::precision::for_config(cfg);
         let params = DdpgParams {
             gamma: cfg.gamma(),
             polyak: d.polyak,
@@ -122,6 +117,7 @@ impl Trainer {
             critic_lr: d.critic_lr,
             max_u: d.max_u,
             clip,
+            precision: precision.precision,
         };
         let ddpg = Ddpg::new(spec.obs_dim, spec.goal_dim, spec.act_dim, d.hidden, d.layers, params, &mut rng);
         let buffer = ReplayBuffer::new(
@@ -138,6 +134,7 @@ impl Trainer {
         let g_norm = Normalizer::new(spec.goal_dim, d.norm_eps);
         let (o_stats, g_stats) = (o_norm.stats(), g_norm.stats());
         Ok(Trainer {
+            precision,
             cfg: cfg.clone(),
             buffer,
             ddpg,
@@ -158,18 +155,14 @@ impl Trainer {
         self.cfg.threshold_at(self.counters.env_steps)
     }
 
-    /// Takes finished episodes: training episodes go into the buffer and update the normalizer
-    /// (through the HER sampler, as baselines does); evaluation episodes are only counted.
+    /// Takes finished training episodes: into the buffer, and through the HER sampler into the
+    /// normalizer (as baselines does). Evaluation episodes are not the trainer's (the loops give
+    /// them to [`crate::evaluation::EvalBook`]) and are skipped.
     pub fn ingest(&mut self, episodes: &[Episode]) -> Result<(), TrainerError> {
         let mut new_train = 0;
         for ep in episodes {
             match ep.meta.kind {
-                EpisodeKind::Eval => {
-                    self.counters.eval_episodes += 1;
-                    self.window.eval_episodes += 1;
-                    self.window.eval_success += f64::from(u8::from(ep.final_success()));
-                    self.window.eval_final_distance += ep.final_distance();
-                }
+                EpisodeKind::Eval(_) => debug_assert!(false, "evaluation episodes are not training data"),
                 EpisodeKind::Train => {
                     let thr = self.threshold();
                     self.buffer.insert(ep, thr, &mut self.rng)?;

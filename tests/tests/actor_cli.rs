@@ -15,6 +15,7 @@ use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::MlpShape;
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::{EpisodeSource, WeightsPublisher};
+use erher_common::wire::EvalRequest;
 use erher_common::{Episode, EpisodeKind, TaskId};
 use rand::{Rng, SeedableRng};
 
@@ -116,12 +117,12 @@ fn eval_with_a_bad_path_exits_2_naming_it() {
 fn run_with_a_bad_config_exits_2_naming_the_key() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("bad-run.toml");
-    std::fs::write(&cfg, "task = \"fetch-reach\"\n[actors]\neval_every = 0\n").unwrap();
+    std::fs::write(&cfg, "task = \"fetch-reach\"\n[actors]\nweights_every_updates = 0\n").unwrap();
     let o = actor().args(["run", "--run-id", "bad-config", "--actor-id", "0", "--config"]).arg(&cfg).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     let line = err.lines().find(|l| l.starts_with("error: ")).unwrap_or_default();
-    assert!(line.contains("bad-run.toml") && line.contains("actors.eval_every"), "{err}");
+    assert!(line.contains("bad-run.toml") && line.contains("actors.weights_every_updates"), "{err}");
     // An unknown key is named too.
     std::fs::write(&cfg, "[ddpg]\nhiden = 3\n").unwrap();
     let o = actor().args(["run", "--run-id", "bad-config", "--actor-id", "0", "--config"]).arg(&cfg).output().unwrap();
@@ -187,11 +188,10 @@ impl FakeLearner {
     }
 }
 
-fn write_config(dir: &Path, task: TaskId, hidden: usize, layers: usize, eval_every: u32) -> std::path::PathBuf {
+fn write_config(dir: &Path, task: TaskId, hidden: usize, layers: usize) -> std::path::PathBuf {
     let p = dir.join("config.toml");
     let text = format!(
-        "task = \"{}\"\nseed = 11\n[ddpg]\nhidden = {hidden}\nlayers = {layers}\n[actors]\neval_every = \
-         {eval_every}\nsend_timeout_ms = 1000\n",
+        "task = \"{}\"\nseed = 11\n[ddpg]\nhidden = {hidden}\nlayers = {layers}\n[actors]\nsend_timeout_ms = 1000\n",
         task.name()
     );
     std::fs::write(&p, text).unwrap();
@@ -227,10 +227,14 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
     let task = TaskId::FetchReach;
     let (hidden, layers) = (16, 2);
     let dir = tempfile::tempdir().unwrap();
-    let config = write_config(dir.path(), task, hidden, layers, 3);
+    let config = write_config(dir.path(), task, hidden, layers);
     let policy = random_policy(task, hidden, layers, 7, 3);
     let mut learner = FakeLearner::new("run", task, policy.shape.n_params());
-    learner.publisher.publish(&policy.to_weights_msg()).unwrap();
+    // The weights ask actor 2 for one evaluation episode of them: it comes first.
+    let mut msg = policy.to_weights_msg();
+    msg.evals.push(EvalRequest { epoch: 0, version: 7, episodes: 1, done: 0, policy: msg.policy.clone() });
+    msg.eval_actors = vec![2];
+    learner.publisher.publish(&msg).unwrap();
 
     let log = dir.path().join("actor.log");
     let mut child = spawn_actor(&learner.run_id, &config, 2, Some(3), &log);
@@ -250,17 +254,18 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
         let m = ep.meta;
         assert_eq!((m.actor_id, m.seq, m.policy_version), (2, i as u64, 7), "{m:?}");
         assert_eq!(m.incarnation, eps[0].meta.incarnation);
-        assert_eq!(m.kind, if i == 2 { EpisodeKind::Eval } else { EpisodeKind::Train }, "{m:?}");
+        let eval = EpisodeKind::Eval(erher_common::EvalTag { epoch: 0, index: 0 });
+        assert_eq!(m.kind, if i == 0 { eval } else { EpisodeKind::Train }, "{m:?}");
         assert!(ep.actions.iter().all(|a| a.abs() <= 1.0));
     }
     // The evaluation episode is the deterministic policy: replaying its observations through the
     // published policy gives its actions.
     let mut pi = policy.to_actor_policy().unwrap();
     let mut u = vec![0.0; s.act_dim];
-    for t in 0..eps[2].steps() {
-        pi.act(eps[2].obs_at(t), &eps[2].goal, &mut u);
-        for (a, b) in u.iter().zip(eps[2].action_at(t)) {
-            assert!((a - b).abs() < 1e-6, "step {t}: {u:?} vs {:?}", eps[2].action_at(t));
+    for t in 0..eps[0].steps() {
+        pi.act(eps[0].obs_at(t), &eps[0].goal, &mut u);
+        for (a, b) in u.iter().zip(eps[0].action_at(t)) {
+            assert!((a - b).abs() < 1e-6, "step {t}: {u:?} vs {:?}", eps[0].action_at(t));
         }
     }
     learner.finish();
@@ -270,7 +275,7 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
 fn run_stops_on_sigterm_with_exit_code_0() {
     let task = TaskId::FetchReach;
     let dir = tempfile::tempdir().unwrap();
-    let config = write_config(dir.path(), task, 8, 1, 10);
+    let config = write_config(dir.path(), task, 8, 1);
     let policy = random_policy(task, 8, 1, 1, 4);
     let mut learner = FakeLearner::new("sig", task, policy.shape.n_params());
     learner.publisher.publish(&policy.to_weights_msg()).unwrap();

@@ -32,7 +32,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// Upper bound of one test.
 const LIMIT: Duration = Duration::from_secs(240);
 /// The columns every metrics row has (learner/src/metrics.rs).
-const METRICS_COLUMNS: [&str; 19] = [
+const METRICS_COLUMNS: [&str; 21] = [
     "epoch",
     "wall_secs",
     "env_steps",
@@ -42,6 +42,8 @@ const METRICS_COLUMNS: [&str; 19] = [
     "eval_success",
     "eval_final_distance",
     "eval_episodes",
+    "eval_version",
+    "eval_complete",
     "rank_proposed",
     "rank_kept",
     "threshold",
@@ -276,7 +278,9 @@ fn log_has(path: &Path, needle: &str) -> bool {
 }
 
 /// The launcher trains FetchReach with one actor to an evaluation success of 0.9, then stops
-/// the actor, removes the run's shared memory and exits 0.
+/// the actor, removes the run's shared memory and exits 0. Every epoch's row holds exactly the
+/// configured 10 evaluation episodes, all of the version published at that epoch's end, and
+/// evaluation episodes neither count as env steps nor enter the replay buffer.
 #[test]
 fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     let mut h = Harness::new("launch");
@@ -303,7 +307,7 @@ fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     let best = s["best_eval_success"].as_f64().unwrap_or_else(|| panic!("no evaluation: {s}"));
     assert!(best >= 0.9, "best eval success {best} < 0.9: {s}");
     assert!(u64_of(&s, "env_steps") <= 20_000, "{s}");
-    assert_eq!(s["stop_reason"], "target success reached", "{s}");
+    assert_eq!(s["stop_reason"], "target-success", "{s}");
 
     let header = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
     let header: Vec<&str> = header.lines().next().unwrap_or_default().split(',').collect();
@@ -316,10 +320,29 @@ fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     assert!(steps.windows(2).all(|w| w[0] <= w[1]), "env_steps not monotonic: {steps:?}");
     let last_eval: f64 = rows.last().unwrap()["eval_success"].parse().expect("last row has an evaluation");
     assert!(last_eval >= 0.9, "{rows:?}");
+    let mut last_version = 0;
+    for (e, r) in rows.iter().enumerate() {
+        assert_eq!(r["epoch"], e.to_string(), "rows in epoch order: {rows:?}");
+        assert_eq!((r["eval_episodes"].as_str(), r["eval_complete"].as_str()), ("10", "true"), "row {e}: {r:?}");
+        let v: u64 = r["eval_version"].parse().unwrap_or_else(|_| panic!("row {e} has no eval_version: {r:?}"));
+        assert!(v > last_version, "row {e}: each epoch evaluates its own, newer version: {rows:?}");
+        last_version = v;
+    }
+    // Evaluation episodes are not env steps, not episodes, and not in the buffer: 20 training
+    // episodes of 50 steps per FetchReach epoch.
+    let epochs = rows.len() as u64;
+    assert_eq!(u64_of(&s, "env_steps"), 50 * u64_of(&s, "episodes"), "{s}");
+    let last = rows.last().unwrap();
+    let (steps, buffered): (u64, u64) =
+        (last["env_steps"].parse().unwrap(), last["buffer_transitions"].parse().unwrap());
+    assert_eq!((steps, buffered), (1000 * epochs, 1000 * epochs), "{last:?}");
 
     let t = read_json(&run_dir.join("transport.json"));
     assert_eq!(u64_of(&t, "rejected"), 0, "{t}");
     assert!(u64_of(&t, "accepted") >= 20, "{t}");
+    // What arrived: the training episodes and 10 evaluation episodes per epoch (at least).
+    assert!(u64_of(&t, "accepted") >= u64_of(&s, "episodes") + 10 * epochs, "{t}\n{s}");
+    assert_eq!(u64_of(&t, "eval_refused"), 0, "{t}");
     assert_eq!(u64_of(&t, "incarnations"), 1, "{t}");
     // The actor was stopped by the launcher's SIGTERM, not killed.
     let actor_log = run_dir.join("actor-0.log");
@@ -409,7 +432,7 @@ fn synthetic_episode(actor_id: u32, incarnation: u64, seq: u64) -> Episode {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seq);
     let mut v = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
     let mut ep = Episode::with_capacity(task, t);
-    ep.meta = EpisodeMeta { actor_id, incarnation, seq, policy_version: 0, kind: EpisodeKind::Train };
+    ep.meta = EpisodeMeta { actor_id, incarnation, seq, kind: EpisodeKind::Train, ..EpisodeMeta::default() };
     ep.obs = v((t + 1) * s.obs_dim);
     ep.ag = v((t + 1) * s.goal_dim);
     ep.goal = v(s.goal_dim);

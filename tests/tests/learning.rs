@@ -1,6 +1,7 @@
 //! The learning test of the learner core: FetchReach in one process (`erher-learner serial`)
 //! reaches an evaluation success rate of at least 0.9 (10 deterministic episodes) within 10,000
-//! training environment steps, with the paper's threshold 0.3 and with plain HER.
+//! training environment steps, with the paper's threshold 0.3 in fp32 and with plain HER in bf16
+//! (on AMX where the CPU has it; elsewhere bf16 runs slower, but must learn the same).
 
 use std::process::Command;
 
@@ -33,16 +34,18 @@ fn assert_learned(s: &serde_json::Value) {
 }
 
 #[test]
-fn fetch_reach_learns_with_paper_threshold_0_3() {
-    let s = serial_run(&["--threshold", "0.3", "--seed", "0"]);
+fn fetch_reach_learns_with_paper_threshold_0_3_in_fp32() {
+    let s = serial_run(&["--threshold", "0.3", "--seed", "0", "--precision", "fp32"]);
     assert_eq!(s["rule"], "Paper");
     assert_eq!(s["threshold"], 0.3);
+    assert_eq!(s["precision"], "fp32");
     assert_learned(&s);
 }
 
 #[test]
-fn fetch_reach_learns_with_plain_her() {
-    let s = serial_run(&["--seed", "0"]);
+fn fetch_reach_learns_with_plain_her_in_bf16() {
+    let s = serial_run(&["--seed", "0", "--precision", "bf16"]);
     assert_eq!(s["rule"], "None");
+    assert_eq!(s["precision"], "bf16");
     assert_learned(&s);
 }

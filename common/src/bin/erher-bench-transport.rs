@@ -349,7 +349,7 @@ fn synthetic_episode(task: TaskId) -> Episode {
     ep.goal.extend((0..s.goal_dim).map(value));
     ep.actions.extend((0..STEPS * s.act_dim).map(value));
     ep.success.extend((0..STEPS).map(|t| if t % 7 == 0 { 1.0 } else { 0.0 }));
-    ep.meta = EpisodeMeta { actor_id: 1, incarnation: 0x5eed, seq: 0, policy_version: 0, kind: EpisodeKind::Train };
+    ep.meta = EpisodeMeta { actor_id: 1, incarnation: 0x5eed, kind: EpisodeKind::Train, ..EpisodeMeta::default() };
     ep
 }
 
@@ -357,14 +357,14 @@ fn synthetic_episode(task: TaskId) -> Episode {
 fn synthetic_weights(task: TaskId) -> WeightsMsg {
     let s = task.spec();
     WeightsMsg {
-        task,
-        version: 0,
-        params: (0..actor_params(task)).map(|i| (i % 101) as f32 * 1e-3).collect(),
-        obs_mean: vec![0.1; s.obs_dim],
-        obs_std: vec![1.0; s.obs_dim],
-        goal_mean: vec![0.2; s.goal_dim],
-        goal_std: vec![1.0; s.goal_dim],
-        episode_quota: 0,
+        policy: wire::PolicySnapshot {
+            params: (0..actor_params(task)).map(|i| (i % 101) as f32 * 1e-3).collect(),
+            obs_mean: vec![0.1; s.obs_dim],
+            obs_std: vec![1.0; s.obs_dim],
+            goal_mean: vec![0.2; s.goal_dim],
+            goal_std: vec![1.0; s.goal_dim],
+        },
+        ..WeightsMsg::empty(task)
     }
 }
 
@@ -483,85 +483,23 @@ fn f32_bytes_mut(v: &mut [f32]) -> &mut [u8] {
     unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<u8>(), size_of_val(v)) }
 }
 
-/// Little-endian field-by-field (de)serialisation of the wire headers for the socket baseline.
-struct Fields<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl Fields<'_> {
-    fn u32(&mut self) -> u32 {
-        let mut b = [0; 4];
-        b.copy_from_slice(&self.bytes[self.at..self.at + 4]);
-        self.at += 4;
-        u32::from_le_bytes(b)
-    }
-
-    fn u64(&mut self) -> u64 {
-        let mut b = [0; 8];
-        b.copy_from_slice(&self.bytes[self.at..self.at + 8]);
-        self.at += 8;
-        u64::from_le_bytes(b)
-    }
-}
-
-const EPISODE_HEADER_BYTES: usize = size_of::<EpisodeHeader>();
-const WEIGHTS_HEADER_BYTES: usize = size_of::<WeightsHeader>();
+const EPISODE_HEADER_BYTES: usize = EpisodeHeader::BYTES;
+const WEIGHTS_HEADER_BYTES: usize = WeightsHeader::BYTES;
 
 fn put_episode_header(h: &EpisodeHeader, out: &mut Vec<u8>) {
-    for v in [h.magic, h.version, h.task, h.obs_dim, h.goal_dim, h.act_dim, h.steps, h.actor_id] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    for v in [h.incarnation, h.seq, h.policy_version] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    for v in [h.kind, h.payload_len] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    out.extend_from_slice(&h.to_le_bytes());
 }
 
 fn get_episode_header(bytes: &[u8; EPISODE_HEADER_BYTES]) -> EpisodeHeader {
-    let mut f = Fields { bytes, at: 0 };
-    EpisodeHeader {
-        magic: f.u32(),
-        version: f.u32(),
-        task: f.u32(),
-        obs_dim: f.u32(),
-        goal_dim: f.u32(),
-        act_dim: f.u32(),
-        steps: f.u32(),
-        actor_id: f.u32(),
-        incarnation: f.u64(),
-        seq: f.u64(),
-        policy_version: f.u64(),
-        kind: f.u32(),
-        payload_len: f.u32(),
-    }
+    EpisodeHeader::from_le_bytes(bytes)
 }
 
 fn put_weights_header(h: &WeightsHeader, out: &mut Vec<u8>) {
-    for v in [h.magic, h.version, h.task, h.obs_dim] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&h.policy_version.to_le_bytes());
-    for v in [h.goal_dim, h.n_params, h.payload_len, h.episode_quota] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    out.extend_from_slice(&h.to_le_bytes());
 }
 
 fn get_weights_header(bytes: &[u8; WEIGHTS_HEADER_BYTES]) -> WeightsHeader {
-    let mut f = Fields { bytes, at: 0 };
-    WeightsHeader {
-        magic: f.u32(),
-        version: f.u32(),
-        task: f.u32(),
-        obs_dim: f.u32(),
-        policy_version: f.u64(),
-        goal_dim: f.u32(),
-        n_params: f.u32(),
-        payload_len: f.u32(),
-        episode_quota: f.u32(),
-    }
+    WeightsHeader::from_le_bytes(bytes)
 }
 
 /// The sending half of the socket episode baseline.

@@ -14,7 +14,8 @@
 //!
 //! Episode publishers use `RetryUntilDelivered` with a backpressure handler that gives up after
 //! the remaining send timeout, and `Static` allocation sized for `max_steps` (no reallocation).
-//! Weights publishers use `Static` allocation of exactly `n_params`.
+//! Weights publishers use `Static` allocation of the largest weights message (`n_params` plus
+//! every evaluation slot, [`wire::max_weights_payload_len`]).
 //!
 //! ## Run isolation
 //!
@@ -254,7 +255,7 @@ pub struct IpcNode {
 pub fn shm_bytes_needed(cfg: &IpcConfig) -> u64 {
     let episode_chunk = (wire::payload_len(cfg.task, cfg.max_steps) * 4 + 128) as u64;
     let episode_chunks = (EPISODE_SUBSCRIBERS * (EPISODE_QUEUE + EPISODE_BORROWED) + 2) as u64;
-    let weights_chunk = (cfg.n_params as u64 + 4 * 64) * 4 + 128;
+    let weights_chunk = wire::max_weights_payload_len(cfg.task, cfg.n_params) as u64 * 4 + 512;
     let weights_chunks = ((cfg.max_actors + SPARE_PORTS) as u64) * 2 + 2;
     let publishers = (cfg.max_actors + SPARE_PORTS) as u64;
     publishers * episode_chunks * episode_chunk + WEIGHTS_PUBLISHERS as u64 * weights_chunks * weights_chunk
@@ -439,7 +440,7 @@ impl IpcNode {
     /// The learner's weights publisher.
     pub fn weights_publisher(&self) -> Result<IpcWeightsPublisher, TransportError> {
         let service = self.weights_service()?;
-        let max_payload = wire::weights_payload_len(self.cfg.task, self.cfg.n_params);
+        let max_payload = wire::max_weights_payload_len(self.cfg.task, self.cfg.n_params);
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(max_payload)

@@ -1,0 +1,295 @@
+//! One training session: everything the serial and the distributed loop share around their own
+//! work — the control thread (signals, checkpoint timer), the run's metrics files, the summary,
+//! the wall and rate clocks, the progress line, the evaluation book, the stop conditions, and the
+//! wrap-up (rows still waiting, final checkpoint, `summary.json`).
+//!
+//! A loop calls [`Session::end_epoch`] when an epoch's training is done, opens its evaluation
+//! ([`Session::open_eval`]), hands evaluation episodes to [`Session::record_eval`] as they come,
+//! asks [`Session::stop_reason`] between steps, and ends with [`Session::finish`].
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use erher_common::config::Config;
+use erher_common::cpu::this_cpu;
+use erher_common::wire::PolicySnapshot;
+use erher_common::{Episode, EvalTag};
+use tracing::{info, warn};
+
+use crate::checkpoint::{self, LoopState, RngState};
+use crate::control::Control;
+use crate::evaluation::{EvalBook, EvalResult, Recorded};
+use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
+use crate::progress::{Progress, ProgressMode};
+use crate::rundir::Summary;
+use crate::trainer::Trainer;
+
+/// Why a run stopped; serialized (in `summary.json`) with the stable names of [`Self::as_str`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// SIGTERM or SIGINT.
+    Signal,
+    EnvStepsBudget,
+    EpisodesBudget,
+    WallTimeBudget,
+    /// A complete evaluation reached `--target-success`.
+    TargetSuccess,
+}
+
+impl StopReason {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::Signal => "signal",
+            StopReason::EnvStepsBudget => "env-steps-budget",
+            StopReason::EpisodesBudget => "episodes-budget",
+            StopReason::WallTimeBudget => "wall-time-budget",
+            StopReason::TargetSuccess => "target-success",
+        }
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Options both loops take beyond the config.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SessionOptions {
+    /// Stop at the first complete evaluation whose success reaches this.
+    pub target_success: Option<f64>,
+    pub progress: ProgressMode,
+}
+
+/// What a session holds while a loop trains.
+#[derive(Debug)]
+pub struct Session<'a> {
+    cfg: &'a Config,
+    run_dir: &'a Path,
+    control: Control,
+    metrics: MetricsWriter,
+    pub summary: Summary,
+    start: Instant,
+    wall_offset: f64,
+    clock: RateClock,
+    progress: Progress,
+    book: EvalBook,
+    target: Option<f64>,
+    target_reached: bool,
+    /// The next epoch (rows of all earlier ones are written or waiting in the book).
+    pub epoch: u64,
+    checkpoint_pending: bool,
+    /// Evaluation episodes not counted (see [`Recorded`]), by what was wrong.
+    pub eval_refused: u64,
+}
+
+impl<'a> Session<'a> {
+    /// Starts the control thread and opens the run's metrics (dropping rows a crash left after
+    /// the checkpoint being resumed).
+    pub fn start(
+        cfg: &'a Config,
+        run_dir: &'a Path,
+        trainer: &Trainer,
+        resumed: Option<&LoopState>,
+        opts: SessionOptions,
+    ) -> anyhow::Result<Self> {
+        let control = Control::start(Duration::from_secs_f64(cfg.checkpoint.every_minutes * 60.0))?;
+        let epoch = resumed.map_or(0, |l| l.epoch);
+        let metrics = MetricsWriter::open_from(run_dir, epoch)
+            .with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
+        let mut summary = resumed.map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
+        summary.precision = Some(trainer.precision.precision.to_string());
+        summary.cpu = Some(this_cpu().describe());
+        Ok(Session {
+            cfg,
+            run_dir,
+            control,
+            metrics,
+            wall_offset: summary.wall_secs,
+            summary,
+            start: Instant::now(),
+            clock: RateClock::new(trainer.counters.episodes, trainer.counters.updates),
+            progress: Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters.env_steps),
+            book: EvalBook::new(cfg.train.eval_episodes as u32),
+            target: opts.target_success,
+            target_reached: false,
+            epoch,
+            checkpoint_pending: false,
+            eval_refused: 0,
+        })
+    }
+
+    /// Wall seconds of the run (a resumed run continues from its checkpoint's).
+    pub fn wall(&self) -> f64 {
+        self.wall_offset + self.start.elapsed().as_secs_f64()
+    }
+
+    /// Why the run should stop now, if it should: a signal, a used-up budget, or the target.
+    pub fn stop_reason(&self, t: &Trainer) -> Option<StopReason> {
+        let (b, c) = (&self.cfg.budget, &t.counters);
+        if self.control.stop_requested() {
+            Some(StopReason::Signal)
+        } else if self.target_reached {
+            Some(StopReason::TargetSuccess)
+        } else if b.env_steps.is_some_and(|n| c.env_steps >= n) {
+            Some(StopReason::EnvStepsBudget)
+        } else if b.episodes.is_some_and(|n| c.episodes >= n) {
+            Some(StopReason::EpisodesBudget)
+        } else if b.wall_secs.is_some_and(|s| self.wall() >= s) {
+            Some(StopReason::WallTimeBudget)
+        } else {
+            None
+        }
+    }
+
+    /// Whether a signal asked to stop (a loop stops waiting for evaluations then).
+    pub fn signalled(&self) -> bool {
+        self.control.stop_requested()
+    }
+
+    /// Moves the progress line (cheap).
+    pub fn tick(&self, env_steps: u64) {
+        self.progress.tick(env_steps);
+    }
+
+    /// Ends the current epoch: its row (training figures, no evaluation yet). The caller opens
+    /// its evaluation next.
+    pub fn end_epoch(&mut self, t: &mut Trainer, policy_lag: Option<f64>) -> MetricsRow {
+        let w = t.take_window();
+        let rates = self.clock.lap(t.counters.episodes, t.counters.updates);
+        let row = MetricsRow::from_window(self.epoch, self.wall(), t, &w, rates, policy_lag);
+        self.epoch += 1;
+        row
+    }
+
+    /// Opens the evaluation of `row`'s epoch: `version` is the weights version published at its
+    /// end, `policy` those weights (what the actors evaluate).
+    pub fn open_eval(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) {
+        if let Some(given_up) = self.book.open(row, version, policy) {
+            warn!(
+                epoch = given_up.epoch,
+                arrived = given_up.eval_episodes,
+                "evaluations pile up (actors far behind): writing the oldest incomplete"
+            );
+            self.write_row(&given_up);
+        }
+    }
+
+    /// Counts a finished evaluation episode and writes the rows it completes.
+    pub fn record_eval(&mut self, t: &mut Trainer, ep: &Episode, tag: EvalTag) -> Recorded {
+        let result = EvalResult { success: ep.final_success(), final_distance: ep.final_distance() };
+        let r = self.book.record(tag, ep.meta.policy_version, result);
+        match r {
+            Recorded::Accepted { complete } => {
+                t.counters.eval_episodes += 1;
+                if complete {
+                    for row in self.book.pop_complete() {
+                        self.write_row(&row);
+                    }
+                }
+            }
+            other => {
+                self.eval_refused += 1;
+                tracing::debug!(
+                    epoch = tag.epoch,
+                    index = tag.index,
+                    actor = ep.meta.actor_id,
+                    ?other,
+                    "evaluation episode not counted"
+                );
+            }
+        }
+        r
+    }
+
+    /// The open evaluation requests, for the weights message.
+    pub fn eval_requests(&self) -> Vec<erher_common::wire::EvalRequest> {
+        self.book.requests()
+    }
+
+    /// Evaluations still running.
+    pub fn evals_open(&self) -> usize {
+        self.book.len()
+    }
+
+    fn write_row(&mut self, row: &MetricsRow) {
+        self.metrics.write_logged(row);
+        self.progress.on_row(row);
+        self.summary.observe_row(row);
+        let fmt = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |x| format!("{x:.3}"));
+        info!(
+            epoch = row.epoch,
+            env_steps = row.env_steps,
+            eval = %fmt(row.eval_success),
+            eval_episodes = row.eval_episodes,
+            eval_version = row.eval_version.unwrap_or(0),
+            complete = row.eval_complete,
+            train = %fmt(row.train_success),
+            updates = row.updates,
+            eps_per_sec = format!("{:.1}", row.episodes_per_sec),
+            upd_per_sec = format!("{:.1}", row.updates_per_sec),
+            lag = %fmt(row.policy_lag),
+            "epoch"
+        );
+        if let (Some(target), Some(s)) = (self.target, row.eval_success)
+            && row.eval_complete
+            && s >= target
+        {
+            self.target_reached = true;
+        }
+    }
+
+    /// Writes a checkpoint when the timer asked for one and no evaluation is waiting for its
+    /// episodes (a checkpoint holds whole epochs: every row before it is written).
+    pub fn checkpoint_if_due(&mut self, t: &Trainer, extra_rngs: &[RngState]) {
+        self.checkpoint_pending |= self.control.take_checkpoint_due();
+        if self.checkpoint_pending && self.book.is_empty() {
+            self.checkpoint_pending = false;
+            self.save(t, extra_rngs);
+        }
+    }
+
+    fn save(&mut self, t: &Trainer, extra_rngs: &[RngState]) {
+        self.summary.wall_secs = self.wall();
+        let ls = LoopState { epoch: self.epoch, summary: self.summary.clone(), extra_rngs: extra_rngs.to_vec() };
+        checkpoint::save_logged(t, &ls, self.run_dir);
+    }
+
+    /// Writes the rows still waiting (marked incomplete), the final checkpoint and
+    /// `summary.json`; returns the summary.
+    pub fn finish(mut self, t: &Trainer, reason: StopReason, extra_rngs: &[RngState]) -> anyhow::Result<Summary> {
+        for row in self.book.drain() {
+            if !row.eval_complete {
+                warn!(epoch = row.epoch, arrived = row.eval_episodes, "run stopped before this evaluation completed");
+            }
+            self.write_row(&row);
+        }
+        if let Err(e) = self.metrics.retry() {
+            tracing::error!("{e}");
+        }
+        self.save(t, extra_rngs);
+        let wall = self.wall();
+        self.summary.finish(&t.counters, wall, reason.as_str(), self.run_dir)?;
+        Ok(self.summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stop_reasons_have_stable_names() {
+        let all = [
+            StopReason::Signal,
+            StopReason::EnvStepsBudget,
+            StopReason::EpisodesBudget,
+            StopReason::WallTimeBudget,
+            StopReason::TargetSuccess,
+        ];
+        let names: Vec<_> = all.iter().map(|r| r.to_string()).collect();
+        assert_eq!(names, ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success"]);
+    }
+}
