@@ -3,11 +3,13 @@
 #
 #   deploy/launch.sh [--task T] [--actors N] [--threshold X|none] [--config FILE] [--seed S]
 #                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
-#                    [--target-success X] [--threads N] [--rule R] [--her-mode M] [--debug]
+#                    [--target-success X] [--threads N] [--precision auto|fp32|bf16]
+#                    [--workers-equivalent N] [--rule R] [--her-mode M] [--debug]
 #                    [--resume RUN_DIR]
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
-# runs/. Installs what is missing (deploy/setup.sh) and builds the release binaries first.
+# runs/. With --config FILE the task is the file's (a --task that contradicts it is an error).
+# Installs what is missing (deploy/setup.sh) and builds the release binaries first.
 # Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff 1, 2, 4, 8,
 # 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
 # and removes the run's shared memory.
@@ -15,29 +17,36 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-task=fetch-reach; actors=""; config=""; run_dir=""; profile=release; resume=""
+task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1
 learner_args=()
 while (($#)); do
   case "$1" in
-    --task) task="$2"; shift 2 ;;
-    --actors) actors="$2"; shift 2 ;;
-    --config) config="$2"; shift 2 ;;
-    --run-dir) run_dir="$2"; shift 2 ;;
-    --debug) profile=debug; shift ;;
-    --resume) resume="$2"; shift 2 ;;
-    --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode)
-      [ $# -ge 2 ] || { echo "launch: $1 needs a value" >&2; exit 2; }
-      learner_args+=("$1" "$2"); shift 2 ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    --debug) profile=debug; shift; continue ;;
+    --no-render) render=0; shift; continue ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+  esac
+  [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }
+  case "$1" in
+    --task) task="$2" ;;
+    --actors) actors="$2" ;;
+    --config) config="$2" ;;
+    --run-dir) run_dir="$2" ;;
+    --resume) resume="$2" ;;
+    --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode|--precision|--workers-equivalent)
+      learner_args+=("$1" "$2") ;;
     *) echo "launch: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
+  shift 2
 done
 if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=1; fi
+# Decimal only (a leading zero would be octal to bash arithmetic).
+[[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors" >&2; exit 2; }
+actors=$((10#$actors))
 if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
   echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
   exit 2
 fi
-[[ "$actors" =~ ^[0-9]+$ ]] && ((actors >= 1 && actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors" >&2; exit 2; }
+if [ -n "$config" ] && [ ! -f "$config" ]; then echo "launch: --config $config: no such file" >&2; exit 2; fi
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
@@ -48,9 +57,13 @@ if [ -n "$resume" ]; then
 elif [ -z "$config" ]; then
   # shellcheck source=task-config.sh
   source deploy/task-config.sh
-  config=$(task_config "$task") || exit 2
+  config=$(task_config "${task:-fetch-reach}") || exit 2
   task=$(basename "$config" .toml)
 fi
+# The task comes from the config file; --task only confirms it (the learner refuses a mismatch).
+task_args=(); [ -n "$task" ] && task_args=(--task "$task")
+[ -n "$task" ] || task=$(sed -n 's/^task *= *"\([a-z-]*\)".*/\1/p' "$config" | head -n1)
+[ -n "$task" ] || task=run
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
 cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
@@ -71,7 +84,7 @@ if [ -n "$resume" ]; then
   learner_pid=$!
   sleep 1
 else
-  "$bin/erher-learner" train --config "$config" --task "$task" --run-id "$run_id" --run-dir "$run_dir" \
+  "$bin/erher-learner" train --config "$config" "${task_args[@]}" --run-id "$run_id" --run-dir "$run_dir" \
     "${learner_args[@]}" &
   learner_pid=$!
   for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done

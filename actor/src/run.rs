@@ -146,7 +146,7 @@ impl ActorSetup {
             run_seed: cfg.seed,
             send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
             max_episodes,
-            max_episodes_per_version: cfg.actors.max_episodes_per_version,
+            max_episodes_per_version: cfg.max_episodes_per_version(),
         }
     }
 }

@@ -137,8 +137,16 @@ pub struct TrainConfig {
     pub buffer_size: usize,
     /// Gradient steps per cycle (baselines' n_batches).
     pub updates_per_cycle: usize,
-    /// Training episodes per cycle (baselines' rollout_batch_size).
+    /// Training episodes per cycle and worker (baselines' rollout_batch_size).
     pub episodes_per_cycle: usize,
+    /// How many baselines MPI workers this one learner stands in for, N (1..=64): each worker's
+    /// minibatch (`ddpg.batch_size`), rollouts per cycle (`train.episodes_per_cycle`) and
+    /// per-version episodes (`actors.max_episodes_per_version`) are pooled, so one update is on
+    /// `batch_size·N` transitions and a cycle is `updates_per_cycle` updates per
+    /// `episodes_per_cycle·N` episodes — baselines' N workers averaging their gradients every
+    /// update, with the same samples per env step. Unlike baselines, the replay buffer and the
+    /// normalizer are one pool (baselines: N buffers of `buffer_size`, an allreduced normalizer).
+    pub workers_equivalent: usize,
     /// Cycles per epoch (baselines' n_cycles: 50, 10 for FetchReach).
     pub cycles_per_epoch: usize,
     /// Deterministic evaluation episodes at the end of every epoch, with the weights of that
@@ -226,6 +234,7 @@ impl Default for TrainConfig {
             buffer_size: 1_000_000,
             updates_per_cycle: 40,
             episodes_per_cycle: 2,
+            workers_equivalent: 1,
             cycles_per_epoch: 50,
             eval_episodes: 10,
             threads: 1,
@@ -295,6 +304,22 @@ impl Config {
 
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_else(|e| format!("# config could not be serialized: {e}\n"))
+    }
+
+    /// The minibatch of one update: `ddpg.batch_size × train.workers_equivalent`.
+    pub fn batch_size(&self) -> usize {
+        self.ddpg.batch_size * self.train.workers_equivalent
+    }
+
+    /// Training episodes per cycle: `train.episodes_per_cycle × train.workers_equivalent`.
+    pub fn episodes_per_cycle(&self) -> usize {
+        self.train.episodes_per_cycle * self.train.workers_equivalent
+    }
+
+    /// Training episodes an actor makes per weights version at most (0: no limit):
+    /// `actors.max_episodes_per_version × train.workers_equivalent`.
+    pub fn max_episodes_per_version(&self) -> u32 {
+        self.actors.max_episodes_per_version.saturating_mul(self.train.workers_equivalent as u32)
     }
 
     /// The discount actually used: the configured one or `1 − 1/T`.
@@ -392,6 +417,18 @@ impl Config {
             if v == 0 {
                 return Err(invalid(key, "must be at least 1"));
             }
+        }
+        if t.workers_equivalent == 0 || t.workers_equivalent > 64 {
+            return Err(invalid(
+                "train.workers_equivalent",
+                format!("{} is out of range 1..=64", t.workers_equivalent),
+            ));
+        }
+        if self.batch_size() > 1 << 20 {
+            return Err(invalid(
+                "ddpg.batch_size",
+                format!("{} × {} workers is above 1,048,576 rows per update", d.batch_size, t.workers_equivalent),
+            ));
         }
         if t.threads > 64 {
             return Err(invalid("train.threads", "at most 64"));

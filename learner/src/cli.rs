@@ -65,6 +65,10 @@ pub struct TrainArgs {
     /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16), fp32 or bf16.
     #[arg(long)]
     pub precision: Option<Precision>,
+    /// How many baselines MPI workers the learner stands in for (batch and rollouts per cycle
+    /// pooled; see `train.workers_equivalent`).
+    #[arg(long)]
+    pub workers_equivalent: Option<usize>,
     /// Run folder (default: runs/<task>-s<seed>-<unix time>).
     #[arg(long, conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
@@ -102,6 +106,15 @@ impl TrainArgs {
             None => Config::default(),
         };
         if let Some(t) = self.task {
+            if let Some(p) = &self.config
+                && cfg.task != t
+            {
+                bail!(
+                    "--task {t} contradicts {}, which trains {}: leave --task out to use the file's",
+                    p.display(),
+                    cfg.task
+                );
+            }
             if self.config.is_none() && t == TaskId::FetchReach {
                 cfg.train.cycles_per_epoch = 10;
             }
@@ -139,6 +152,9 @@ impl TrainArgs {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
+        if let Some(n) = self.workers_equivalent {
+            cfg.train.workers_equivalent = n;
+        }
         self.apply_budget(&mut cfg);
         cfg.validate().context("invalid configuration")?;
         Ok(cfg)
@@ -172,6 +188,7 @@ impl TrainArgs {
             ("--rule", self.rule.is_some()),
             ("--her-mode", self.her_mode.is_some()),
             ("--seed", self.seed.is_some()),
+            ("--workers-equivalent", self.workers_equivalent.is_some()),
         ];
         if let Some((flag, _)) = changing.iter().find(|(_, set)| *set) {
             bail!("{flag} cannot change a resumed run (its config is in {}/config.toml)", dir.display());
@@ -211,6 +228,21 @@ mod tests {
     }
 
     #[test]
+    fn a_task_flag_must_agree_with_the_config_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let f = dir.path().join("push.toml");
+        std::fs::write(&f, "task = \"fetch-push\"\n").expect("write");
+        let file = f.to_str().expect("utf-8");
+        let c = parse(&["--config", file]).expect("parse").resolve().expect("the file's task");
+        assert_eq!(c.task, TaskId::FetchPush);
+        let c = parse(&["--config", file, "--task", "FetchPush-v4"]).expect("parse").resolve().expect("agrees");
+        assert_eq!(c.task, TaskId::FetchPush);
+        let e = parse(&["--config", file, "--task", "fetch-reach"]).expect("parse").resolve().expect_err("contradicts");
+        let msg = format!("{e:#}");
+        assert!(msg.contains("--task fetch-reach") && msg.contains("push.toml") && msg.contains("fetch-push"), "{msg}");
+    }
+
+    #[test]
     fn negative_threshold_flag_explains_the_sign() {
         let e = parse(&["--threshold", "-0.3"]).expect_err("negative rejected").to_string();
         assert!(e.contains("--threshold") && e.contains("0.3") && e.contains("negative"), "{e}");
@@ -226,6 +258,8 @@ mod tests {
         let c = parse(&[]).expect("parse").resolve().expect("resolve");
         assert_eq!((c.task, c.effective_rule(), c.train.cycles_per_epoch), (TaskId::FetchReach, RankRule::None, 10));
         assert!(parse(&["--rule", "released-code"]).expect("parse").resolve().is_err());
+        let c = parse(&["--workers-equivalent", "8"]).expect("parse").resolve().expect("resolve");
+        assert_eq!((c.batch_size(), c.episodes_per_cycle(), c.max_episodes_per_version()), (2048, 16, 16));
         assert!(parse(&["--task", "fetch-pusj"]).is_err());
     }
 }

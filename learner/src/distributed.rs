@@ -9,8 +9,9 @@
 //! Evaluation (see [`erher_common::eval`]): at every epoch's end the learner publishes a new
 //! version and opens its evaluation; the weights messages carry the request until its
 //! `train.eval_episodes` episodes have arrived, and the row is written then ([`Session`]). The
-//! learner keeps training meanwhile. At a budget or target stop it waits (up to
-//! [`EVAL_DRAIN`], training no more) for the evaluations still open; at a signal it does not.
+//! learner keeps training meanwhile. At a budget or target stop it takes no more training data,
+//! does the updates the data it has allows, and waits (up to [`EVAL_DRAIN`]) for the evaluations
+//! still open; at a signal it stops at once.
 //!
 //! [`serve`] is the loop over any [`EpisodeSource`] and [`WeightsPublisher`] (the in-process
 //! transport in tests); [`run`] opens the run's iceoryx2 node and serves it.
@@ -157,7 +158,7 @@ pub struct BroadcastPlan {
 /// policy lag.
 pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
     let t = &cfg.train;
-    let updates_per_episode = t.updates_per_cycle as f64 / t.episodes_per_cycle.max(1) as f64;
+    let updates_per_episode = t.updates_per_cycle as f64 / cfg.episodes_per_cycle().max(1) as f64;
     let every_updates = cfg.actors.weights_every_updates.max((n_actors as f64 * updates_per_episode).ceil() as u64);
     if n_actors == 0 {
         return BroadcastPlan { every_updates, quota: 0 };
@@ -265,7 +266,7 @@ pub fn serve(
     let ledgers = ledger_dir(run_dir);
     std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
     let mut losses = LossBook::new();
-    let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.train.episodes_per_cycle) as u64;
+    let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.episodes_per_cycle()) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
     let (mut lag_sum, mut lag_n) = (0.0, 0u64);
@@ -277,11 +278,13 @@ pub fn serve(
         learner = format!("{learner:016x}"), "learner waiting for actors");
     let mut draining: Option<(StopReason, Instant)> = None;
     let stop_reason = loop {
-        // Stopping: a signal at once; a budget or the target once the open evaluations are in.
+        // Stopping: a signal at once; a budget or the target once the updates the data allows are
+        // done and the open evaluations are in.
+        let settled = session.evals_open() == 0 && trainer.updates_due() == 0;
         match (draining, session.stop_reason(&trainer)) {
             (_, Some(StopReason::Signal)) => break StopReason::Signal,
-            (Some((r, since)), _) if session.evals_open() == 0 || since.elapsed() > EVAL_DRAIN => break r,
-            (None, Some(r)) if session.evals_open() == 0 => break r,
+            (Some((r, since)), _) if settled || since.elapsed() > EVAL_DRAIN => break r,
+            (None, Some(r)) if settled => break r,
             (None, Some(r)) => {
                 info!(open = session.evals_open(), reason = %r, "stopping once the open evaluations are in");
                 draining = Some((r, Instant::now()));
@@ -293,7 +296,10 @@ pub fn serve(
         if draining.is_some() || trainer.updates_due() <= max_lead {
             let version = trainer.counters.policy_version;
             let (eps, book, seen) = (&mut ingest, &mut losses, &mut actors);
-            received = source.recv(cfg.train.episodes_per_cycle.max(1), &mut |r| match r {
+            // Never past the epoch's end: its row holds exactly its episodes.
+            let room = next_row_at.saturating_sub(trainer.counters.episodes).max(1);
+            let max = (cfg.episodes_per_cycle() as u64).min(room).max(1) as usize;
+            received = source.recv(max, &mut |r| match r {
                 Ok(ep) => {
                     seen.heard(ep.meta.actor_id);
                     if let Some(old) = book.observe(ep.meta.actor_id, ep.meta.incarnation, ep.meta.seq) {
@@ -336,7 +342,7 @@ pub fn serve(
         }
         let who = Who { actors: &actors, session: &session, learner };
         let mut worked = received > 0;
-        if draining.is_none() && trainer.updates_due() > 0 {
+        if trainer.updates_due() > 0 {
             trainer.train_step();
             broadcast.updates += 1;
             worked = true;
@@ -487,5 +493,209 @@ mod tests {
                 );
             }
         }
+    }
+}
+
+/// The learner loop in one process, over the in-process transport, with fake actors that make
+/// synthetic episodes (no MuJoCo): the update ratio, the quota and the heartbeat that release
+/// them, and the evaluation protocol, end to end.
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod serve_tests {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    use erher_common::TaskId;
+    use erher_common::transport::inproc::{self, InprocConfig};
+    use erher_common::transport::{EpisodeSink, WeightsSubscriber};
+    use erher_common::{EpisodeMeta, EvalTag};
+
+    use super::*;
+    use crate::metrics::COLUMNS;
+
+    /// A synthetic episode: `success` decides the last step's flag.
+    fn episode(task: TaskId, meta: EpisodeMeta, success: bool) -> Episode {
+        let s = task.spec();
+        let t = s.max_episode_steps;
+        let mut ep = Episode::with_capacity(task, t);
+        let v = |i: usize| ((i as f32 + meta.seq as f32) * 0.37).sin() * 0.1;
+        ep.obs.extend((0..(t + 1) * s.obs_dim).map(v));
+        ep.ag.extend((0..(t + 1) * s.goal_dim).map(|i| v(i + 5)));
+        ep.goal.extend((0..s.goal_dim).map(|i| v(i + 9)));
+        ep.actions.extend((0..t * s.act_dim).map(|i| v(i + 3)));
+        ep.success.extend((0..t).map(|i| if i + 1 == t && success { 1.0 } else { 0.0 }));
+        ep.meta = meta;
+        ep
+    }
+
+    #[derive(Debug, Default)]
+    struct FakeStats {
+        train: u64,
+        eval: u64,
+        quota_waits: u64,
+    }
+
+    /// Obeys the protocol as `erher-actor run` does: evaluation share first (success on even
+    /// indices), training episodes up to the per-version limit, then waits for newer weights.
+    fn fake_actor(
+        id: u32,
+        task: TaskId,
+        max_per_version: u32,
+        mut sink: impl EpisodeSink,
+        mut sub: impl WeightsSubscriber,
+        stop: &AtomicBool,
+    ) -> FakeStats {
+        let mut st = FakeStats::default();
+        let mut w = loop {
+            if let Some(w) = sub.wait_latest(Duration::from_millis(10)).unwrap() {
+                break w;
+            }
+            if stop.load(Ordering::Relaxed) {
+                return st;
+            }
+        };
+        let (mut made, mut seq, mut ran) = (0u32, 0u64, Vec::<(u64, u32)>::new());
+        while !stop.load(Ordering::Relaxed) {
+            if let Some(n) = sub.latest().unwrap() {
+                (w, made) = (n, 0);
+            }
+            let job = w.evals.iter().find_map(|r| {
+                erher_common::eval::share(&w.eval_actors, id, r.episodes, r.done)
+                    .find(|&i| !ran.contains(&(r.epoch, i)))
+                    .map(|i| (r.epoch, r.version, i))
+            });
+            let meta = |kind, version| EpisodeMeta {
+                actor_id: id,
+                incarnation: 7,
+                seq,
+                policy_version: version,
+                learner: w.learner,
+                kind,
+            };
+            let ep = match job {
+                Some((epoch, version, index)) => {
+                    ran.push((epoch, index));
+                    st.eval += 1;
+                    episode(task, meta(EpisodeKind::Eval(EvalTag { epoch, index }), version), index % 2 == 0)
+                }
+                None if made >= limit(max_per_version, w.episode_quota) => {
+                    st.quota_waits += 1;
+                    if let Some(n) = sub.wait_latest(Duration::from_millis(20)).unwrap() {
+                        (w, made) = (n, 0);
+                    }
+                    continue;
+                }
+                None => {
+                    made += 1;
+                    st.train += 1;
+                    episode(task, meta(EpisodeKind::Train, w.version), false)
+                }
+            };
+            while sink.send(&ep).is_err() {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            seq += 1;
+        }
+        let _ = sink.flush(Duration::from_millis(100));
+        st
+    }
+
+    /// `erher-actor run`'s per-version limit: the smaller of the config's and the quota.
+    fn limit(max: u32, quota: u32) -> u32 {
+        match (max, quota) {
+            (0, q) => q,
+            (m, 0) => m,
+            (m, q) => m.min(q),
+        }
+    }
+
+    fn small_config() -> Config {
+        let mut cfg = Config { task: TaskId::FetchReach, seed: 5, ..Config::default() };
+        cfg.ddpg.hidden = 16;
+        cfg.ddpg.layers = 1;
+        cfg.ddpg.batch_size = 32;
+        cfg.ddpg.precision = erher_common::config::Precision::Fp32;
+        cfg.train.buffer_size = 10_000;
+        cfg.train.cycles_per_epoch = 3;
+        cfg.train.episodes_per_cycle = 2;
+        cfg.train.updates_per_cycle = 4;
+        cfg.train.eval_episodes = 4;
+        cfg.actors.weights_every_updates = 4;
+        cfg.budget.episodes = Some(18);
+        cfg.validate().unwrap();
+        cfg
+    }
+
+    fn serve_with_actors(cfg: &Config, actors: &[u32]) -> (Summary, Vec<FakeStats>, tempfile::TempDir) {
+        let dir = tempfile::tempdir().unwrap();
+        let n_params = erher_common::policy::MlpShape::new(13, 16, 1, 4).n_params();
+        let mut icfg = InprocConfig::new(cfg.task);
+        icfg.queue = 8;
+        let (sink, mut source) = inproc::episode_channel(icfg);
+        let (mut publisher, sub) = inproc::weights_channel(cfg.task, Some(n_params));
+        let stop = Arc::new(AtomicBool::new(false));
+        let handles: Vec<_> = actors
+            .iter()
+            .map(|&id| {
+                let (sink, sub, stop) = (sink.clone(), sub.clone(), stop.clone());
+                let (task, max) = (cfg.task, cfg.max_episodes_per_version());
+                std::thread::spawn(move || fake_actor(id, task, max, sink, sub, &stop))
+            })
+            .collect();
+        drop(sink);
+        let opts = LearnerOptions { run_id: "inproc".into(), learner: 0xBEEF, ..LearnerOptions::default() };
+        let summary = serve(cfg, dir.path(), &opts, &mut source, &mut publisher, &mut || {}).unwrap();
+        stop.store(true, Ordering::Relaxed);
+        let stats = handles.into_iter().map(|h| h.join().unwrap()).collect();
+        (summary, stats, dir)
+    }
+
+    fn rows(dir: &Path) -> Vec<std::collections::HashMap<String, String>> {
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+        assert_eq!(header, COLUMNS);
+        lines.map(|l| header.iter().cloned().zip(l.split(',').map(String::from)).collect()).collect()
+    }
+
+    #[test]
+    fn one_actor_every_epoch_evaluated_once_at_the_ratio_with_nothing_in_the_buffer_from_evals() {
+        let cfg = small_config();
+        let (s, stats, dir) = serve_with_actors(&cfg, &[3]);
+        let rows = rows(dir.path());
+        assert_eq!(rows.len(), 3, "{rows:?}");
+        let mut versions = Vec::new();
+        for (e, r) in rows.iter().enumerate() {
+            assert_eq!(
+                (r["epoch"].as_str(), r["eval_episodes"].as_str(), r["eval_complete"].as_str()),
+                (e.to_string().as_str(), "4", "true")
+            );
+            assert_eq!(r["eval_success"], "0.5", "indices 0 and 2 of 4 succeed: {r:?}");
+            // 6 training episodes of 50 steps per epoch; evaluation episodes are neither steps nor stored.
+            let want = (300 * (e + 1)).to_string();
+            assert_eq!((&r["env_steps"], &r["buffer_transitions"]), (&want, &want), "{r:?}");
+            versions.push(r["eval_version"].parse::<u64>().unwrap());
+        }
+        assert!(versions.windows(2).all(|w| w[0] < w[1]), "{versions:?}");
+        assert_eq!(s.env_steps, 50 * s.episodes);
+        assert!((18..=20).contains(&s.episodes), "{s:?}");
+        // Exactly `updates_per_cycle` per `episodes_per_cycle` (at most one cycle behind).
+        assert!(s.updates <= 2 * s.episodes && s.updates + 4 >= 2 * s.episodes, "{s:?}");
+        assert_eq!((s.incomplete_evals, s.evals.len(), s.stop_reason.as_str()), (0, 3, "episodes-budget"));
+        // The actor made exactly the evaluation episodes asked of it, and waited on the quota.
+        assert_eq!(stats[0].eval, 12, "{stats:?}");
+        assert!(stats[0].quota_waits > 0 && stats[0].train >= s.episodes, "{stats:?}");
+    }
+
+    #[test]
+    fn two_actors_share_each_evaluation_without_running_an_episode_twice() {
+        let cfg = small_config();
+        let (s, stats, dir) = serve_with_actors(&cfg, &[0, 1]);
+        let rows = rows(dir.path());
+        assert_eq!(rows.len(), 3);
+        assert!(rows.iter().all(|r| r["eval_episodes"] == "4" && r["eval_complete"] == "true"), "{rows:?}");
+        // Each evaluation's 4 episodes split 2 + 2 (the share follows the ids).
+        assert_eq!((stats[0].eval, stats[1].eval), (6, 6), "{stats:?}");
+        assert_eq!(s.evals.len(), 3);
     }
 }

@@ -24,6 +24,7 @@ pub mod metrics;
 pub mod plot;
 pub mod precision;
 pub mod progress;
+pub mod race;
 pub mod ranking;
 pub mod replay;
 pub mod rundir;

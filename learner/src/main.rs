@@ -49,6 +49,8 @@ enum Command {
     Plot(erher_learner::plot::PlotArgs),
     /// Summarize run folders per group (steps to 0.5 / 0.9, final success) with a comparison plot.
     Summarize(erher_learner::aggregate::SummarizeArgs),
+    /// Wall seconds and env steps to a target success per seed (what deploy/race.sh prints).
+    RaceReport(erher_learner::race::RaceArgs),
     /// Distances d(g', g) of HER's future goals under the initial policy, to pick a threshold.
     Calibrate(erher_learner::calibrate::CalibrateArgs),
 }
@@ -70,6 +72,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => erher_learner::bench::run(&args),
         Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
         Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
+        Command::RaceReport(args) => erher_learner::race::run(&args).map_err(anyhow::Error::from),
         Command::Calibrate(args) => erher_learner::calibrate::run(&args).map_err(anyhow::Error::from),
     };
     match result {

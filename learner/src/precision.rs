@@ -108,13 +108,13 @@ pub fn bench_batch(cfg: &Config, n: usize, seed: u64) -> Batch {
     }
 }
 
-/// Samples/s of `timed` updates at `cfg.ddpg.batch_size` after `warmup` ones (targets updated
+/// Samples/s of `timed` updates at the run's batch after `warmup` ones (targets updated
 /// every `updates_per_cycle`, as in training).
 pub fn samples_per_sec(cfg: &Config, precision: ResolvedPrecision, warmup: usize, timed: usize) -> f64 {
     use erher_common::normalizer::NormStats;
     let s = cfg.task.spec();
     let mut d = bench_ddpg(cfg, precision, 7);
-    let b = bench_batch(cfg, cfg.ddpg.batch_size, 8);
+    let b = bench_batch(cfg, cfg.batch_size(), 8);
     let (os, gs) = (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim));
     let every = cfg.train.updates_per_cycle.max(1);
     for _ in 0..warmup {

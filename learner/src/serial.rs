@@ -47,7 +47,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let mut scratch = Scratch::default();
     let steps = cfg.task.spec().max_episode_steps;
     let mut eps: Vec<Episode> =
-        (0..cfg.train.episodes_per_cycle).map(|_| Episode::with_capacity(cfg.task, steps)).collect();
+        (0..cfg.episodes_per_cycle()).map(|_| Episode::with_capacity(cfg.task, steps)).collect();
     let mut eval_ep = Episode::with_capacity(cfg.task, steps);
     let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
     // SIGTERM/Ctrl-C stop at the end of the current cycle, with a final checkpoint.

@@ -208,14 +208,14 @@ impl Trainer {
     /// Updates the inserted data allows but that have not been done yet.
     pub fn updates_due(&self) -> u64 {
         let t = &self.cfg.train;
-        let allowed = self.counters.episodes * t.updates_per_cycle as u64 / t.episodes_per_cycle as u64;
+        let allowed = self.counters.episodes * t.updates_per_cycle as u64 / self.cfg.episodes_per_cycle() as u64;
         allowed.saturating_sub(self.counters.updates)
     }
 
     /// One gradient step (and a target update at the end of each cycle of updates).
     pub fn train_step(&mut self) -> Option<UpdateStats> {
         let thr = self.threshold();
-        self.buffer.sample(self.cfg.ddpg.batch_size, thr, &mut self.rng, &mut self.batch);
+        self.buffer.sample(self.cfg.batch_size(), thr, &mut self.rng, &mut self.batch);
         let stats = self.ddpg.update(&self.batch, &self.o_stats, &self.g_stats);
         // An empty batch (everything masked) still counts, so the ratio cannot stall.
         self.counters.updates += 1;
