@@ -100,29 +100,46 @@ pub fn update_flops_per_sample(cfg: &Config) -> f64 {
     4.0 * fa - fa1 + 6.0 * fc - fc1
 }
 
-/// Timing repeats of erher's update: median samples/s.
-fn erher_samples_per_sec(cfg: &Config, precision: ResolvedPrecision, seconds: f64) -> f64 {
-    let s = cfg.task.spec();
-    let mut d = bench_ddpg(cfg, precision, 7);
-    let b = bench_batch(cfg, cfg.ddpg.batch_size, 8);
-    let (os, gs) = (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim));
-    for _ in 0..5 {
-        d.update(&b, &os, &gs);
+/// erher's update, ready to time: learner, batch, normalizer statistics.
+struct ErherUpdate {
+    d: crate::ddpg::Ddpg,
+    b: Batch,
+    stats: (NormStats, NormStats),
+    n: usize,
+}
+
+impl ErherUpdate {
+    fn new(cfg: &Config, precision: ResolvedPrecision) -> Self {
+        let s = cfg.task.spec();
+        let mut u = ErherUpdate {
+            d: bench_ddpg(cfg, precision, 7),
+            b: bench_batch(cfg, cfg.batch_size(), 8),
+            stats: (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim)),
+            n: 0,
+        };
+        for _ in 0..5 {
+            u.step();
+        }
+        u
     }
-    let reps = (0..3)
-        .map(|_| {
-            let (t0, mut n) = (Instant::now(), 0usize);
-            while t0.elapsed().as_secs_f64() < seconds {
-                d.update(&b, &os, &gs);
-                n += 1;
-                if n.is_multiple_of(40) {
-                    d.update_targets();
-                }
-            }
-            (n * b.n) as f64 / t0.elapsed().as_secs_f64()
-        })
-        .collect();
-    median(reps)
+
+    fn step(&mut self) {
+        self.d.update(&self.b, &self.stats.0, &self.stats.1);
+        self.n += 1;
+        if self.n.is_multiple_of(40) {
+            self.d.update_targets();
+        }
+    }
+
+    /// Samples/s over `seconds` of updates.
+    fn rate(&mut self, seconds: f64) -> f64 {
+        let (t0, mut k) = (Instant::now(), 0usize);
+        while t0.elapsed().as_secs_f64() < seconds {
+            self.step();
+            k += 1;
+        }
+        (k * self.b.n) as f64 / t0.elapsed().as_secs_f64()
+    }
 }
 
 fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
@@ -137,14 +154,8 @@ fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
     })
 }
 
-/// PyTorch eager's median samples/s for the same row, or `None` if it cannot run.
-fn pytorch_samples_per_sec(
-    py: &Path,
-    cfg: &Config,
-    precision: ResolvedPrecision,
-    threads: usize,
-    seconds: f64,
-) -> Option<f64> {
+/// One repeat of PyTorch eager's samples/s for the same row, or `None` if it cannot run.
+fn pytorch_samples_per_sec(py: &Path, cfg: &Config, precision: ResolvedPrecision, threads: usize, seconds: f64) -> Option<f64> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).parent()?.join("deploy/bench_ddpg.py");
     let s = cfg.task.spec();
     let d = &cfg.ddpg;
@@ -154,25 +165,34 @@ fn pytorch_samples_per_sec(
         ("--obs", s.obs_dim.to_string()),
         ("--goal", s.goal_dim.to_string()),
         ("--act", s.act_dim.to_string()),
-        ("--batch", d.batch_size.to_string()),
+        ("--batch", cfg.batch_size().to_string()),
         ("--hidden", d.hidden.to_string()),
         ("--layers", d.layers.to_string()),
         ("--precision", precision.to_string()),
     ];
-    let reps: Vec<f64> = (0..3)
-        .filter_map(|_| {
-            // The trimmed libtorch on LD_LIBRARY_PATH must not shadow the venv's full torch.
-            let mut cmd = Command::new(py);
-            cmd.env_remove("LD_LIBRARY_PATH").arg(&script);
-            for (k, v) in &args {
-                cmd.arg(k).arg(v);
-            }
-            let out = cmd.output().ok()?;
-            let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
-            Some(v["updates_per_sec"].as_f64()? * d.batch_size as f64)
-        })
-        .collect();
-    (!reps.is_empty()).then(|| median(reps))
+    // The trimmed libtorch on LD_LIBRARY_PATH must not shadow the venv's full torch.
+    let mut cmd = Command::new(py);
+    cmd.env_remove("LD_LIBRARY_PATH").arg(&script);
+    for (k, v) in &args {
+        cmd.arg(k).arg(v);
+    }
+    let out = cmd.output().ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    Some(v["updates_per_sec"].as_f64()? * cfg.batch_size() as f64)
+}
+
+/// Median samples/s of erher and of PyTorch (if it runs) for one row, their repeats interleaved
+/// so that a drift in the machine's speed touches both sides alike.
+fn row_rates(cfg: &Config, precision: ResolvedPrecision, threads: usize, seconds: f64, py: Option<&Path>) -> (f64, Option<f64>) {
+    let mut e = ErherUpdate::new(cfg, precision);
+    let (mut es, mut ps) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        es.push(e.rate(seconds));
+        if let Some(p) = py.and_then(|py| pytorch_samples_per_sec(py, cfg, precision, threads, seconds)) {
+            ps.push(p);
+        }
+    }
+    (median(es), (!ps.is_empty()).then(|| median(ps)))
 }
 
 /// Insert throughput (transitions/s) and sample throughput (rows/s) for one mode and rule.
@@ -220,7 +240,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     // Two 512-bit FMA units: 64 fp32 FLOP per cycle.
     let avx512_peak = cpu.avx512f.then_some(()).and(cpu.mhz).map(|m| 64.0 * m * 1e6);
     println!(
-        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.0} s); peak = {} per core",
+        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.1} s, erher and PyTorch interleaved); peak = {} per core",
         args.seconds,
         match (amx_peak, avx512_peak) {
             (Some(a), Some(v)) => format!("AMX {:.2} TFLOP/s bf16, AVX-512 {:.0} GFLOP/s fp32", a / 1e12, v / 1e9),
@@ -238,9 +258,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         for &batch in &args.batch {
             for &precision in &args.precision {
                 cfg.ddpg.batch_size = batch;
-                let e = erher_samples_per_sec(&cfg, precision, args.seconds);
-                let p =
-                    py.as_deref().and_then(|py| pytorch_samples_per_sec(py, &cfg, precision, threads, args.seconds));
+                let (e, p) = row_rates(&cfg, precision, threads, args.seconds, py.as_deref());
                 let gflops = e * flops / 1e9;
                 let peak = match precision {
                     ResolvedPrecision::Bf16 => amx_peak,
@@ -279,7 +297,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         ("sample / released-code 0.4", HerMode::Sample, RankRule::ReleasedCode, Some(0.4)),
     ];
     tch::set_num_threads(1);
-    let update_rate = erher_samples_per_sec(&cfg, ResolvedPrecision::Fp32, args.seconds.min(1.0)) / batch as f64;
+    let update_rate = ErherUpdate::new(&cfg, ResolvedPrecision::Fp32).rate(args.seconds.min(1.0)) / batch as f64;
     let upd_per_ep = cfg.train.updates_per_cycle as f64 / cfg.train.episodes_per_cycle as f64;
     for (name, mode, rule, thr) in cases {
         let (ins, smp) = buffer_rates(task, mode, rule, thr, batch);

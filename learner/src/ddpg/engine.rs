@@ -301,8 +301,8 @@ fn critic_hidden(lin: &[Linear], input: &Tensor, hidden: &mut [Tensor], last: &m
 }
 
 /// Backpropagates `g`, the gradient at the pre-activation of layer `top`, down through layers
-/// `top, top−1, …, 1` (`hidden[l]` is the ReLU output of layer `l`), writing each layer's weight
-/// and bias gradients into `grads` when given. Returns the buffer holding the gradient at the
+/// `top, top−1, …, 1` (`hidden[l]` is the ReLU output of layer `l`), adding each layer's weight
+/// and bias gradients to `grads` when given. Returns the buffer holding the gradient at the
 /// pre-activation of layer 0 (`other` is the second buffer of the ping-pong).
 fn backward_hidden(
     lin: &[Linear],
@@ -316,8 +316,7 @@ fn backward_hidden(
     for l in (1..=top).rev() {
         let inp = &hidden[l - 1];
         if let Some(gr) = grads {
-            let _ = g.tr().mm_out(&gr[l].w, inp);
-            let _ = ones.mm_out(&gr[l].b_row, &g);
+            accumulate_grads(&gr[l], &g, inp, ones);
         }
         let _ = g.mm_out(&other, &lin[l].w);
         let _ = inp.threshold_backward_grad_input(&other, &other, 0.0);
@@ -387,13 +386,65 @@ impl Workspace {
 
     /// Whether this workspace serves `precision`, `n` rows and these masters.
     pub fn fits(&self, precision: ResolvedPrecision, n: usize, m: &Masters<'_>) -> bool {
-        self.precision == precision && n <= self.cap && self.master_ptrs == m.ptrs()
+        let chunked = precision == ResolvedPrecision::Fp32 && self.cap >= FP32_CHUNK;
+        self.precision == precision && (n <= self.cap || chunked) && self.master_ptrs == m.ptrs()
     }
 
     /// Computes both networks' gradients (into [`Self::actor_g`] / [`Self::critic_g`], fp32) for
     /// `n` rows of normalized inputs `x = [o, g]`, `x2 = [o', g]`, scaled actions `u = a/max_u`
     /// and rewards `r`. Both gradients are taken before either network moves (baselines).
+    ///
+    /// In fp32 the rows go through in chunks of at most [`FP32_CHUNK`] (the workspace's
+    /// capacity), their weight gradients summed in place: the activations of a chunk stay in the
+    /// core's cache, which large fp32 batches otherwise thrash. bf16 runs the whole batch at once
+    /// (its gradients are summed by the matmul in fp32, not across chunks in bf16).
     pub fn gradients(&mut self, m: &Masters<'_>, c: Coefs, x: &[f32], x2: &[f32], u: &[f32], r: &[f32]) -> Losses {
+        let n = r.len();
+        let (d, a) = (self.d_in, self.act);
+        if self.precision == ResolvedPrecision::Bf16 {
+            for (dst, src) in [
+                (&mut self.actor_k, m.actor),
+                (&mut self.critic_k, m.critic),
+                (&mut self.actor_tk, m.actor_t),
+                (&mut self.critic_tk, m.critic_t),
+            ] {
+                dst.copy_(src);
+            }
+        }
+        for g in [&mut self.actor_gk, &mut self.critic_gk, &mut self.glast_w, &mut self.glast_b] {
+            let _ = g.zero_();
+        }
+        let mut sums = Sums::default();
+        let mut start = 0;
+        while start < n {
+            let len = (n - start).min(self.cap);
+            fn rows(v: &[f32], w: usize, start: usize, len: usize) -> &[f32] {
+                &v[start * w..(start + len) * w]
+            }
+            let parts = [rows(x, d, start, len), rows(x2, d, start, len), rows(u, a, start, len), rows(r, 1, start, len)];
+            self.chunk(c, n, parts, &mut sums);
+            start += len;
+        }
+        // fp32 gradients for Adam.
+        if self.precision == ResolvedPrecision::Bf16 {
+            self.actor_g.copy_(&self.actor_gk);
+            self.critic_g.copy_(&self.critic_gk);
+        }
+        let mut w = self.c_glast.w.shallow_clone();
+        w.copy_(&self.glast_w);
+        let mut b = self.c_glast.b_row.shallow_clone();
+        b.copy_(&self.glast_b);
+        let n = n as f64;
+        Losses {
+            critic_loss: sums.sq_err / n,
+            actor_loss: -sums.q_pi / n + c.action_l2 * sums.pi_sq / (n * self.act as f64),
+            mean_q: sums.q / n,
+        }
+    }
+
+    /// One chunk of `[x, x2, u, r]` rows of a batch of `n_total`: adds its share of both
+    /// gradients and of the loss sums.
+    fn chunk(&mut self, c: Coefs, n_total: usize, [x, x2, u, r]: [&[f32]; 4], sums: &mut Sums) {
         let (d, a) = (self.d_in as i64, self.act as i64);
         let n = r.len();
         let nn = n as i64;
@@ -401,7 +452,6 @@ impl Workspace {
             self.rows = Some(self.full.first(n));
         }
         let Some(rw) = self.rows.as_mut() else { unreachable!("rows set just above") };
-        let bf16 = self.precision == ResolvedPrecision::Bf16;
 
         // Inputs (one host → tensor copy each, cast to the update's kind on the way).
         let xt = Tensor::from_slice(x).view([nn, d]);
@@ -419,17 +469,8 @@ impl Workspace {
             dst.copy_(src);
         }
         rw.r.copy_(&Tensor::from_slice(r).view([nn, 1]));
-        if bf16 {
-            for (dst, src) in [
-                (&mut self.actor_k, m.actor),
-                (&mut self.critic_k, m.critic),
-                (&mut self.actor_tk, m.actor_t),
-                (&mut self.critic_tk, m.critic_t),
-            ] {
-                dst.copy_(src);
-            }
-        }
         let layers = rw.act_h.len();
+        let total = n_total as f64;
 
         // Target: y = clip(r + γ·Q'(x2, π'(x2)), −1/(1−γ), 0).
         forward_hidden(&self.at_k, &rw.x2, &mut rw.act_h);
@@ -446,11 +487,11 @@ impl Workspace {
         critic_hidden(&self.c_k, &rw.xu, &mut rw.crit_h, &mut rw.crit_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.q, &rw.crit_last, &self.c_last.w.tr());
         let _ = rw.q.sub_out(&rw.dq, &rw.y);
-        let critic_loss = rw.dq.square().mean(Kind::Float).double_value(&[]);
-        let mean_q = rw.q.mean(Kind::Float).double_value(&[]);
-        let _ = rw.dq.g_mul_scalar_(2.0 / n as f64);
-        let _ = rw.dq.tr().mm_out(&self.glast_w, &rw.crit_last);
-        let _ = rw.ones32.mm_out(&self.glast_b, &rw.dq);
+        sums.sq_err += rw.dq.square().sum(Kind::Float).double_value(&[]);
+        sums.q += rw.q.sum(Kind::Float).double_value(&[]);
+        let _ = rw.dq.g_mul_scalar_(2.0 / total);
+        let _ = self.glast_w.addmm_(&rw.dq.tr(), &rw.crit_last);
+        let _ = self.glast_b.addmm_(&rw.ones32, &rw.dq);
         let g32 = rw.g32.as_ref().unwrap_or(&rw.g_a);
         let _ = rw.dq.mm_out(g32, &self.c_last.w);
         let _ = rw.crit_last.threshold_backward_grad_input(&rw.g_a, g32, 0.0);
@@ -464,8 +505,7 @@ impl Workspace {
             rw.g_a.shallow_clone(),
             rw.g_b.shallow_clone(),
         );
-        let _ = g.tr().mm_out(&self.c_gk[0].w, &rw.xu);
-        let _ = rw.ones.mm_out(&self.c_gk[0].b_row, &g);
+        accumulate_grads(&self.c_gk[0], &g, &rw.xu, &rw.ones);
 
         // Actor: loss −mean(Q(x, π(x))) + λ·mean((π/max_u)²), through the critic to the actions.
         forward_hidden(&self.a_k, &rw.x, &mut rw.act_h);
@@ -474,20 +514,18 @@ impl Workspace {
         rw.xpi_act.copy_(&rw.pi32);
         critic_hidden(&self.c_k, &rw.xpi, &mut rw.pi_h, &mut rw.pi_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.qpi, &rw.pi_last, &self.c_last.w.tr());
-        let l2_term = rw.pi32.square().mean(Kind::Float).double_value(&[]);
-        let actor_loss = -rw.qpi.mean(Kind::Float).double_value(&[]) + c.action_l2 * l2_term;
-        let vrow = self.c_last.w.g_mul_scalar(-1.0 / n as f64);
+        sums.pi_sq += rw.pi32.square().sum(Kind::Float).double_value(&[]);
+        sums.q_pi += rw.qpi.sum(Kind::Float).double_value(&[]);
+        let vrow = self.c_last.w.g_mul_scalar(-1.0 / total);
         let hidden = rw.g_a.size()[1];
         let _ = rw.pi_last.threshold_backward_grad_input(&rw.g_a, &vrow.expand([nn, hidden], false), 0.0);
         let g =
             backward_hidden(&self.c_k, None, &rw.pi_h, top, &rw.ones, rw.g_a.shallow_clone(), rw.g_b.shallow_clone());
         let _ = g.mm_out(&rw.dact, &self.c_k[0].w.narrow(1, d, a));
-        let _ = rw.pi32.g_mul_scalar(2.0 * c.action_l2 / (n * self.act) as f64).add_out(&rw.dpi32, &rw.dact);
+        let _ = rw.pi32.g_mul_scalar(2.0 * c.action_l2 / (total * self.act as f64)).add_out(&rw.dpi32, &rw.dact);
         let _ = Tensor::tanh_backward_grad_input(&rw.gz32, &rw.dpi32, &rw.pi32);
         rw.gz.copy_(&rw.gz32);
-        let last = &self.a_gk[layers];
-        let _ = rw.gz.tr().mm_out(&last.w, &rw.act_h[layers - 1]);
-        let _ = rw.ones.mm_out(&last.b_row, &rw.gz);
+        accumulate_grads(&self.a_gk[layers], &rw.gz, &rw.act_h[layers - 1], &rw.ones);
         let _ = rw.gz.mm_out(&rw.g_a, &self.a_k[layers].w);
         let _ = rw.act_h[layers - 1].threshold_backward_grad_input(&rw.g_a, &rw.g_a, 0.0);
         let g = backward_hidden(
@@ -499,20 +537,29 @@ impl Workspace {
             rw.g_a.shallow_clone(),
             rw.g_b.shallow_clone(),
         );
-        let _ = g.tr().mm_out(&self.a_gk[0].w, &rw.x);
-        let _ = rw.ones.mm_out(&self.a_gk[0].b_row, &g);
-
-        // fp32 gradients for Adam.
-        if bf16 {
-            self.actor_g.copy_(&self.actor_gk);
-            self.critic_g.copy_(&self.critic_gk);
-        }
-        let mut w = self.c_glast.w.shallow_clone();
-        w.copy_(&self.glast_w);
-        let mut b = self.c_glast.b_row.shallow_clone();
-        b.copy_(&self.glast_b);
-        Losses { critic_loss, actor_loss, mean_q }
+        accumulate_grads(&self.a_gk[0], &g, &rw.x, &rw.ones);
     }
+}
+
+/// Rows of one fp32 chunk (see [`Workspace::gradients`]), measured on a Xeon with AMX: 512 rows
+/// keep a chunk's activations in the core's L2 cache.
+pub const FP32_CHUNK: usize = 512;
+
+/// Loss sums over the chunks of a batch.
+#[derive(Debug, Default)]
+struct Sums {
+    sq_err: f64,
+    q: f64,
+    q_pi: f64,
+    pi_sq: f64,
+}
+
+/// `W += gᵀ·input`, `b += 1ᵀ·g` for one layer.
+fn accumulate_grads(grads: &Linear, g: &Tensor, input: &Tensor, ones: &Tensor) {
+    let mut w = grads.w.shallow_clone();
+    let _ = w.addmm_(&g.tr(), input);
+    let mut b = grads.b_row.shallow_clone();
+    let _ = b.addmm_(ones, g);
 }
 
 impl std::fmt::Debug for Workspace {

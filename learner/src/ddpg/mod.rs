@@ -144,8 +144,10 @@ impl Ddpg {
         let m =
             Masters { actor: &self.actor_p, critic: &self.critic_p, actor_t: &self.actor_t, critic_t: &self.critic_t };
         if !self.ws.as_ref().is_some_and(|ws| ws.fits(pr.precision, n, &m)) {
-            // Grow to the largest batch seen (a masked batch may be smaller than the next one).
+            // Grow to the largest batch seen (a masked batch may be smaller than the next one);
+            // fp32 works in chunks of at most `FP32_CHUNK` rows.
             let cap = self.ws.as_ref().map_or(n, |ws| ws.cap.max(n));
+            let cap = if pr.precision == ResolvedPrecision::Fp32 { cap.min(engine::FP32_CHUNK) } else { cap };
             self.ws = Some(Workspace::new(pr.precision, cap, &self.actor, &self.critic, od + gd, ad, &m));
         }
         let ws = self.ws.as_mut()?;
