@@ -4,7 +4,7 @@
 #
 #   deploy/bench-transport.sh [--episodes N] [--paced N] [--weights-rounds N] [--reps N]
 #
-# Installs what is missing (deploy/setup.sh), builds erher-bench-transport in release and runs it
+# Installs what is missing (deploy/setup.sh), builds the bench_transport example in release and runs it
 # with the given arguments (see `--help`). The binary removes its runs' shared memory itself.
 # Honours CARGO_TARGET_DIR. On a shared host, read the printed figures as ratios.
 set -euo pipefail
@@ -14,6 +14,6 @@ cd "$repo"
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo build --quiet --release -p erher-common --bin erher-bench-transport
-bin="${CARGO_TARGET_DIR:-$repo/target}/release/erher-bench-transport"
+cargo build --quiet --release -p erher-common --example bench_transport
+bin="${CARGO_TARGET_DIR:-$repo/target}/release/examples/bench_transport"
 exec "$bin" "$@"

@@ -30,6 +30,7 @@ or from the shell, reading ``{"obs": [[...], ...], "goal": [[...], ...]}`` on st
 """
 
 import json
+import zlib
 import os
 import struct
 import sys
@@ -37,7 +38,7 @@ import sys
 import numpy as np
 
 FORMAT = "erher-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _DTYPES = {"F32": np.float32, "F64": np.float64, "F16": np.float16}
 
 
@@ -105,7 +106,12 @@ def load_policy(directory):
         meta = json.load(f)
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{directory}/policy.json: not {FORMAT} version {FORMAT_VERSION}")
-    tensors, st_meta = read_safetensors(os.path.join(directory, "policy.safetensors"))
+    path = os.path.join(directory, "policy.safetensors")
+    with open(path, "rb") as f:
+        crc = "%08x" % (zlib.crc32(f.read()) & 0xFFFFFFFF)
+    if crc != meta.get("tensors_crc32"):
+        raise ValueError(f"{path}: CRC-32 {crc} does not match policy.json's tensors_crc32 {meta.get('tensors_crc32')}")
+    tensors, st_meta = read_safetensors(path)
     if st_meta.get("policy_version") != str(meta["policy_version"]):
         raise ValueError(f"{directory}: policy.safetensors and policy.json are of different policy versions")
     sizes = [meta["obs_dim"] + meta["goal_dim"], *meta["hidden"], meta["act_dim"]]

@@ -8,7 +8,6 @@
 //! `qpos_after_reset[15:17]` or `qpos[0][15:17]`, actions per episode or at the top level.
 //! `*Dense` env ids are replayed with the dense reward `−d`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -106,6 +105,9 @@ pub struct ReplayEpisode {
     pub truncated: Vec<bool>,
 }
 
+/// Largest magnitude of any number in a reference file.
+pub const MAX_ABS: f64 = 1e4;
+
 /// Field-path-aware JSON reader for one file.
 struct Reader<'a> {
     file: &'a Path,
@@ -134,8 +136,14 @@ impl Reader<'_> {
             .ok_or_else(|| self.err(path, format!("expected an array, got {}", Self::kind(v))))
     }
 
+    /// A number within ±[`MAX_ABS`] (positions in metres, joint angles, actions: anything larger
+    /// is corrupt, and would make the physics produce non-finite values).
     fn number(&self, v: &Value, path: &str) -> Result<f64, ReplayError> {
-        v.as_f64().ok_or_else(|| self.err(path, format!("expected a number, got {}", Self::kind(v))))
+        let x = v.as_f64().ok_or_else(|| self.err(path, format!("expected a number, got {}", Self::kind(v))))?;
+        if x.is_nan() || x.abs() > MAX_ABS {
+            return Err(self.err(path, format!("expected a number within ±{MAX_ABS}, got {x:e}")));
+        }
+        Ok(x)
     }
 
     /// A vector of numbers, of length `len` if given (at least `min_len` otherwise).
@@ -295,23 +303,12 @@ pub fn replay_file(reference: &Path, assets: &Path) -> Result<ReplayOutput, Repl
     Ok(ReplayOutput { env_id: parsed.env_id, episodes })
 }
 
-/// Writes `value` as JSON to `out` atomically (a temp file in the same directory, then rename).
+/// Writes `value` as JSON to `out` atomically (see [`erher_common::atomic`]).
 pub fn write_json_atomic<T: serde::Serialize>(out: &Path, value: &T) -> Result<(), ReplayError> {
     let werr = |err| ReplayError::Write { file: out.to_path_buf(), err };
-    let dir = match out.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(werr)?;
-    {
-        let mut w = std::io::BufWriter::new(tmp.as_file_mut());
-        serde_json::to_writer(&mut w, value).map_err(|e| werr(e.into()))?;
-        w.write_all(b"\n").map_err(werr)?;
-        w.flush().map_err(werr)?;
-    }
-    tmp.as_file().sync_all().map_err(werr)?;
-    tmp.persist(out).map_err(|e| werr(e.error))?;
-    Ok(())
+    let mut bytes = serde_json::to_vec(value).map_err(|e| werr(e.into()))?;
+    bytes.push(b'\n');
+    erher_common::atomic::write_atomic(out, &bytes).map_err(werr)
 }
 
 /// `erher-actor replay`: replay `reference` and write the result to `out`.
@@ -324,9 +321,10 @@ pub fn run(reference: &Path, out: &Path, assets: &Path) -> Result<ReplayOutput, 
 /// Entry point of the subcommand: resolves the assets directory and runs [`run`].
 pub fn cli(args: &ReplayArgs) -> Result<(), ReplayError> {
     let assets = match &args.assets {
-        Some(a) => a.clone(),
-        None => tasks::find_assets_dir().map_err(|err| ReplayError::Env { file: args.reference.clone(), err })?,
-    };
+        Some(a) => tasks::assets_dir_from(Some(a.clone())),
+        None => tasks::find_assets_dir(),
+    }
+    .map_err(|err| ReplayError::Env { file: args.reference.clone(), err })?;
     let output = run(&args.reference, &args.out, &assets)?;
     let steps: usize = output.episodes.iter().map(|e| e.reward.len().saturating_sub(1)).sum();
     tracing::info!(

@@ -28,6 +28,7 @@ use erher_common::config::{Config, ConfigError};
 use erher_common::eval::eval_seed;
 use erher_common::ledger::{LedgerError, LedgerWriter};
 use erher_common::normalizer::{NormClip, NormStats};
+use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::{EpisodeSink, TransportError, WeightsSubscriber};
@@ -93,6 +94,8 @@ pub enum RunError {
     Entropy(String),
     #[error("--ledger: {0}")]
     Ledger(#[from] LedgerError),
+    #[error(transparent)]
+    Owner(#[from] erher_common::owner::OwnerError),
 }
 
 impl RunError {
@@ -103,6 +106,7 @@ impl RunError {
             RunError::ConfigLoad(_)
                 | RunError::ConfigInvalid { .. }
                 | RunError::Env(EnvError::AssetsMissing(_))
+                | RunError::Owner(erher_common::owner::OwnerError::Busy { .. })
                 | RunError::Transport(TransportError::InvalidRunId { .. } | TransportError::InvalidConfig { .. })
         )
     }
@@ -128,6 +132,9 @@ pub struct ActorSetup {
     pub max_episodes: Option<u64>,
     /// Training episodes per weights version before waiting for newer weights (0 = no limit).
     pub max_episodes_per_version: u32,
+    /// The run whose learner (the owner of its run-id lock, see [`erher_common::owner`]) this
+    /// actor follows; `None` follows any (tests over the in-process transport).
+    pub run_id: Option<String>,
 }
 
 impl ActorSetup {
@@ -147,6 +154,7 @@ impl ActorSetup {
             send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
             max_episodes,
             max_episodes_per_version: cfg.max_episodes_per_version(),
+            run_id: None,
         }
     }
 }
@@ -184,10 +192,14 @@ pub fn actor_seed(seed: u64, actor_id: u32, incarnation: u64) -> u64 {
     splitmix64(splitmix64(splitmix64(seed) ^ u64::from(actor_id)) ^ incarnation)
 }
 
-/// A random u64 from the OS.
+/// This process's incarnation: its start in Unix ms (high 44 bits) and 20 random bits from the OS.
 pub fn draw_incarnation() -> Result<u64, RunError> {
     use rand::TryRngCore as _;
-    rand::rngs::OsRng.try_next_u64().map_err(|e| RunError::Entropy(e.to_string()))
+    let random = rand::rngs::OsRng.try_next_u64().map_err(|e| RunError::Entropy(e.to_string()))?;
+    let ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+    // The start time first, so the learner can tell which of two processes of an actor id is the
+    // newer one (see `erher_common::transport::seq`); 20 random bits keep them unique.
+    Ok((ms << 20) | (random & 0xF_FFFF))
 }
 
 /// Loads and validates the config file; errors name the file and key.
@@ -214,6 +226,13 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
     let _entered = span.enter();
     let cfg = load_config(&args.config)?;
     ipc::validate_run_id(&args.run_id)?;
+    // One process per actor id of a run: a second one is refused while the first lives.
+    let _lock = OwnerLock::acquire(
+        &owner::run_id_lock(&args.run_id, &format!("actor-{}", args.actor_id)),
+        OwnerRecord::default(),
+        &format!("actor id {} of run {}", args.actor_id, args.run_id),
+        "; or give this actor another --actor-id",
+    )?;
     let assets = match &args.assets {
         Some(dir) => tasks::assets_dir_from(Some(dir.clone()))?,
         None => tasks::find_assets_dir()?,
@@ -221,7 +240,8 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
     let model = tasks::load_model(cfg.task, &assets)?;
     let mut env = tasks::make_env(cfg.task, model)?;
     let incarnation = draw_incarnation()?;
-    let setup = ActorSetup::from_config(&cfg, args.actor_id, incarnation, args.max_episodes);
+    let mut setup = ActorSetup::from_config(&cfg, args.actor_id, incarnation, args.max_episodes);
+    setup.run_id = Some(args.run_id.clone());
     let mut icfg = IpcConfig::new(args.run_id.as_str(), cfg.task, setup.shape.n_params());
     icfg.send_timeout = setup.send_timeout;
     tracing::info!(
@@ -276,9 +296,87 @@ fn stats_of(p: &mut PolicySnapshot) -> (NormStats, NormStats) {
     )
 }
 
+/// Which learner this actor follows: the one that owns the run's run-id lock (see
+/// [`erher_common::owner`]). Weights of any other learner are ignored and counted; a new owner
+/// (a resumed run) is adopted when its lock names it, not because its weights came last.
+#[derive(Debug, Default)]
+struct Follow {
+    run_id: Option<String>,
+    adopted: Option<u64>,
+    /// Learners refused lately (the lock is read again for them after [`RECHECK`]).
+    refused: std::collections::HashMap<u64, Instant>,
+    ignored: u64,
+}
+
+/// How long a refused learner stays refused before the owner lock is read again for it.
+const RECHECK: Duration = Duration::from_secs(2);
+
+impl Follow {
+    fn new(run_id: Option<String>) -> Self {
+        Follow { run_id, ..Follow::default() }
+    }
+
+    /// Whether to take weights published by learner `learner`.
+    fn accepts(&mut self, learner: u64) -> bool {
+        let Some(run_id) = &self.run_id else { return true };
+        if self.adopted == Some(learner) {
+            return true;
+        }
+        if self.refused.get(&learner).is_some_and(|t| t.elapsed() < RECHECK) {
+            self.ignored += 1;
+            return false;
+        }
+        match owner::run_owner(run_id) {
+            Some(rec) if rec.learner == Some(learner) => {
+                tracing::info!(
+                    learner = format!("{learner:016x}"),
+                    pid = rec.pid,
+                    "following the learner that owns the run"
+                );
+                self.adopted = Some(learner);
+                true
+            }
+            Some(rec) => {
+                if self.refused.len() > 64 {
+                    self.refused.clear();
+                }
+                self.refused.insert(learner, Instant::now());
+                self.ignored += 1;
+                tracing::warn!(
+                    learner = format!("{learner:016x}"),
+                    owner = rec.learner.map(|l| format!("{l:016x}")),
+                    owner_pid = rec.pid,
+                    ignored = self.ignored,
+                    "weights from a learner that does not own the run: ignored"
+                );
+                false
+            }
+            None => {
+                tracing::warn!(learner = format!("{learner:016x}"), "no live learner owns the run; following this one");
+                self.adopted = Some(learner);
+                true
+            }
+        }
+    }
+
+    /// The newest weights of the followed learner, waiting up to `wait` (`None`: not at all).
+    fn latest(
+        &mut self,
+        weights: &mut dyn WeightsSubscriber,
+        wait: Option<Duration>,
+    ) -> Result<Option<WeightsMsg>, TransportError> {
+        let msg = match wait {
+            Some(t) => weights.wait_latest(t)?,
+            None => weights.latest()?,
+        };
+        Ok(msg.filter(|m| self.accepts(m.learner)))
+    }
+}
+
 /// Waits (polling in slices, no spinning) for the first weights; `None` if stopped first.
 fn wait_first_weights(
     weights: &mut dyn WeightsSubscriber,
+    follow: &mut Follow,
     stop: &AtomicBool,
 ) -> Result<Option<WeightsMsg>, TransportError> {
     let started = Instant::now();
@@ -287,7 +385,7 @@ fn wait_first_weights(
         if stop.load(Ordering::Relaxed) {
             return Ok(None);
         }
-        if let Some(msg) = weights.wait_latest(WAIT_SLICE)? {
+        if let Some(msg) = follow.latest(weights, Some(WAIT_SLICE))? {
             return Ok(Some(msg));
         }
         if log.due() {
@@ -314,7 +412,8 @@ fn drain(
             break;
         }
         if log.due() {
-            tracing::warn!(pending = sink.pending(), stall = ?r.stall, "not producing: waiting for the learner");
+            let stall = r.stall.map_or_else(|| "–".to_string(), |s| s.to_string());
+            tracing::warn!(pending = sink.pending(), %stall, "not producing: waiting for the learner");
         }
         std::thread::sleep(RETRY_PAUSE);
     }
@@ -446,7 +545,8 @@ pub fn actor_loop(
     ledger: &mut Option<LedgerWriter>,
 ) -> Result<RunSummary, RunError> {
     let mut summary = RunSummary::default();
-    let Some(mut first) = wait_first_weights(weights, stop)? else {
+    let mut follow = Follow::new(setup.run_id.clone());
+    let Some(mut first) = wait_first_weights(weights, &mut follow, stop)? else {
         summary.signalled = true;
         return Ok(summary);
     };
@@ -466,7 +566,7 @@ pub fn actor_loop(
             break;
         }
         note_ledger(ledger, seq, summary.delivered);
-        if let Some(mut w) = weights.latest()? {
+        if let Some(mut w) = follow.latest(weights, None)? {
             summary.weights_versions += u64::from(state.apply(&mut w)?);
         }
         let kind = match state.next_eval(setup.actor_id)? {
@@ -491,7 +591,7 @@ pub fn actor_loop(
                             break 'episodes;
                         }
                         // Every message is a new publish (a restarted learner may reuse a version number).
-                        if let Some(mut w) = weights.wait_latest(WAIT_SLICE)? {
+                        if let Some(mut w) = follow.latest(weights, Some(WAIT_SLICE))? {
                             summary.weights_versions += u64::from(state.apply(&mut w)?);
                             continue 'episodes;
                         }
@@ -543,6 +643,9 @@ pub fn actor_loop(
             summary.eval_episodes += 1;
         }
         note_ledger(ledger, seq, summary.delivered);
+    }
+    if follow.ignored > 0 {
+        tracing::warn!(ignored = follow.ignored, "weights messages of learners that do not own the run were ignored");
     }
     // With --max-episodes, deliver everything (until signalled); then a bounded final flush.
     drain(sink, 0, stop, &mut summary)?;

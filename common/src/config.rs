@@ -22,10 +22,11 @@ pub enum ConfigError {
 }
 
 /// How hindsight goals are produced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum HerMode {
     /// The paper's Algorithm 1: relabel (and rank) while inserting an episode.
+    #[default]
     Insert,
     /// baselines / SB3: relabel lazily at sample time with probability k/(1+k).
     Sample,
@@ -36,11 +37,33 @@ pub enum HerMode {
 #[serde(rename_all = "kebab-case")]
 pub enum RankRule {
     /// Keep g' only if ‖g' − g_original‖ < threshold (the paper).
+    #[serde(alias = "Paper")]
     Paper,
     /// Drop sampled rows with ‖ag_{t+1} − g_train‖ ≥ threshold (the authors' released code).
+    #[serde(alias = "ReleasedCode")]
     ReleasedCode,
     /// Plain HER.
+    #[serde(alias = "None")]
     None,
+}
+
+impl std::fmt::Display for RankRule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RankRule::Paper => "paper",
+            RankRule::ReleasedCode => "released-code",
+            RankRule::None => "none",
+        })
+    }
+}
+
+impl std::fmt::Display for HerMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            HerMode::Insert => "insert",
+            HerMode::Sample => "sample",
+        })
+    }
 }
 
 /// How the ranking threshold changes over training (the paper's future work).
@@ -271,6 +294,12 @@ impl Default for Config {
     }
 }
 
+/// Largest replay buffer a config may ask for (transitions); the learner also checks it against
+/// the memory the machine has ([`Config::replay_bytes`]).
+pub const MAX_BUFFER: usize = 1_000_000_000;
+/// Longest wall-time budget (seconds): ten years.
+pub const MAX_WALL_SECS: f64 = 3.2e8;
+
 fn invalid(key: &'static str, message: impl Into<String>) -> ConfigError {
     ConfigError::Invalid { key, message: message.into() }
 }
@@ -322,6 +351,36 @@ impl Config {
         self.actors.max_episodes_per_version.saturating_mul(self.train.workers_equivalent as u32)
     }
 
+    /// Bytes the replay buffer preallocates: per transition the observation, achieved goal and
+    /// action, per episode one more observation and goal, and in insert mode `1 + k` 8-byte
+    /// entries per transition (see the learner's `replay` module).
+    pub fn replay_bytes(&self) -> u128 {
+        let s = self.task.spec();
+        let t = s.max_episode_steps as u128;
+        let slots = (self.train.buffer_size as u128 / t).max(2);
+        let floats = slots * ((t + 1) * (s.obs_dim + s.goal_dim) as u128 + s.goal_dim as u128 + t * s.act_dim as u128);
+        let entries = if self.her.mode == HerMode::Insert { slots * t * (1 + self.her.k as u128) * 8 } else { 0 };
+        4 * floats + entries + 4 * slots
+    }
+
+    /// Checks the replay buffer against `available` bytes of memory (90 % of them at most), so a
+    /// buffer too large is a one-line error before anything is allocated.
+    pub fn check_replay_memory(&self, available: u64) -> Result<(), ConfigError> {
+        let need = self.replay_bytes();
+        if need > available as u128 / 10 * 9 {
+            return Err(invalid(
+                "train.buffer_size",
+                format!(
+                    "{} transitions need {:.1} GB of replay memory; this machine has {:.1} GB available",
+                    self.train.buffer_size,
+                    need as f64 / 1e9,
+                    available as f64 / 1e9
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// The discount actually used: the configured one or `1 − 1/T`.
     pub fn gamma(&self) -> f64 {
         self.ddpg.gamma.unwrap_or(1.0 - 1.0 / self.task.spec().max_episode_steps as f64)
@@ -371,12 +430,17 @@ impl Config {
                 return Err(invalid(key, "must be at least 1"));
             }
         }
-        if d.hidden > 4096 || d.layers > 8 {
-            return Err(invalid("ddpg.hidden", "network too large (at most 8 layers of 4096)"));
+        if d.hidden > crate::export::MAX_HIDDEN {
+            return Err(invalid("ddpg.hidden", format!("{} is above {}", d.hidden, crate::export::MAX_HIDDEN)));
         }
-        for (key, v) in [("ddpg.actor_lr", d.actor_lr), ("ddpg.critic_lr", d.critic_lr), ("ddpg.max_u", d.max_u)] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(invalid(key, format!("{v} must be a positive number")));
+        if d.layers > crate::export::MAX_LAYERS {
+            return Err(invalid("ddpg.layers", format!("{} is above {}", d.layers, crate::export::MAX_LAYERS)));
+        }
+        for (key, v, max) in
+            [("ddpg.actor_lr", d.actor_lr, 10.0), ("ddpg.critic_lr", d.critic_lr, 10.0), ("ddpg.max_u", d.max_u, 1e6)]
+        {
+            if !(v > 0.0 && v <= max) {
+                return Err(invalid(key, format!("{v} must be a number in (0, {max}]")));
             }
         }
         if let Some(g) = d.gamma
@@ -387,13 +451,13 @@ impl Config {
         if !(0.0..1.0).contains(&d.polyak) {
             return Err(invalid("ddpg.polyak", format!("{} must be in [0, 1)", d.polyak)));
         }
-        if !(d.action_l2 >= 0.0 && d.action_l2.is_finite()) {
-            return Err(invalid("ddpg.action_l2", "must be a non-negative number"));
+        if !(d.action_l2 >= 0.0 && d.action_l2 <= 1e6) {
+            return Err(invalid("ddpg.action_l2", format!("{} must be a number in [0, 1e6]", d.action_l2)));
         }
         for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)]
         {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(invalid(key, format!("{v} must be a positive number")));
+            if !(v > 0.0 && v <= 1e9) {
+                return Err(invalid(key, format!("{v} must be a number in (0, 1e9]")));
             }
         }
         let steps = self.task.spec().max_episode_steps;
@@ -402,6 +466,21 @@ impl Config {
                 "train.buffer_size",
                 format!("{} holds fewer than 2 episodes of {steps} steps", t.buffer_size),
             ));
+        }
+        if t.buffer_size > MAX_BUFFER {
+            return Err(invalid("train.buffer_size", format!("{} is above {MAX_BUFFER} transitions", t.buffer_size)));
+        }
+        for (key, v, max) in [
+            ("train.updates_per_cycle", t.updates_per_cycle, 100_000),
+            ("train.episodes_per_cycle", t.episodes_per_cycle, 100_000),
+            ("train.cycles_per_epoch", t.cycles_per_epoch, 1_000_000),
+        ] {
+            if v > max {
+                return Err(invalid(key, format!("{v} is above {max}")));
+            }
+        }
+        if t.updates_per_cycle == 0 {
+            return Err(invalid("train.updates_per_cycle", "must be at least 1"));
         }
         if t.eval_episodes == 0 || t.eval_episodes > crate::wire::MAX_EVAL_EPISODES as usize {
             return Err(invalid(
@@ -439,18 +518,34 @@ impl Config {
             }
         }
         if let Some(w) = self.budget.wall_secs
-            && !(w > 0.0 && w.is_finite())
+            && !(w > 0.0 && w <= MAX_WALL_SECS)
         {
-            return Err(invalid("budget.wall_secs", "must be a positive number of seconds"));
+            return Err(invalid(
+                "budget.wall_secs",
+                format!("{w} must be a number of seconds in (0, {MAX_WALL_SECS}]"),
+            ));
         }
-        if self.actors.weights_every_updates == 0 {
-            return Err(invalid("actors.weights_every_updates", "must be at least 1"));
+        if !(1..=1_000_000_000).contains(&self.actors.weights_every_updates) {
+            return Err(invalid(
+                "actors.weights_every_updates",
+                format!("{} is out of range 1..=1e9", self.actors.weights_every_updates),
+            ));
         }
-        if !(self.checkpoint.every_minutes > 0.0 && self.checkpoint.every_minutes.is_finite()) {
-            return Err(invalid("checkpoint.every_minutes", "must be a positive number of minutes"));
+        if !(1..=3_600_000).contains(&self.actors.send_timeout_ms) {
+            return Err(invalid(
+                "actors.send_timeout_ms",
+                format!("{} is out of range 1..=3600000 (an hour)", self.actors.send_timeout_ms),
+            ));
         }
-        if self.checkpoint.keep == 0 {
-            return Err(invalid("checkpoint.keep", "must be at least 1"));
+        let every = self.checkpoint.every_minutes;
+        if !(0.001..=525_600.0).contains(&every) {
+            return Err(invalid(
+                "checkpoint.every_minutes",
+                format!("{every} must be a number of minutes from 0.001 (60 ms) to 525600 (a year)"),
+            ));
+        }
+        if !(1..=1000).contains(&self.checkpoint.keep) {
+            return Err(invalid("checkpoint.keep", format!("{} is out of range 1..=1000", self.checkpoint.keep)));
         }
         Ok(())
     }
@@ -519,6 +614,150 @@ mod tests {
         let exp = ThresholdSchedule { kind: ScheduleKind::Exponential, start: 0.4, end: 0.1, env_steps: 100 };
         assert!((exp.value_at(50) - 0.2).abs() < 1e-12);
         assert_eq!(ThresholdSchedule { kind: ScheduleKind::Constant, ..exp }.value_at(70), 0.4);
+    }
+
+    #[test]
+    fn values_that_would_panic_or_abort_are_refused_naming_the_key() {
+        let key_of = |f: &dyn Fn(&mut Config)| {
+            let mut c = Config::default();
+            f(&mut c);
+            match c.validate() {
+                Err(ConfigError::Invalid { key, .. }) => key,
+                other => panic!("{other:?}"),
+            }
+        };
+        assert_eq!(key_of(&|c| c.checkpoint.every_minutes = 1e300), "checkpoint.every_minutes");
+        assert_eq!(key_of(&|c| c.checkpoint.every_minutes = 1e-12), "checkpoint.every_minutes");
+        assert_eq!(key_of(&|c| c.checkpoint.every_minutes = f64::NAN), "checkpoint.every_minutes");
+        assert_eq!(key_of(&|c| c.train.buffer_size = 100_000_000_000), "train.buffer_size");
+        assert_eq!(key_of(&|c| c.ddpg.layers = 9), "ddpg.layers");
+        assert_eq!(key_of(&|c| c.budget.wall_secs = Some(f64::INFINITY)), "budget.wall_secs");
+        assert_eq!(key_of(&|c| c.actors.send_timeout_ms = u64::MAX), "actors.send_timeout_ms");
+        assert_eq!(key_of(&|c| c.train.workers_equivalent = 0), "train.workers_equivalent");
+        // Memory: the default buffer fits in 1 GB; a hundred times it does not, and says the sizes.
+        let c = Config { task: TaskId::FetchPush, ..Config::default() };
+        c.check_replay_memory(1 << 30).expect("fits");
+        let big = Config { train: TrainConfig { buffer_size: 100_000_000, ..c.train.clone() }, ..c };
+        let msg = big.check_replay_memory(1 << 30).expect_err("too big").to_string();
+        assert!(
+            msg.starts_with("train.buffer_size: 100000000 transitions need 17.") && msg.contains("has 1.1 GB"),
+            "{msg}"
+        );
+    }
+
+    mod fuzz {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn wide_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                -1e3f64..1e3,
+                0.0f64..2.0,
+                Just(0.0),
+                Just(-0.0),
+                Just(1e-300),
+                Just(1e300),
+                Just(f64::MAX),
+                Just(f64::MIN_POSITIVE),
+                any::<f64>().prop_filter("finite for TOML", |v| v.is_finite()),
+            ]
+        }
+
+        fn wide_usize() -> impl Strategy<Value = usize> {
+            prop_oneof![0usize..100, 0usize..100_000, Just(usize::MAX >> 1), any::<u32>().prop_map(|v| v as usize)]
+        }
+
+        /// Every key a validation error may name.
+        const KEYS: &[&str] = &[
+            "her.k",
+            "her.threshold",
+            "her.schedule.start",
+            "her.schedule.end",
+            "her.schedule.env_steps",
+            "her.rule",
+            "ddpg.hidden",
+            "ddpg.layers",
+            "ddpg.batch_size",
+            "ddpg.actor_lr",
+            "ddpg.critic_lr",
+            "ddpg.max_u",
+            "ddpg.gamma",
+            "ddpg.polyak",
+            "ddpg.action_l2",
+            "ddpg.clip_obs",
+            "ddpg.norm_eps",
+            "ddpg.norm_clip",
+            "train.buffer_size",
+            "train.eval_episodes",
+            "train.episodes_per_cycle",
+            "train.cycles_per_epoch",
+            "train.threads",
+            "train.workers_equivalent",
+            "train.updates_per_cycle",
+            "train.random_eps",
+            "train.noise_eps",
+            "budget.wall_secs",
+            "actors.weights_every_updates",
+            "actors.send_timeout_ms",
+            "checkpoint.every_minutes",
+            "checkpoint.keep",
+        ];
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 1500, ..ProptestConfig::default() })]
+
+            /// Any config of valid types, however extreme its numbers, validates or names its key;
+            /// nothing panics, and sizes derived from a valid one are finite.
+            #[test]
+            fn any_config_validates_or_names_its_key(
+                f in proptest::collection::vec(wide_f64(), 14),
+                u in proptest::collection::vec(wide_usize(), 12),
+                seed in any::<u64>(),
+                budget in (any::<Option<u64>>(), any::<Option<u64>>()),
+                (send, weights_every, per_version) in (any::<u64>(), any::<u64>(), any::<u32>()),
+            ) {
+                let mut c = Config { task: TaskId::ALL[seed as usize % 5], seed, ..Config::default() };
+                c.her.k = u[0];
+                c.her.threshold = (f[0] > 0.5).then_some(f[1]);
+                c.ddpg.hidden = u[1];
+                c.ddpg.layers = u[2];
+                (c.ddpg.actor_lr, c.ddpg.critic_lr, c.ddpg.gamma) = (f[2], f[3], (f[4] > 0.0).then_some(f[5]));
+                (c.ddpg.polyak, c.ddpg.action_l2, c.ddpg.max_u) = (f[6], f[7], f[8]);
+                (c.ddpg.clip_obs, c.ddpg.norm_eps, c.ddpg.norm_clip) = (f[9], f[10], f[11]);
+                c.ddpg.batch_size = u[3];
+                c.train.buffer_size = u[4];
+                c.train.updates_per_cycle = u[5];
+                c.train.episodes_per_cycle = u[6];
+                c.train.cycles_per_epoch = u[7];
+                c.train.eval_episodes = u[8];
+                c.train.threads = u[9];
+                c.train.workers_equivalent = u[10];
+                c.checkpoint.keep = u[11];
+                (c.train.random_eps, c.train.noise_eps) = (f[12], f[13]);
+                c.checkpoint.every_minutes = f[seed as usize % 14];
+                (c.budget.env_steps, c.budget.episodes) = budget;
+                c.budget.wall_secs = (seed % 3 == 0).then_some(f[(seed as usize / 3) % 14]);
+                (c.actors.send_timeout_ms, c.actors.weights_every_updates, c.actors.max_episodes_per_version) =
+                    (send, weights_every, per_version);
+                // Through TOML, as a file would arrive.
+                let text = c.to_toml();
+                let parsed = Config::from_toml_str(&text, "fuzz.toml");
+                prop_assume!(parsed.is_ok());
+                let parsed = parsed.map_err(|e| TestCaseError::fail(e.to_string()))?;
+                match parsed.validate() {
+                    Ok(()) => {
+                        let _ = parsed.replay_bytes();
+                        prop_assert!(parsed.batch_size() >= 1 && parsed.episodes_per_cycle() >= 1);
+                        prop_assert!(std::time::Duration::try_from_secs_f64(parsed.checkpoint.every_minutes * 60.0).is_ok());
+                        let _ = parsed.check_replay_memory(u64::MAX);
+                    }
+                    Err(ConfigError::Invalid { key, message }) => {
+                        prop_assert!(KEYS.contains(&key), "unknown key {key}: {message}");
+                    }
+                    Err(e) => prop_assert!(false, "{e}"),
+                }
+            }
+        }
     }
 
     #[test]

@@ -81,6 +81,15 @@ impl CpuInfo {
     }
 }
 
+/// Memory the kernel says is available for new allocations (`MemAvailable` of `/proc/meminfo`,
+/// bytes), if it says.
+pub fn mem_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
+}
+
 /// This machine's CPU (read once; an unreadable `/proc/cpuinfo` gives an unknown CPU with no
 /// features, so nothing fast is chosen by accident).
 pub fn this_cpu() -> &'static CpuInfo {

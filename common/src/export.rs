@@ -16,7 +16,7 @@
 //! [`read_policy`] validates everything and names the file and tensor of any problem.
 
 use std::collections::HashMap;
-use std::io::Write as _;
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -29,7 +29,7 @@ use crate::wire::{PolicySnapshot, WeightsMsg};
 /// Value of the `format` field of both files.
 pub const FORMAT: &str = "erher-policy";
 /// Version of the export format this code writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// The tensors file inside an export directory.
 pub const TENSORS_FILE: &str = "policy.safetensors";
 /// The metadata file inside an export directory.
@@ -88,7 +88,14 @@ pub struct PolicyMeta {
     pub input: String,
     pub observation_layout: Vec<LayoutEntry>,
     pub goal_layout: Vec<LayoutEntry>,
+    /// CRC-32 (IEEE, as zlib's) of `policy.safetensors`, 8 hex digits: a flipped bit in the
+    /// tensors is refused at load, as in checkpoints.
+    pub tensors_crc32: String,
 }
+
+/// Largest hidden layer and depth an export may declare (as the config allows).
+pub const MAX_HIDDEN: usize = 4096;
+pub const MAX_LAYERS: usize = 8;
 
 /// A deterministic actor with everything needed to run it outside erher.
 #[derive(Debug, Clone, PartialEq)]
@@ -252,7 +259,7 @@ impl PolicyExport {
     }
 
     /// The `policy.json` contents of this export.
-    pub fn meta(&self) -> PolicyMeta {
+    pub fn meta(&self, tensors_crc32: u32) -> PolicyMeta {
         let spec = self.task.spec();
         PolicyMeta {
             format: FORMAT.to_string(),
@@ -272,6 +279,7 @@ impl PolicyExport {
             input: INPUT_ORDER.to_string(),
             observation_layout: observation_layout(self.task),
             goal_layout: goal_layout(self.task),
+            tensors_crc32: format!("{tensors_crc32:08x}"),
         }
     }
 
@@ -345,34 +353,19 @@ pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError
     let bytes = export.safetensors_bytes(&tensors_path)?;
     write_atomic(&tensors_path, &bytes)?;
     let meta_path = dir.join(META_FILE);
-    let mut json = serde_json::to_vec_pretty(&export.meta())
+    let mut json = serde_json::to_vec_pretty(&export.meta(crc32fast::hash(&bytes)))
         .map_err(|e| ExportError::Format { path: meta_path.clone(), message: format!("cannot serialize: {e}") })?;
     json.push(b'\n');
     write_atomic(&meta_path, &json)
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory: write, fsync,
-/// rename over `path`, fsync the directory.
+/// Writes `bytes` to `path` atomically ([`crate::atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let io = |p: &Path, op: &'static str| {
-        let path = p.to_path_buf();
-        move |source| ExportError::Io { path, op, source }
-    };
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp).map_err(io(&tmp, "cannot create"))?;
-        f.write_all(bytes).map_err(io(&tmp, "cannot write"))?;
-        f.sync_all().map_err(io(&tmp, "cannot fsync"))?;
-        drop(f);
-        std::fs::rename(&tmp, path).map_err(io(path, "cannot rename the temporary file over"))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result?;
-    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir, "cannot fsync directory"))
+    crate::atomic::write_atomic(path, bytes).map_err(|source| ExportError::Io {
+        path: path.to_path_buf(),
+        op: "cannot write",
+        source,
+    })
 }
 
 /// The export directory for `path`: `path` itself if it holds `policy.safetensors`, else
@@ -420,8 +413,11 @@ pub fn read_policy(dir: &Path) -> Result<PolicyExport, ExportError> {
             return Err(meta_err(format!("{key} is {got}, {} has {want}", spec.gym_id)));
         }
     }
-    if meta.hidden.contains(&0) || meta.hidden.len() > 64 {
-        return Err(meta_err(format!("hidden sizes {:?} are not a valid network", meta.hidden)));
+    if meta.hidden.contains(&0) || meta.hidden.len() > MAX_LAYERS || meta.hidden.iter().any(|&h| h > MAX_HIDDEN) {
+        return Err(meta_err(format!(
+            "hidden sizes {:?} are not a valid network (1..={MAX_LAYERS} layers of 1..={MAX_HIDDEN})",
+            meta.hidden
+        )));
     }
     let mut sizes = vec![spec.obs_dim + spec.goal_dim];
     sizes.extend(&meta.hidden);
@@ -442,6 +438,17 @@ pub fn read_policy(dir: &Path) -> Result<PolicyExport, ExportError> {
     }
 
     let bytes = read_file(&tensors_path)?;
+    let crc = format!("{:08x}", crc32fast::hash(&bytes));
+    if crc != meta.tensors_crc32 {
+        return Err(ExportError::Format {
+            path: tensors_path.clone(),
+            message: format!(
+                "CRC-32 {crc} does not match {META_FILE}'s tensors_crc32 {} (truncated, corrupted, or not this \
+                 export's tensors)",
+                meta.tensors_crc32
+            ),
+        });
+    }
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| ExportError::Format {
         path: tensors_path.clone(),
         message: format!("not a valid safetensors file (truncated or corrupt?): {e}"),
@@ -571,7 +578,7 @@ mod tests {
     #[test]
     fn meta_describes_the_network_and_layout() {
         let e = random_export(TaskId::FetchPush, 1);
-        let m = e.meta();
+        let m = e.meta(0);
         assert_eq!(m.hidden, vec![16, 16]);
         assert_eq!(m.tensors.first().map(String::as_str), Some("actor.l0.weight"));
         assert_eq!(m.tensors.len(), 3 * 2 + 4);
@@ -630,7 +637,12 @@ mod tests {
                 })
                 .collect();
             let info = HashMap::from([("policy_version".to_string(), "42".to_string())]);
-            std::fs::write(&p, safetensors::serialize(views, Some(info)).unwrap()).unwrap();
+            let bytes = safetensors::serialize(views, Some(info)).unwrap();
+            // A crafted export: its policy.json carries the new file's checksum, so the tensor
+            // checks behind the checksum are what refuses it.
+            let meta = serde_json::to_vec(&e.meta(crc32fast::hash(&bytes))).unwrap();
+            std::fs::write(dir.path().join(META_FILE), meta).unwrap();
+            std::fs::write(&p, bytes).unwrap();
         };
         rewrite("goal_std", None);
         let msg = read_policy(dir.path()).unwrap_err().to_string();
@@ -662,16 +674,39 @@ mod tests {
         let d = dir.path().join(POLICY_SUBDIR);
         let mut other = e.clone();
         other.policy_version = 43;
-        let json = serde_json::to_vec(&other.meta()).unwrap();
+        let crc = crc32fast::hash(&std::fs::read(d.join(TENSORS_FILE)).unwrap());
+        let json = serde_json::to_vec(&other.meta(crc)).unwrap();
         std::fs::write(d.join(META_FILE), json).unwrap();
         let msg = read_policy(&d).unwrap_err().to_string();
         assert!(msg.contains("policy.safetensors") && msg.contains("43"), "{msg}");
         // A policy.json with wrong dims.
-        let mut meta = e.meta();
+        let mut meta = e.meta(crc);
         meta.act_dim = 3;
         std::fs::write(d.join(META_FILE), serde_json::to_vec(&meta).unwrap()).unwrap();
         let msg = read_policy(&d).unwrap_err().to_string();
         assert!(msg.contains("policy.json") && msg.contains("act_dim"), "{msg}");
+    }
+
+    #[test]
+    fn a_flipped_bit_in_the_tensors_is_refused_and_huge_layers_are_not_allocated() {
+        let dir = tempfile::tempdir().unwrap();
+        write_policy(dir.path(), &random_export(TaskId::FetchPush, 6)).unwrap();
+        read_policy(dir.path()).expect("intact");
+        let path = dir.path().join(TENSORS_FILE);
+        let mut bytes = std::fs::read(&path).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0x40; // an exponent bit of the last float
+        std::fs::write(&path, &bytes).unwrap();
+        let msg = read_policy(dir.path()).unwrap_err().to_string();
+        assert!(msg.contains("policy.safetensors") && msg.contains("CRC-32"), "{msg}");
+        // A policy.json declaring a trillion-wide layer is refused before anything is allocated.
+        let meta_path = dir.path().join(META_FILE);
+        let text = std::fs::read_to_string(&meta_path).unwrap();
+        let huge = text.replacen("\"hidden\": [\n    16,\n    16\n  ]", "\"hidden\": [16, 16, 1000000000000]", 1);
+        assert_ne!(huge, text, "the test edits the hidden sizes");
+        std::fs::write(&meta_path, huge).unwrap();
+        let msg = read_policy(dir.path()).unwrap_err().to_string();
+        assert!(msg.contains("policy.json") && msg.contains("1000000000000"), "{msg}");
     }
 
     #[test]
@@ -689,6 +724,7 @@ mod tests {
     /// `deploy/load_policy.py` (numpy only) computes the same actions as [`ActorPolicy::act`].
     #[test]
     fn numpy_loader_matches_the_rust_forward_pass() {
+        use std::io::Write as _;
         let has_numpy = std::process::Command::new("python3")
             .args(["-c", "import numpy"])
             .output()

@@ -161,10 +161,8 @@ impl LedgerWriter {
             .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
         let entry =
             LedgerEntry { actor_id, incarnation, pid: std::process::id(), started_ms, produced: 0, delivered: 0 };
-        // The first line appears whole (temp file + rename): a reader never sees an empty file.
-        let tmp = dir.join(format!(".{}.tmp", LedgerEntry::file_name(actor_id, incarnation)));
-        std::fs::write(&tmp, entry.line()).map_err(|e| io(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| io(&path, e))?;
+        // The first line appears whole: a reader never sees an empty file.
+        crate::atomic::write_atomic(&path, entry.line().as_bytes()).map_err(|e| io(&path, e))?;
         let file = File::options().write(true).open(&path).map_err(|e| io(&path, e))?;
         Ok(Self { file, path, entry })
     }

@@ -8,12 +8,15 @@
 //! - [`wire`]: the versioned episode and weights wire format;
 //! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
 //! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
+//! - [`atomic`]: the one way run files are written (temp file, fsync, rename, fsync folder);
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
 //! - [`cpu`]: the CPU model and its bf16/AMX features, read from /proc/cpuinfo;
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
+//! - [`owner`]: one owner per run folder, run id and actor id (file locks);
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
 //! - [`export`]: the policy export (`policy.safetensors` + `policy.json`), loadable with numpy.
 
+pub mod atomic;
 pub mod config;
 pub mod cpu;
 pub mod episode;
@@ -22,6 +25,7 @@ pub mod export;
 pub mod goal;
 pub mod ledger;
 pub mod normalizer;
+pub mod owner;
 pub mod policy;
 pub mod task;
 pub mod transport;

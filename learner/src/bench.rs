@@ -155,7 +155,13 @@ fn find_python(explicit: Option<&Path>) -> Option<PathBuf> {
 }
 
 /// One repeat of PyTorch eager's samples/s for the same row, or `None` if it cannot run.
-fn pytorch_samples_per_sec(py: &Path, cfg: &Config, precision: ResolvedPrecision, threads: usize, seconds: f64) -> Option<f64> {
+fn pytorch_samples_per_sec(
+    py: &Path,
+    cfg: &Config,
+    precision: ResolvedPrecision,
+    threads: usize,
+    seconds: f64,
+) -> Option<f64> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).parent()?.join("deploy/bench_ddpg.py");
     let s = cfg.task.spec();
     let d = &cfg.ddpg;
@@ -183,7 +189,13 @@ fn pytorch_samples_per_sec(py: &Path, cfg: &Config, precision: ResolvedPrecision
 
 /// Median samples/s of erher and of PyTorch (if it runs) for one row, their repeats interleaved
 /// so that a drift in the machine's speed touches both sides alike.
-fn row_rates(cfg: &Config, precision: ResolvedPrecision, threads: usize, seconds: f64, py: Option<&Path>) -> (f64, Option<f64>) {
+fn row_rates(
+    cfg: &Config,
+    precision: ResolvedPrecision,
+    threads: usize,
+    seconds: f64,
+    py: Option<&Path>,
+) -> (f64, Option<f64>) {
     let mut e = ErherUpdate::new(cfg, precision);
     let (mut es, mut ps) = (Vec::new(), Vec::new());
     for _ in 0..3 {

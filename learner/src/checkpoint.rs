@@ -22,7 +22,7 @@ use tch::Tensor;
 use crate::ddpg::to_vec;
 use crate::replay::ReplayState;
 use crate::rundir::Summary;
-use crate::trainer::{Counters, Trainer};
+use crate::trainer::{Counters, Trainer, Window};
 
 const TRAILER: &[u8; 4] = b"CRC1";
 const FORMAT: &str = "erher-checkpoint";
@@ -39,6 +39,17 @@ pub enum CheckpointError {
     Invalid { path: PathBuf, message: String },
     #[error("{0}: no checkpoint found (expected checkpoint/ckpt-*.erher)")]
     Missing(PathBuf),
+}
+
+/// Why a trainer could not be serialized (a bug, not bad input: every size comes from the config).
+#[derive(Debug, thiserror::Error)]
+pub enum EncodeError {
+    #[error("checkpoint metadata: {0}")]
+    Meta(#[from] serde_json::Error),
+    #[error("checkpoint tensor {name}: {source}")]
+    Tensor { name: String, source: safetensors::SafeTensorError },
+    #[error("checkpoint container: {0}")]
+    Container(safetensors::SafeTensorError),
 }
 
 /// Serializable ChaCha8 state.
@@ -80,6 +91,11 @@ pub struct Meta {
     pub epoch: u64,
     pub summary: Summary,
     pub replay: Option<ReplayMeta>,
+    /// The current epoch's training figures so far, and the ranker's counts.
+    #[serde(default)]
+    pub window: Window,
+    #[serde(default)]
+    pub window_rank: (u64, u64),
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
@@ -110,7 +126,7 @@ fn u32_bytes(v: &[u32]) -> Vec<u8> {
 }
 
 /// Serializes the trainer (and loop state) into checkpoint bytes.
-pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u8>, String> {
+pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u8>, EncodeError> {
     let (o_sum, o_sq, o_n) = t.o_norm.state();
     let (g_sum, g_sq, g_n) = t.g_norm.state();
     let d = &t.ddpg;
@@ -152,15 +168,19 @@ pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u
         epoch: ls.epoch,
         summary: ls.summary.clone(),
         replay,
+        window: t.window.clone(),
+        window_rank: (t.buffer.rank_stats().proposed, t.buffer.rank_stats().kept),
     };
-    let meta_json = serde_json::to_string(&meta).map_err(|e| e.to_string())?;
+    let meta_json = serde_json::to_string(&meta)?;
     let mut views = Vec::with_capacity(arrays.len());
     for (name, dtype, bytes) in &arrays {
         let n = bytes.len() * 8 / dtype.bitsize();
-        views.push((name.clone(), TensorView::new(*dtype, vec![n], bytes).map_err(|e| format!("{name}: {e}"))?));
+        let view = TensorView::new(*dtype, vec![n], bytes)
+            .map_err(|source| EncodeError::Tensor { name: name.clone(), source })?;
+        views.push((name.clone(), view));
     }
     let info = HashMap::from([("erher".to_string(), meta_json)]);
-    let mut out = safetensors::serialize(views, Some(info)).map_err(|e| e.to_string())?;
+    let mut out = safetensors::serialize(views, Some(info)).map_err(EncodeError::Container)?;
     let crc = crc32fast::hash(&out);
     out.extend_from_slice(TRAILER);
     out.extend_from_slice(&crc.to_le_bytes());
@@ -257,6 +277,8 @@ impl Checkpoint {
         t.refresh_stats();
         t.counters = self.meta.counters;
         t.rng = self.meta.rng.restore();
+        t.window = self.meta.window.clone();
+        t.buffer.add_rank_counts(self.meta.window_rank.0, self.meta.window_rank.1);
         if let Some(r) = &self.meta.replay {
             let bytes = self.bytes("replay_entries", usize::MAX, 1)?.to_vec();
             let se = self.bytes("replay_slot_entries", usize::MAX, 4)?;
@@ -271,7 +293,7 @@ impl Checkpoint {
                 n_episodes: r.n_episodes,
                 inserted_episodes: r.inserted_episodes,
             };
-            t.buffer.restore_state(&st).map_err(invalid)?;
+            t.buffer.restore_state(&st).map_err(|e| invalid(e.to_string()))?;
         }
         Ok(LoopState {
             epoch: self.meta.epoch,
@@ -333,11 +355,11 @@ pub fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, Chec
     std::fs::create_dir_all(&dir).map_err(|source| CheckpointError::Io { path: dir.clone(), op: "create", source })?;
     let path = dir.join(format!("ckpt-{:012}.erher", t.counters.updates));
     let bytes = encode(t, ls, t.cfg.checkpoint.include_replay)
-        .map_err(|m| CheckpointError::Invalid { path: path.clone(), message: m })?;
-    crate::rundir::write_atomic(&path, &bytes).map_err(|e| CheckpointError::Io {
+        .map_err(|e| CheckpointError::Invalid { path: path.clone(), message: e.to_string() })?;
+    erher_common::atomic::write_atomic(&path, &bytes).map_err(|source| CheckpointError::Io {
         path: path.clone(),
         op: "write",
-        source: std::io::Error::other(format!("{e:#}")),
+        source,
     })?;
     let (params, os, gs) = t.policy_snapshot();
     let export = PolicyExport {
@@ -447,6 +469,28 @@ mod tests {
         assert_eq!(to_vec(&a.ddpg.critic_t), to_vec(&b.ddpg.critic_t));
         assert_eq!(a.policy_snapshot().1, b.policy_snapshot().1);
         assert!(dir.path().join("policy/policy.json").exists());
+    }
+
+    /// A checkpoint whose CRC is right but whose replay entry points past the episode (a crafted
+    /// `goal_t`) is refused with an error, never a panic, and leaves the trainer untouched.
+    #[test]
+    fn a_crafted_replay_entry_is_refused_not_trusted() {
+        let cfg = small_config();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let eps: Vec<Episode> = (0..3).map(|_| episode(&mut rng)).collect();
+        let mut a = Trainer::new(&cfg).expect("trainer");
+        a.ingest(&eps).expect("ingest");
+        let dir = tempfile::tempdir().expect("tmp");
+        save(&a, &loop_state(&a), dir.path()).expect("save");
+        for (byte, value) in [(5usize, 200u8), (4, 50), (6, 7)] {
+            let mut ck = load_latest(dir.path()).expect("load");
+            let entries = ck.arrays.get_mut("replay_entries").expect("entries");
+            entries[byte] = value; // goal_t past the episode / t = T / reward 7
+            let mut b = Trainer::new(&cfg).expect("trainer");
+            let e = ck.restore_into(&mut b).expect_err("crafted entry").to_string();
+            assert!(e.contains("entry 0 points outside the buffer"), "{e}");
+            assert_eq!(b.buffer.episodes(), 0, "nothing half restored");
+        }
     }
 
     #[test]

@@ -17,6 +17,25 @@ pub struct Flags {
     pub signal: AtomicU32,
     /// Set by the checkpoint timer; the data plane clears it after checkpointing.
     pub checkpoint_due: AtomicBool,
+    /// Set if the control thread ended before it was asked to (it cannot see signals any more,
+    /// so it asks the data plane to stop too: a checkpoint rather than a learner deaf to SIGTERM).
+    pub died: AtomicBool,
+}
+
+/// Raises `stop` (and `died`, unless shut down on purpose) when the control thread ends.
+struct OnExit {
+    flags: Arc<Flags>,
+    asked: Arc<AtomicBool>,
+}
+
+impl Drop for OnExit {
+    fn drop(&mut self) {
+        if !self.asked.load(Ordering::SeqCst) {
+            tracing::error!(panicked = std::thread::panicking(), "the control thread ended; stopping the learner");
+            self.flags.died.store(true, Ordering::SeqCst);
+            self.flags.stop.store(true, Ordering::SeqCst);
+        }
+    }
 }
 
 /// Handle of the control-plane thread.
@@ -24,17 +43,23 @@ pub struct Flags {
 pub struct Control {
     pub flags: Arc<Flags>,
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    asked: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
 
 impl Control {
-    /// Starts the runtime: signal handlers, and a checkpoint timer every `checkpoint_every`.
+    /// Starts the runtime: signal handlers, and a checkpoint timer every `checkpoint_every` (at
+    /// least 10 ms).
     pub fn start(checkpoint_every: Duration) -> std::io::Result<Control> {
+        let checkpoint_every = checkpoint_every.max(Duration::from_millis(10));
         let flags = Arc::new(Flags::default());
+        let asked = Arc::new(AtomicBool::new(false));
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
         let f = flags.clone();
+        let guard = OnExit { flags: flags.clone(), asked: asked.clone() };
         let thread = std::thread::Builder::new().name("control".into()).spawn(move || {
+            let _guard = guard;
             rt.block_on(async move {
                 use tokio::signal::unix::{SignalKind, signal};
                 let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
@@ -54,7 +79,7 @@ impl Control {
                 }
             });
         })?;
-        Ok(Control { flags, shutdown: Some(tx), thread: Some(thread) })
+        Ok(Control { flags, shutdown: Some(tx), asked, thread: Some(thread) })
     }
 
     pub fn stop_requested(&self) -> bool {
@@ -73,6 +98,7 @@ impl Control {
 
 impl Drop for Control {
     fn drop(&mut self) {
+        self.asked.store(true, Ordering::SeqCst);
         if let Some(tx) = self.shutdown.take() {
             let _ = tx.send(());
         }
@@ -85,6 +111,24 @@ impl Drop for Control {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_control_thread_that_ends_unasked_stops_the_data_plane() {
+        let flags = Arc::new(Flags::default());
+        let asked = Arc::new(AtomicBool::new(false));
+        let guard = OnExit { flags: flags.clone(), asked: asked.clone() };
+        let t = std::thread::spawn(move || {
+            let _guard = guard;
+            panic!("the runtime failed");
+        });
+        assert!(t.join().is_err());
+        assert!(flags.stop.load(Ordering::SeqCst) && flags.died.load(Ordering::SeqCst));
+        // Shut down on purpose: nothing raised.
+        let c = Control::start(Duration::ZERO).expect("a zero period is raised to 10 ms");
+        let f = c.flags.clone();
+        drop(c);
+        assert!(!f.stop.load(Ordering::SeqCst) && !f.died.load(Ordering::SeqCst));
+    }
 
     #[test]
     fn timer_sets_the_checkpoint_flag_and_drop_joins() {

@@ -1,5 +1,6 @@
 //! An evaluation curve and the statistics read off it, one definition for the run summary,
-//! `plot` and `summarize`.
+//! `plot`, `summarize` and `race-report`: levels reached (first and sustained) and the mean curve
+//! of a group of runs with its band.
 //!
 //! A point is one complete evaluation (`train.eval_episodes` deterministic episodes of an
 //! epoch's final weights, see [`erher_common::eval`]); incomplete evaluations (a run stopped while
@@ -62,6 +63,80 @@ impl LevelReached {
     }
 }
 
+/// One point of an aggregated curve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub mean: f64,
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+    pub n_runs: usize,
+}
+
+/// Mean and population standard deviation.
+pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    Some((mean, var.sqrt()))
+}
+
+/// A group's curve on the union of its runs' evaluation steps, by a step-wise hold: at grid
+/// step x a run contributes its last evaluation at or before x; a run contributes from its first
+/// evaluation on (so `n_runs` can be smaller at the start) and, once it has ended, holds its final
+/// value. Standard deviations are population ones (ddof 0), as numpy's default.
+pub fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
+    let mut grid: Vec<u64> = runs.iter().flat_map(|r| r.iter().map(|p| p.env_steps)).collect();
+    grid.sort_unstable();
+    grid.dedup();
+    let mut out = Vec::with_capacity(grid.len());
+    let mut vals = Vec::with_capacity(runs.len());
+    for &x in &grid {
+        vals.clear();
+        for r in runs {
+            let i = r.partition_point(|p| p.env_steps <= x);
+            if i > 0 {
+                vals.push(r[i - 1].success);
+            }
+        }
+        if let Some((mean, std)) = mean_std(&vals) {
+            let min = vals.iter().copied().fold(f64::INFINITY, f64::min);
+            let max = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            out.push(CurvePoint { env_steps: x, mean, std, min, max, n_runs: vals.len() });
+        }
+    }
+    out
+}
+
+/// The spread drawn around each group's mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Band {
+    /// Minimum to maximum over the runs.
+    MinMax,
+    /// Mean ± one (population) standard deviation, clipped to [0, 1].
+    Std,
+}
+
+impl Band {
+    pub fn legend(self) -> &'static str {
+        match self {
+            Band::MinMax => "band min–max",
+            Band::Std => "band ±1 std",
+        }
+    }
+
+    pub fn bounds(self, p: &CurvePoint) -> (f64, f64) {
+        match self {
+            Band::MinMax => (p.min, p.max),
+            Band::Std => ((p.mean - p.std).max(0.0), (p.mean + p.std).min(1.0)),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -98,5 +173,27 @@ mod tests {
         assert_eq!(sustained_at_or_above(&short, 0.9, 3), None);
         assert_eq!(first_at_or_above(&short, 0.9).map(|p| p.epoch), Some(1));
         assert_eq!(LevelReached::of(&[], 0.5), LevelReached::default());
+    }
+
+    #[test]
+    fn curve_holds_the_last_value() {
+        let points = |v: &[(u64, f64)]| -> Vec<EvalPoint> {
+            v.iter()
+                .enumerate()
+                .map(|(i, &(env_steps, success))| EvalPoint { epoch: i as u64, env_steps, wall_secs: 0.0, success })
+                .collect()
+        };
+        let (a, b) =
+            (points(&[(1000, 0.2), (2000, 0.6), (3000, 1.0)]), points(&[(1500, 0.4), (3000, 0.8), (4000, 0.7)]));
+        let c = aggregate_curve(&[&a, &b]);
+        let got: Vec<(u64, f64, usize)> = c.iter().map(|p| (p.env_steps, p.mean, p.n_runs)).collect();
+        // a ended at 3000 and holds 1.0 at 4000.
+        let want = [(1000, 0.2, 1), (1500, 0.3, 2), (2000, 0.5, 2), (3000, 0.9, 2), (4000, 0.85, 2)];
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(want) {
+            assert_eq!((g.0, g.2), (w.0, w.2));
+            assert!((g.1 - w.1).abs() < 1e-12, "{g:?} vs {w:?}");
+        }
+        assert!((c[2].std - 0.1).abs() < 1e-12 && c[2].min == 0.4 && c[2].max == 0.6);
     }
 }

@@ -16,7 +16,6 @@
 //! [`serve`] is the loop over any [`EpisodeSource`] and [`WeightsPublisher`] (the in-process
 //! transport in tests); [`run`] opens the run's iceoryx2 node and serves it.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -28,8 +27,9 @@ use erher_common::wire::{MAX_EVAL_ACTORS, PolicySnapshot, WeightsMsg};
 use erher_common::{Episode, EpisodeKind};
 use tracing::{info, warn};
 
+use crate::admission::{Refusals, admit};
 use crate::checkpoint::{self, Checkpoint};
-use crate::losses::{LossBook, LossReport};
+use crate::losses::{ActorBook, LossReport};
 use crate::rundir::Summary;
 use crate::session::{Session, SessionOptions, StopReason};
 use crate::trainer::Trainer;
@@ -76,7 +76,7 @@ fn pid_alive(pid: u32) -> bool {
 }
 
 /// Accounts the run's ledgers against what this learner received (see [`crate::losses`]).
-fn account_losses(book: &LossBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
+fn account_losses(book: &ActorBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
     match erher_common::ledger::read_dir(&ledger_dir(run_dir)) {
         Ok(scan) => {
             for e in &scan.unreadable {
@@ -104,40 +104,28 @@ pub fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
 
 /// Builds the weights message of the trainer's current policy, with each actor's quota of
 /// training episodes for this version (see [`broadcast_plan`]) and the open evaluations.
-pub fn weights_msg(t: &Trainer, actors: &Actors, session: &Session<'_>, learner: u64) -> WeightsMsg {
+pub fn weights_msg(t: &Trainer, actors: &ActorBook, session: &Session<'_>, learner: u64) -> WeightsMsg {
     WeightsMsg {
         task: t.cfg.task,
         version: t.counters.policy_version,
         learner,
         policy: policy_snapshot(t),
-        episode_quota: broadcast_plan(&t.cfg, actors.active()).quota,
+        episode_quota: broadcast_plan(&t.cfg, active(actors)).quota,
         evals: session.eval_requests(),
-        eval_actors: actors.evaluators(),
+        eval_actors: evaluators(actors),
     }
 }
 
-/// Actor ids and when each was last heard from.
-#[derive(Debug, Default)]
-pub struct Actors {
-    seen: BTreeMap<u32, Instant>,
+/// The actors heard from in the last minute (dead or given-up actors stop counting).
+fn active(book: &ActorBook) -> usize {
+    book.heard_within(ACTIVE_WINDOW).count()
 }
 
-impl Actors {
-    fn heard(&mut self, id: u32) {
-        self.seen.insert(id, Instant::now());
-    }
-
-    /// Actors heard from in the last minute (dead or given-up actors stop counting).
-    pub fn active(&self) -> usize {
-        self.seen.values().filter(|t| t.elapsed() < ACTIVE_WINDOW).count()
-    }
-
-    /// The actors that share evaluation episodes: heard from in the last [`EVAL_WINDOW`], at most
-    /// [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its episodes go to
-    /// the others).
-    pub fn evaluators(&self) -> Vec<u32> {
-        self.seen.iter().filter(|(_, t)| t.elapsed() < EVAL_WINDOW).map(|(&id, _)| id).take(MAX_EVAL_ACTORS).collect()
-    }
+/// The actors that share evaluation episodes: heard from in the last [`EVAL_WINDOW`], at most
+/// [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its episodes go to the
+/// others).
+fn evaluators(book: &ActorBook) -> Vec<u32> {
+    book.heard_within(EVAL_WINDOW).take(MAX_EVAL_ACTORS).collect()
 }
 
 /// How often the learner broadcasts and how many training episodes each actor may make per
@@ -203,7 +191,7 @@ impl Broadcast {
 /// What a weights message is addressed by: the actors, the open evaluations, the learner.
 #[derive(Clone, Copy)]
 struct Who<'s, 'a> {
-    actors: &'s Actors,
+    actors: &'s ActorBook,
     session: &'s Session<'a>,
     learner: u64,
 }
@@ -260,12 +248,11 @@ pub fn serve(
     let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
     let learner = opts.learner;
     let mut session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
-    let mut actors = Actors::default();
+    let mut actors = ActorBook::new();
     publisher.publish(&weights_msg(&trainer, &actors, &session, learner))?;
     let started_ms = if opts.started_ms > 0 { opts.started_ms } else { unix_ms() };
     let ledgers = ledger_dir(run_dir);
     std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
-    let mut losses = LossBook::new();
     let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.episodes_per_cycle()) as u64;
     let max_lead = cfg.train.updates_per_cycle as u64;
     let mut ingest = Ingest::default();
@@ -274,7 +261,9 @@ pub fn serve(
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
     let mut broadcast = Broadcast::new();
     let mut foreign_evals = 0u64;
-    info!(run_id = %opts.run_id, task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0),
+    let mut refusals = Refusals::default();
+    let threshold = cfg.threshold_at(0).map_or_else(|| "none".to_string(), |t| t.to_string());
+    info!(run_id = %opts.run_id, task = %cfg.task, rule = %cfg.effective_rule(), %threshold,
         learner = format!("{learner:016x}"), "learner waiting for actors");
     let mut draining: Option<(StopReason, Instant)> = None;
     let stop_reason = loop {
@@ -295,17 +284,18 @@ pub fn serve(
         let mut received = 0;
         if draining.is_some() || trainer.updates_due() <= max_lead {
             let version = trainer.counters.policy_version;
-            let (eps, book, seen) = (&mut ingest, &mut losses, &mut actors);
+            let (eps, book, refused) = (&mut ingest, &mut actors, &mut refusals);
             // Never past the epoch's end: its row holds exactly its episodes.
             let room = next_row_at.saturating_sub(trainer.counters.episodes).max(1);
             let max = (cfg.episodes_per_cycle() as u64).min(room).max(1) as usize;
             received = source.recv(max, &mut |r| match r {
                 Ok(ep) => {
-                    seen.heard(ep.meta.actor_id);
                     if let Some(old) = book.observe(ep.meta.actor_id, ep.meta.incarnation, ep.meta.seq) {
                         eps.restarts.push((ep.meta.actor_id, old));
                     }
-                    if ep.meta.kind.is_eval() {
+                    if let Err(e) = admit(ep, cfg) {
+                        refused.count(e.reason(), ep.meta.actor_id, &e);
+                    } else if ep.meta.kind.is_eval() {
                         eps.eval.push(ep.clone());
                     } else {
                         eps.lag_sum += version.saturating_sub(ep.meta.policy_version) as f64;
@@ -337,7 +327,7 @@ pub fn serve(
             ingest.train.clear();
             (ingest.lag_sum, ingest.lag_n) = (0.0, 0);
             for (actor, old) in ingest.restarts.drain(..) {
-                log_restart(&losses, run_dir, started_ms, actor, old);
+                log_restart(&actors, run_dir, started_ms, actor, old);
             }
         }
         let who = Who { actors: &actors, session: &session, learner };
@@ -348,7 +338,7 @@ pub fn serve(
             worked = true;
             // The plan never shortens a version below `weights_every_updates`: look it up only then.
             if broadcast.updates >= cfg.actors.weights_every_updates
-                && broadcast.updates >= broadcast_plan(cfg, actors.active()).every_updates
+                && broadcast.updates >= broadcast_plan(cfg, active(&actors)).every_updates
             {
                 broadcast.new_version(&mut trainer, publisher, who)?;
             }
@@ -382,14 +372,14 @@ pub fn serve(
             let who = Who { actors: &actors, session: &session, learner };
             if draining.is_none() && (broadcast.updates > 0 || broadcast.episodes > 0) {
                 broadcast.new_version(&mut trainer, publisher, who)?;
-            } else if actors.active() > 0 && broadcast.at.elapsed() > HEARTBEAT {
+            } else if active(&actors) > 0 && broadcast.at.elapsed() > HEARTBEAT {
                 broadcast.resend(&trainer, publisher, who)?;
             }
             source.wait(Duration::from_millis(20))?;
         }
     };
     let st = source.stats().clone();
-    let lost = account_losses(&losses, run_dir, started_ms);
+    let lost = account_losses(&actors, run_dir, started_ms);
     if let Some(l) = &lost {
         let log = if l.lost > 0 { "episodes were lost in flight (actors died)" } else { "no episode lost in flight" };
         info!(
@@ -405,7 +395,7 @@ pub fn serve(
     }
     info!(reason = %stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
         rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped,
-        eval_refused = session.eval_refused, foreign_evals, "learner stopping");
+        eval_refused = session.eval_refused, foreign_evals, refused = ?refusals.by_reason, "learner stopping");
     let eval_refused = session.eval_refused;
     let summary = session.finish(&trainer, stop_reason, &[])?;
     crate::rundir::write_atomic(
@@ -413,7 +403,8 @@ pub fn serve(
         serde_json::to_string_pretty(&serde_json::json!({
             "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
-            "duplicates_dropped": st.duplicates_dropped, "incarnations": st.seq.incarnations,
+            "duplicates_dropped": st.duplicates_dropped, "seq_out_of_range": st.seq_out_of_range,
+            "refused_by_reason": refusals.by_reason, "incarnations": st.seq.incarnations,
             "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
             "eval_refused": eval_refused, "eval_foreign": foreign_evals,
         }))?
@@ -423,7 +414,7 @@ pub fn serve(
 }
 
 /// Logs what the replaced incarnation of a restarted actor produced, and how much of it is lost.
-fn log_restart(book: &LossBook, run_dir: &Path, started_ms: u64, actor: u32, old: u64) {
+fn log_restart(book: &ActorBook, run_dir: &Path, started_ms: u64, actor: u32, old: u64) {
     let Some(r) = account_losses(book, run_dir, started_ms) else { return };
     match r.incarnations.iter().find(|c| c.actor_id == actor && c.incarnation == old) {
         Some(c) if c.lost_in_outbox + c.lost_in_flight > 0 => warn!(
@@ -511,7 +502,7 @@ mod serve_tests {
     use erher_common::{EpisodeMeta, EvalTag};
 
     use super::*;
-    use crate::metrics::COLUMNS;
+    use crate::row::COLUMNS;
 
     /// A synthetic episode: `success` decides the last step's flag.
     fn episode(task: TaskId, meta: EpisodeMeta, success: bool) -> Episode {

@@ -1,14 +1,17 @@
 //! erher-learner: the replay buffer with ranked hindsight relabelling, DDPG on libtorch, the
 //! training loops (single process and distributed), checkpoints and the weight broadcast.
 //!
+//! - [`admission`]: what a received episode must be (length, action range) to be used;
 //! - [`replay`] and [`ranking`]: storage, HER relabelling (insert or sample time), both ER rules;
 //! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update in fp32 or bf16;
 //! - [`precision`]: `ddpg.precision` resolved against this CPU;
 //! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
 //! - [`session`]: what both loops share (metrics, evaluation rows, stop reasons, checkpoints);
 //! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
+//! - [`runs`], [`plot`], [`aggregate`], [`race`]: the tools over run folders;
 //! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 
+pub mod admission;
 pub mod aggregate;
 pub mod bench;
 pub mod calibrate;
@@ -27,7 +30,9 @@ pub mod progress;
 pub mod race;
 pub mod ranking;
 pub mod replay;
+pub mod row;
 pub mod rundir;
+pub mod runs;
 pub mod serial;
 pub mod session;
 pub mod tensorboard;

@@ -14,9 +14,16 @@
 //! - An incarnation this learner never heard from counts as lost entirely if it started after this
 //!   learner did, and is ignored otherwise (an earlier learner's business).
 //!
+//! [`ActorBook`] is the learner's one record per actor: what each incarnation delivered, which
+//! incarnation is current (the newer of two is the larger number: incarnations begin with their
+//! start time), and when each actor id was last heard from (the quota and the evaluation share
+//! count the actors heard from lately). The transport keeps its own sequence tracker only to drop
+//! duplicates (see [`erher_common::transport::seq`]).
+//!
 //! Pure bookkeeping; the caller reads the ledger folder and says which pids are alive.
 
 use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
 
 use erher_common::ledger::LedgerEntry;
 use serde::Serialize;
@@ -27,12 +34,14 @@ struct Seen {
     received: u64,
 }
 
-/// What this learner received, per `(actor_id, incarnation)`.
+/// What this learner received, per `(actor_id, incarnation)`, and when each actor id was last
+/// heard from.
 #[derive(Debug, Clone, Default)]
-pub struct LossBook {
+pub struct ActorBook {
     seen: BTreeMap<(u32, u64), Seen>,
     /// The newest incarnation seen per actor id.
     current: BTreeMap<u32, u64>,
+    heard: BTreeMap<u32, Instant>,
 }
 
 /// The accounting of one incarnation.
@@ -68,26 +77,35 @@ pub struct LossReport {
     pub incarnations: Vec<IncarnationCount>,
 }
 
-impl LossBook {
+impl ActorBook {
     pub fn new() -> Self {
         Self::default()
     }
 
     /// Records one received (non-duplicate) episode. Returns the incarnation it replaces when it
-    /// is the first of a new incarnation of a known actor id (a restart).
+    /// is the first of a newer incarnation of a known actor id (a restart); an older process's
+    /// episode arriving late replaces nothing.
     pub fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> Option<u64> {
+        self.heard.insert(actor_id, Instant::now());
         let s = self.seen.entry((actor_id, incarnation)).or_insert(Seen { first_seq: seq, received: 0 });
         s.first_seq = s.first_seq.min(seq);
         s.received += 1;
-        match self.current.insert(actor_id, incarnation) {
-            Some(prev) if prev != incarnation && s.received == 1 => Some(prev),
-            Some(prev) if prev != incarnation => {
-                // A late episode of an older incarnation: keep the newer one as current.
-                self.current.insert(actor_id, prev);
+        match self.current.get(&actor_id).copied() {
+            Some(cur) if incarnation > cur => {
+                self.current.insert(actor_id, incarnation);
+                Some(cur)
+            }
+            Some(_) => None,
+            None => {
+                self.current.insert(actor_id, incarnation);
                 None
             }
-            _ => None,
         }
+    }
+
+    /// Actor ids heard from within `window`.
+    pub fn heard_within(&self, window: Duration) -> impl Iterator<Item = u32> + '_ {
+        self.heard.iter().filter(move |(_, t)| t.elapsed() < window).map(|(&id, _)| id)
     }
 
     /// Accounts every ledger entry. `alive(pid)` says whether an actor process still runs;
@@ -157,7 +175,7 @@ mod tests {
 
     #[test]
     fn a_killed_incarnation_loses_what_was_not_received() {
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         for seq in 0..10 {
             assert_eq!(b.observe(0, 11, seq), None);
         }
@@ -189,7 +207,7 @@ mod tests {
 
     #[test]
     fn a_dead_process_ends_its_incarnation_even_without_a_restart() {
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         b.observe(1, 5, 0);
         let r = b.account(&[ledger(1, 5, 300, 10, 3, 3)], |_| false, 0);
         assert!(r.incarnations[0].ended);
@@ -200,7 +218,7 @@ mod tests {
 
     #[test]
     fn a_resumed_learner_counts_only_from_the_first_seq_it_saw() {
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         for seq in 40..45 {
             b.observe(0, 7, seq);
         }
@@ -217,7 +235,7 @@ mod tests {
     #[test]
     fn a_ledger_one_behind_what_arrived_is_not_negative_loss() {
         // Killed between handing an episode over and rewriting its ledger.
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         for seq in 0..4 {
             b.observe(0, 1, seq);
         }
@@ -229,7 +247,7 @@ mod tests {
     #[test]
     fn a_live_process_this_learner_never_heard_from_is_unconsumed_not_lost() {
         // Actor 0 restarted; its new process is alive, but all it sent is still queued.
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         b.observe(0, 1, 0);
         let alive = |pid| pid == 2;
         let r = b.account(&[ledger(0, 1, 1, 10, 1, 1), ledger(0, 2, 2, 20, 6, 5)], alive, 0);
@@ -239,11 +257,16 @@ mod tests {
 
     #[test]
     fn late_episodes_of_an_old_incarnation_do_not_flip_the_current_one() {
-        let mut b = LossBook::new();
+        let mut b = ActorBook::new();
         b.observe(0, 1, 0);
         assert_eq!(b.observe(0, 2, 0), Some(1));
         assert_eq!(b.observe(0, 1, 1), None);
         assert_eq!(b.observe(0, 2, 1), None, "incarnation 2 is still the current one");
+        // The first episode of an older process (3 < 5) arriving after a newer one's is no restart.
+        assert_eq!(b.observe(7, 5, 0), None);
+        assert_eq!(b.observe(7, 3, 0), None, "not reported the wrong way round");
+        assert_eq!(b.observe(7, 6, 0), Some(5));
+        assert_eq!(b.heard_within(Duration::from_secs(60)).collect::<Vec<_>>(), [0, 7]);
         let r = b.account(&[ledger(0, 1, 1, 0, 2, 2), ledger(0, 2, 2, 5, 2, 2)], |_| true, 0);
         assert!(r.incarnations[0].ended, "replaced by a newer incarnation");
         assert!(!r.incarnations[1].ended);

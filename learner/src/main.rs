@@ -6,7 +6,9 @@ use clap::{Parser, Subcommand};
 use erher_learner::cli::TrainArgs;
 use std::path::PathBuf;
 
+use anyhow::{Context, bail};
 use erher_common::config::Config;
+use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_learner::checkpoint::Checkpoint;
 use erher_learner::{rundir, serial};
 
@@ -66,9 +68,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Serial { args, target_success } => run_serial(&args, target_success),
         Command::Train { args, run_id, target_success } => run_train(&args, run_id, target_success),
-        Command::CleanRun { run_id } => erher_common::transport::ipc::remove_run_files(&run_id)
-            .map(|n| println!("removed {n} files of run {run_id}"))
-            .map_err(anyhow::Error::from),
+        Command::CleanRun { run_id } => clean_run(&run_id),
         Command::Bench(args) => erher_learner::bench::run(&args),
         Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
         Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
@@ -84,22 +84,67 @@ fn main() -> ExitCode {
     }
 }
 
-/// The config, run folder and checkpoint of a new or resumed run.
-fn prepare(args: &TrainArgs) -> anyhow::Result<(Config, PathBuf, Option<Checkpoint>)> {
+/// Removes a run's shared memory and lock files, unless a process of the run still lives.
+fn clean_run(run_id: &str) -> anyhow::Result<()> {
+    erher_common::transport::ipc::validate_run_id(run_id)?;
+    owner::run_id_free(run_id).context("clean-run refuses to pull the shared memory from under a live run")?;
+    let n = erher_common::transport::ipc::remove_run_files(run_id)? + owner::remove_run_id_locks(run_id);
+    println!("removed {n} files of run {run_id}");
+    Ok(())
+}
+
+/// Checks `--target-success`: a success level in (0, 1].
+fn check_target(t: Option<f64>) -> anyhow::Result<()> {
+    match t {
+        Some(v) if !(v > 0.0 && v <= 1.0) => bail!("--target-success {v}: expected a success level in (0, 1]"),
+        _ => Ok(()),
+    }
+}
+
+/// Refuses a config whose replay buffer does not fit in this machine's memory.
+fn check_memory(cfg: &Config) -> anyhow::Result<()> {
+    if let Some(avail) = erher_common::cpu::mem_available() {
+        cfg.check_replay_memory(avail).context("invalid configuration")?;
+    }
+    Ok(())
+}
+
+/// The config, run folder (locked by this process for its life) and checkpoint of a new or
+/// resumed run.
+fn prepare(args: &TrainArgs) -> anyhow::Result<(Config, PathBuf, Option<Checkpoint>, OwnerLock)> {
+    let lock = |dir: &std::path::Path| {
+        OwnerLock::acquire(
+            &owner::run_dir_lock(dir),
+            OwnerRecord::default(),
+            &format!("run folder {}", dir.display()),
+            "; or pick another --run-dir",
+        )
+        .map_err(anyhow::Error::from)
+    };
     match &args.resume {
         Some(dir) => {
+            if !dir.join("config.toml").is_file() {
+                bail!("--resume {}: no config.toml there (not a run folder)", dir.display());
+            }
+            // Before anything is read or rewritten: a live run's folder is its learner's.
+            let held = lock(dir)?;
             let (cfg, ck) = args.resolve_resume(dir)?;
+            check_memory(&cfg)?;
             rundir::write_atomic(&dir.join("config.toml"), cfg.to_toml().as_bytes())?;
             rundir::init_tracing(Some(dir), "learner");
             tracing::info!(checkpoint = %ck.path.display(), updates = ck.meta.counters.updates,
                 env_steps = ck.meta.counters.env_steps, "resuming");
-            Ok((cfg, dir.clone(), Some(ck)))
+            Ok((cfg, dir.clone(), Some(ck), held))
         }
         None => {
             let cfg = args.resolve()?;
-            let dir = rundir::create(&args.run_dir(&cfg), &cfg)?;
+            check_memory(&cfg)?;
+            let dir = args.run_dir(&cfg);
+            std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create run folder", dir.display()))?;
+            let held = lock(&dir)?;
+            let dir = rundir::create(&dir, &cfg)?;
             rundir::init_tracing(Some(&dir), "learner");
-            Ok((cfg, dir, None))
+            Ok((cfg, dir, None, held))
         }
     }
 }
@@ -125,7 +170,8 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
 }
 
 fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
-    let (cfg, dir, ck) = prepare(args)?;
+    check_target(target_success)?;
+    let (cfg, dir, ck, _lock) = prepare(args)?;
     let session = erher_learner::session::SessionOptions { target_success, progress: args.progress };
     let s = serial::run(&cfg, &dir, serial::SerialOptions { session, resume: ck.as_ref() })?;
     print_summary(&dir, &s);
@@ -135,14 +181,26 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
 fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
     // Before the run folder exists: actors start when its config.toml appears.
     let started_ms = erher_learner::distributed::unix_ms();
+    check_target(target_success)?;
     erher_common::transport::ipc::validate_run_id(&run_id)?;
-    let (cfg, dir, ck) = prepare(args)?;
+    // The run id first: a second learner on a live run id is refused before it touches anything.
+    let learner = {
+        use rand::TryRngCore as _;
+        rand::rngs::OsRng.try_next_u64().context("cannot draw the learner incarnation")?.max(1)
+    };
+    let _id_lock = OwnerLock::acquire(
+        &owner::run_id_lock(&run_id, "learner"),
+        OwnerRecord { pid: None, learner: Some(learner) },
+        &format!("run id {run_id}"),
+        "; or use another --run-id",
+    )?;
+    let (cfg, dir, ck, _dir_lock) = prepare(args)?;
     let opts = erher_learner::distributed::LearnerOptions {
         run_id,
         session: erher_learner::session::SessionOptions { target_success, progress: args.progress },
         resume: ck.as_ref(),
         started_ms,
-        learner: 0,
+        learner,
     };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);

@@ -10,7 +10,8 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
-use crate::aggregate::{self, CurvePoint, Group, ToolError, csv_field};
+use crate::curve::{Band, CurvePoint, aggregate_curve};
+use crate::runs::{self, Group, ToolError, csv_field};
 
 /// Environment variable naming the TTF font to render text with.
 pub const FONT_ENV: &str = "ERHER_FONT";
@@ -18,31 +19,6 @@ pub const FONT_ENV: &str = "ERHER_FONT";
 pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 /// Size of the PNG in pixels.
 pub const SIZE: (u32, u32) = (900, 600);
-
-/// The band drawn around each group's mean.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Band {
-    /// Minimum to maximum over the runs.
-    MinMax,
-    /// Mean ± one (population) standard deviation, clipped to [0, 1].
-    Std,
-}
-
-impl Band {
-    fn legend(self) -> &'static str {
-        match self {
-            Band::MinMax => "band min–max",
-            Band::Std => "band ±1 std",
-        }
-    }
-
-    fn bounds(self, p: &CurvePoint) -> (f64, f64) {
-        match self {
-            Band::MinMax => (p.min, p.max),
-            Band::Std => ((p.mean - p.std).max(0.0), (p.mean + p.std).min(1.0)),
-        }
-    }
-}
 
 /// `erher-learner plot`.
 #[derive(Debug, Clone, clap::Args)]
@@ -54,13 +30,13 @@ pub struct PlotArgs {
     #[arg(long)]
     pub title: Option<String>,
     #[command(flatten)]
-    pub runs: aggregate::RunSelection,
+    pub runs: runs::RunSelection,
 }
 
 /// Runs `plot`.
 pub fn run(args: &PlotArgs) -> Result<(), ToolError> {
-    let groups = aggregate::collect_groups(&args.runs.labels, &args.runs.dirs)?;
-    let title = args.title.clone().or_else(|| aggregate::task_title(&groups));
+    let groups = runs::collect_groups(&args.runs.labels, &args.runs.dirs)?;
+    let title = args.title.clone().or_else(|| runs::task_title(&groups));
     plot_groups(&groups, &args.out, args.runs.band, title.as_deref())?;
     let runs: usize = groups.iter().map(|g| g.runs.len()).sum();
     println!(
@@ -90,29 +66,27 @@ pub fn plot_groups(groups: &[Group], png: &Path, band: Band, title: Option<&str>
         return Err(ToolError::Usage(format!("--out {}: the plot file must end in .png", png.display())));
     }
     let curves: Vec<(String, Vec<CurvePoint>)> =
-        groups.iter().map(|g| (g.label.clone(), aggregate::aggregate_curve(&g.runs))).collect();
+        groups.iter().map(|g| (g.label.clone(), aggregate_curve(&g.curves()))).collect();
     if let Some(dir) = png.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .map_err(|e| ToolError::Output { path: dir.to_path_buf(), msg: format!("cannot create folder: {e}") })?;
     }
-    aggregate::write_file(&png.with_extension("csv"), curves_csv(&curves).as_bytes())?;
+    runs::write_file(&png.with_extension("csv"), curves_csv(&curves).as_bytes())?;
     let sizes: Vec<usize> = groups.iter().map(|g| g.runs.len()).collect();
     let title = match title {
         Some(t) => format!("{t}: eval success vs env steps"),
         None => "eval success vs env steps".to_string(),
     };
-    // Draw into a temp file in the same folder, then rename: no half-written PNG on failure.
-    let name = png.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = png.with_file_name(format!(".{name}.{}.tmp.png", std::process::id()));
+    // Draw into a temp file in the same folder, then publish it: no half-written PNG on failure.
+    // (plotters picks the image format from the extension: keep `.png` last.)
+    let tmp = erher_common::atomic::temp_path(png).with_extension("tmp.png");
     let drawn = draw(&curves, &sizes, band, &title, &tmp);
-    let renamed = drawn.and_then(|()| {
-        std::fs::rename(&tmp, png)
-            .map_err(|e| ToolError::Output { path: png.to_path_buf(), msg: format!("rename failed: {e}") })
-    });
-    if renamed.is_err() {
+    if drawn.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
-    renamed
+    drawn?;
+    erher_common::atomic::publish(&tmp, png)
+        .map_err(|e| ToolError::Output { path: png.to_path_buf(), msg: e.to_string() })
 }
 
 /// Registers the TTF font with plotters (once per process).

@@ -6,9 +6,9 @@
 
 use std::fmt::Write as _;
 
-use crate::aggregate::{RunSelection, ToolError, collect_groups};
 use crate::curve::{SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
 use crate::rundir::Summary;
+use crate::runs::{RunData, RunSelection, ToolError, collect_groups};
 
 /// `erher-learner race-report` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -54,7 +54,7 @@ fn cell<T: std::fmt::Display>(v: Option<T>) -> String {
 }
 
 /// Builds the report's rows for one group of run folders.
-fn rows(dirs: &[crate::aggregate::RunData], target: f64) -> Vec<RaceRow> {
+fn rows(dirs: &[RunData], target: f64) -> Vec<RaceRow> {
     dirs.iter()
         .map(|r| {
             let first = first_at_or_above(&r.points, target);

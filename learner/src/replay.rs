@@ -176,6 +176,12 @@ impl ReplayBuffer {
         &self.stats
     }
 
+    /// Adds ranker counts (a checkpoint's, taken before the row they belong to was written).
+    pub fn add_rank_counts(&mut self, proposed: u64, kept: u64) {
+        self.stats.proposed += proposed;
+        self.stats.kept += kept;
+    }
+
     pub fn take_rank_stats(&mut self) -> RankStats {
         std::mem::take(&mut self.stats)
     }
@@ -399,7 +405,7 @@ impl ReplayBuffer {
     }
 
     /// Restores a state saved by [`ReplayBuffer::save_state`] of a buffer with the same config.
-    pub fn restore_state(&mut self, st: &ReplayState) -> Result<(), String> {
+    pub fn restore_state(&mut self, st: &ReplayState) -> Result<(), StateError> {
         let used = st.n_episodes;
         let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
         let checks = [
@@ -413,10 +419,27 @@ impl ReplayBuffer {
             ("actions", st.act.len() == used * self.steps * ad),
             ("slot entries", st.slot_entries.len() == used),
             ("entries", st.entries.len().is_multiple_of(8) && st.entries.len() / 8 <= self.entries.len()),
-            ("entry count", st.slot_entries.iter().map(|&n| n as usize).sum::<usize>() == st.entries.len() / 8),
+            ("entry count", st.slot_entries.iter().map(|&n| n as u64).sum::<u64>() == st.entries.len() as u64 / 8),
         ];
         if let Some((what, _)) = checks.iter().find(|(_, ok)| !ok) {
-            return Err(format!("replay state does not fit this buffer: {what}"));
+            return Err(StateError::Shape(what));
+        }
+        // Every entry is checked before anything is copied: a crafted state cannot leave the
+        // buffer half restored, nor point outside it.
+        let decode = |c: &[u8]| Entry {
+            slot: u32::from_le_bytes([c[0], c[1], c[2], c[3]]),
+            t: c[4],
+            goal_t: c[5],
+            reward: c[6] as i8,
+            _pad: 0,
+        };
+        for (i, c) in st.entries.chunks_exact(8).enumerate() {
+            let e = decode(c);
+            let t = usize::from(e.t);
+            let goal_ok = e.goal_t == ORIGINAL || (usize::from(e.goal_t) > t && usize::from(e.goal_t) <= self.steps);
+            if e.slot as usize >= used.max(1) || t >= self.steps || !goal_ok || !(e.reward == 0 || e.reward == -1) {
+                return Err(StateError::Entry { index: i, slot: e.slot, t: e.t, goal_t: e.goal_t, reward: e.reward });
+            }
         }
         self.obs[..st.obs.len()].copy_from_slice(&st.obs);
         self.ag[..st.ag.len()].copy_from_slice(&st.ag);
@@ -425,11 +448,7 @@ impl ReplayBuffer {
         self.slot_entries.fill(0);
         self.slot_entries[..used].copy_from_slice(&st.slot_entries);
         for (i, c) in st.entries.chunks_exact(8).enumerate() {
-            let slot = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-            if slot as usize >= self.slots || usize::from(c[4]) >= self.steps {
-                return Err(format!("replay state entry {i} points outside the buffer"));
-            }
-            self.entries[i] = Entry { slot, t: c[4], goal_t: c[5], reward: c[6] as i8, _pad: 0 };
+            self.entries[i] = decode(c);
         }
         self.e_head = 0;
         self.e_len = st.entries.len() / 8;
@@ -438,6 +457,17 @@ impl ReplayBuffer {
         self.inserted_episodes = st.inserted_episodes;
         Ok(())
     }
+}
+
+/// Why a saved replay state does not fit a buffer.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StateError {
+    #[error("replay state does not fit this buffer: {0}")]
+    Shape(&'static str),
+    #[error(
+        "replay state entry {index} points outside the buffer (slot {slot}, t {t}, goal_t {goal_t}, reward {reward})"
+    )]
+    Entry { index: usize, slot: u32, t: u8, goal_t: u8, reward: i8 },
 }
 
 #[cfg(test)]

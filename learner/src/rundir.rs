@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use erher_common::config::Config;
+use erher_common::config::{Config, HerMode, RankRule};
 use serde::Serialize;
 
 use crate::curve::{EvalPoint, LevelReached};
@@ -26,20 +26,9 @@ pub fn create(dir: &Path, cfg: &Config) -> anyhow::Result<PathBuf> {
     Ok(dir.to_path_buf())
 }
 
-/// Writes `bytes` to `path` atomically: temp file in the same folder, fsync, rename, fsync dir.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    use std::io::Write;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let mut tmp =
-        tempfile::NamedTempFile::new_in(dir).with_context(|| format!("{}: cannot create temp file", dir.display()))?;
-    tmp.write_all(bytes)
-        .and_then(|_| tmp.as_file().sync_all())
-        .with_context(|| format!("{}: write failed", path.display()))?;
-    tmp.persist(path).map_err(|e| e.error).with_context(|| format!("{}: rename failed", path.display()))?;
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+/// Writes `bytes` to `path` atomically (see [`erher_common::atomic`]); the error keeps its kind.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    erher_common::atomic::write_atomic(path, bytes)
 }
 
 /// What a run reached, written to `summary.json`. Levels are read off the complete
@@ -47,7 +36,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Summary {
     pub task: String,
-    pub rule: String,
+    /// The ranking rule in force (`none`: plain HER); files before it were enums read
+    /// `"Paper"`, `"ReleasedCode"`, `"None"`, which still parse.
+    pub rule: RankRule,
+    /// Where relabelling happens.
+    #[serde(default)]
+    pub mode: HerMode,
     pub threshold: Option<f64>,
     pub seed: u64,
     pub env_steps: u64,
@@ -93,7 +87,8 @@ impl Summary {
     pub fn new(cfg: &Config) -> Summary {
         Summary {
             task: cfg.task.to_string(),
-            rule: format!("{:?}", cfg.effective_rule()),
+            rule: cfg.effective_rule(),
+            mode: cfg.her.mode,
             threshold: cfg.threshold_at(0),
             seed: cfg.seed,
             env_steps: 0,
@@ -136,7 +131,7 @@ impl Summary {
 
     pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(self)?;
-        write_atomic(&dir.join("summary.json"), text.as_bytes())
+        Ok(write_atomic(&dir.join("summary.json"), text.as_bytes())?)
     }
 
     pub fn read(dir: &Path) -> anyhow::Result<Summary> {

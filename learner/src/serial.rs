@@ -52,7 +52,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let explore = Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: cfg.ddpg.max_u };
     // SIGTERM/Ctrl-C stop at the end of the current cycle, with a final checkpoint.
     let mut session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
-    info!(task = %cfg.task, rule = ?cfg.effective_rule(), threshold = ?cfg.threshold_at(0), mode = ?cfg.her.mode, "serial training");
+    let threshold = cfg.threshold_at(0).map_or_else(|| "none".to_string(), |t| t.to_string());
+    info!(task = %cfg.task, rule = %cfg.effective_rule(), %threshold, mode = %cfg.her.mode, "serial training");
     let stop = loop {
         let mut stop = None;
         for _ in 0..cfg.train.cycles_per_epoch {

@@ -20,8 +20,9 @@ use tracing::{info, warn};
 use crate::checkpoint::{self, LoopState, RngState};
 use crate::control::Control;
 use crate::evaluation::{EvalBook, EvalResult, Recorded};
-use crate::metrics::{MetricsRow, MetricsWriter, RateClock};
+use crate::metrics::{MetricsWriter, RateClock};
 use crate::progress::{Progress, ProgressMode};
+use crate::row::MetricsRow;
 use crate::rundir::Summary;
 use crate::trainer::Trainer;
 

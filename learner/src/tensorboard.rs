@@ -13,7 +13,7 @@
 //!
 //! The encoders are pure; [`crate::metrics::MetricsWriter`] does the file I/O.
 
-use crate::metrics::MetricsRow;
+use crate::row::MetricsRow;
 
 /// The first event of every file.
 pub const FILE_VERSION: &str = "brain.Event:2";

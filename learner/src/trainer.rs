@@ -33,8 +33,10 @@ pub struct Counters {
     pub policy_version: u64,
 }
 
-/// Losses and counts accumulated since the last metrics row.
-#[derive(Debug, Clone, Default)]
+/// Losses and counts accumulated since the last metrics row (saved in checkpoints, so a resumed
+/// run's first row covers its whole epoch; the ranker's counts travel separately, see
+/// [`crate::replay::ReplayBuffer::add_rank_counts`]).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     pub updates: u64,
     pub critic_loss: f64,
@@ -43,6 +45,7 @@ pub struct Window {
     pub rows: u64,
     pub train_episodes: u64,
     pub train_success: f64,
+    #[serde(skip)]
     pub rank: RankStats,
 }
 

@@ -63,11 +63,11 @@ pub fn actor_bin() -> Result<PathBuf, String> {
     BUILT.get_or_init(|| build_bin("erher-actor", "erher-actor")).clone()
 }
 
-/// The `erher-bench-transport` binary (of the `erher-common` package), built (once per test
-/// process) if needed.
+/// The transport benchmark (the `bench_transport` example of `erher-common`), built (once per
+/// test process) if needed.
 pub fn bench_transport_bin() -> Result<PathBuf, String> {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BUILT.get_or_init(|| build_bin("erher-common", "erher-bench-transport")).clone()
+    BUILT.get_or_init(|| build_target("erher-common", "--example", "bench_transport")).clone()
 }
 
 /// The `erher-learner` binary, built (once per test process) if needed.
@@ -77,14 +77,23 @@ pub fn learner_bin() -> Result<PathBuf, String> {
 }
 
 fn build_bin(package: &str, bin: &str) -> Result<PathBuf, String> {
-    let path = bin_path(bin).ok_or("cannot locate the test executable's target directory")?;
+    build_target(package, "--bin", bin)
+}
+
+/// Builds `kind name` (`--bin X` or `--example X`) of `package` for the running test's profile.
+fn build_target(package: &str, kind: &str, bin: &str) -> Result<PathBuf, String> {
+    let path = match kind {
+        "--example" => profile_dir().map(|d| d.join("examples").join(bin)),
+        _ => bin_path(bin),
+    }
+    .ok_or("cannot locate the test executable's target directory")?;
     let profile_dir = profile_dir().ok_or("cannot locate target/<profile>")?;
     let target_dir = profile_dir.parent().ok_or("target/<profile> has no parent")?;
     let profile = profile_dir.file_name().and_then(|n| n.to_str()).unwrap_or("debug");
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.current_dir(workspace_root())
-        .args(["build", "--quiet", "-p", package, "--bin", bin, "--target-dir"])
+        .args(["build", "--quiet", "-p", package, kind, bin, "--target-dir"])
         .arg(target_dir);
     if profile == "release" {
         cmd.arg("--release");
@@ -93,7 +102,7 @@ fn build_bin(package: &str, bin: &str) -> Result<PathBuf, String> {
     }
     let status = cmd.status().map_err(|e| format!("cannot run cargo build for {bin}: {e}"))?;
     if !status.success() {
-        return Err(format!("cargo build -p {package} --bin {bin} failed ({status})"));
+        return Err(format!("cargo build -p {package} {kind} {bin} failed ({status})"));
     }
     if path.is_file() { Ok(path) } else { Err(format!("{} missing after cargo build", path.display())) }
 }

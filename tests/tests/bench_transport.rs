@@ -1,4 +1,4 @@
-//! `erher-bench-transport` as a real process, with tiny counts: it exits 0, prints the three
+//! The transport benchmark (`bench_transport`) as a real process, with tiny counts: it exits 0, prints the three
 //! tables with a row per task (and receiver mode / subscriber count), every figure a positive
 //! number, and leaves none of its runs' files behind. Bad arguments exit 2.
 
@@ -101,6 +101,6 @@ fn bad_arguments_exit_2() {
         let out = bench().args(args).output().unwrap();
         let (stdout, stderr) = text(&out);
         assert_eq!(out.status.code(), Some(2), "{args:?}\nstdout:\n{stdout}\nstderr:\n{stderr}");
-        assert!(stderr.contains("usage:"), "{args:?}: {stderr}");
+        assert!(stderr.contains("Usage:"), "{args:?}: {stderr}");
     }
 }

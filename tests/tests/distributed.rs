@@ -517,12 +517,39 @@ fn malformed_episodes_are_rejected_while_training_goes_on() {
     // A valid episode on the same path is accepted (so the rejections are the corruptions').
     send_until_delivered(&h, &mut raw, good_h, &good, learner);
     let sent = bad.len();
+    // Wire-valid but not this run's: 49 steps, an action beyond ±max_u. Refused by the learner
+    // (counted by reason), never in the buffer; the run goes on.
+    let mut short = synthetic_episode(99, 0x5eed, 1);
+    let a = TaskId::FetchReach.spec().act_dim;
+    short.obs.truncate(50 * s.obs_dim);
+    short.ag.truncate(50 * s.goal_dim);
+    short.actions.truncate(49 * a);
+    short.success.truncate(49);
+    let mut wide = synthetic_episode(99, 0x5eed, 2);
+    wide.actions[7] = 1.5;
+    for ep in [&short, &wide] {
+        let mut p = Vec::new();
+        let hd = wire::encode_episode(ep, &mut p).expect("wire-valid");
+        send_until_delivered(&h, &mut raw, hd, &p, learner);
+    }
+    // A forged sequence number far ahead cannot starve actor 99's next real episode.
+    let mut forged = synthetic_episode(99, 0x5eed, u64::MAX);
+    forged.meta.seq = u64::MAX;
+    let mut next = synthetic_episode(99, 0x5eed, 3);
+    next.meta.seq = 3;
+    for ep in [&forged, &next] {
+        let mut p = Vec::new();
+        let hd = wire::encode_episode(ep, &mut p).expect("wire-valid");
+        send_until_delivered(&h, &mut raw, hd, &p, learner);
+    }
     // Keep the publisher until the learner has taken everything it sent.
     let log = dir.join("learner.log");
     h.poll_until("the learner to process the raw episodes", Duration::from_secs(60), &[learner], || {
         let text = std::fs::read_to_string(&log).unwrap_or_default();
         text.matches("rejected an episode").count() >= sent
             && text.lines().any(|l| l.contains("new actor incarnation") && l.contains("actor_id=99"))
+            && text.contains("episode refused")
+            && text.contains("unbelievable sequence number")
     });
     drop(raw);
     drop(node);
@@ -536,8 +563,17 @@ fn malformed_episodes_are_rejected_while_training_goes_on() {
     assert_eq!(u64_of(&t, "rejected"), sent, "{t}");
     let by_reason: BTreeMap<String, u64> = serde_json::from_value(t["rejected_by_reason"].clone()).expect("by reason");
     assert_eq!(by_reason, expected, "{t}");
+    let refused: BTreeMap<String, u64> = serde_json::from_value(t["refused_by_reason"].clone()).expect("refused");
+    assert_eq!(refused, BTreeMap::from([("action_range".to_string(), 1), ("length".to_string(), 1)]), "{t}");
+    assert_eq!(u64_of(&t, "seq_out_of_range"), 1, "{t}");
+    // Actor 99's real episode after the forged one was taken (a gap, not a duplicate).
+    assert_eq!(u64_of(&t, "duplicates_dropped"), 0, "{t}");
     assert!(u64_of(&t, "accepted") >= 61, "{t}");
-    assert_eq!(u64_of(&t, "received"), u64_of(&t, "accepted") + sent + u64_of(&t, "duplicates_dropped"), "{t}");
+    assert_eq!(
+        u64_of(&t, "received"),
+        u64_of(&t, "accepted") + sent + u64_of(&t, "duplicates_dropped") + u64_of(&t, "seq_out_of_range"),
+        "{t}"
+    );
     // The real actor and the synthetic actor 99.
     assert_eq!(u64_of(&t, "incarnations"), 2, "{t}");
     assert!(h.procs.alive(actor), "the actor died\n{}", h.logs());
@@ -756,4 +792,61 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
     assert_eq!(std::fs::read_dir(&occupied).unwrap().count(), 1, "the old run folder was touched");
+}
+
+/// One owner per run (issue 14): while a learner and an actor run, a second learner on the run id,
+/// a resume of the live folder, a clean-run of the live run id and a second actor with the same
+/// id are each refused (exit 2) with a one-line error naming the owner's PID, and nothing of the
+/// live run is touched; the live learner finishes its budget.
+#[test]
+fn a_live_run_has_one_owner() {
+    let mut h = Harness::new("owner");
+    let run = h.new_run("own");
+    let dir = h.path("run");
+    let learner = h.start_learner("learner", &run, &dir, &["--episodes", "120", "--threads", "1"]);
+    let actor = h.start_actor("actor0", &run, &dir, 0);
+    h.poll_until("a first metrics row", Duration::from_secs(150), &[learner, actor], || !metrics_rows(&dir).is_empty());
+    let rows_before = metrics_rows(&dir).len();
+    let config_before = std::fs::read(dir.join("config.toml")).expect("config");
+    let refused = |what: &str, o: std::process::Output| {
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+        let line =
+            err.lines().find(|l| l.starts_with("error: ")).unwrap_or_else(|| panic!("{what}: no error line: {err}"));
+        assert!(line.contains("in use by PID"), "{what}: {line}");
+        line.to_string()
+    };
+    let other = h.path("other");
+    let line = refused(
+        "second learner",
+        Command::new(&h.learner)
+            .args(["train", "--run-id", &run, "--episodes", "4", "--run-dir"])
+            .arg(&other)
+            .output()
+            .expect("run"),
+    );
+    assert!(line.contains(&run), "{line}");
+    assert!(!other.join("config.toml").exists(), "the refused learner made a run folder");
+    let line = refused(
+        "resume of a live run",
+        Command::new(&h.learner)
+            .args(["train", "--run-id", "another-id", "--wall-secs", "1", "--resume"])
+            .arg(&dir)
+            .output()
+            .expect("run"),
+    );
+    assert!(line.contains(".lock") || line.contains("run folder"), "{line}");
+    refused("clean-run", Command::new(&h.learner).args(["clean-run", "--run-id", &run]).output().expect("run"));
+    let mut second = Command::new(&h.actor);
+    second.args(["run", "--run-id", &run, "--actor-id", "0", "--config"]).arg(dir.join("config.toml"));
+    let line = refused("second actor 0", second.output().expect("run"));
+    assert!(line.contains("actor id 0"), "{line}");
+    // The live run is intact and goes on.
+    assert_eq!(std::fs::read(dir.join("config.toml")).expect("config"), config_before);
+    assert!(metrics_rows(&dir).len() >= rows_before, "rows were dropped");
+    assert!(!run_files_left(&run).is_empty(), "the live run's shared memory was removed");
+    h.expect_success("learner", learner);
+    let s = read_json(&dir.join("summary.json"));
+    assert!(u64_of(&s, "episodes") >= 120, "{s}");
+    h.finish();
 }

@@ -36,7 +36,7 @@ fn assert_learned(s: &serde_json::Value) {
 #[test]
 fn fetch_reach_learns_with_paper_threshold_0_3_in_fp32() {
     let s = serial_run(&["--threshold", "0.3", "--seed", "0", "--precision", "fp32"]);
-    assert_eq!(s["rule"], "Paper");
+    assert_eq!(s["rule"], "paper");
     assert_eq!(s["threshold"], 0.3);
     assert_eq!(s["precision"], "fp32");
     assert_learned(&s);
@@ -45,7 +45,7 @@ fn fetch_reach_learns_with_paper_threshold_0_3_in_fp32() {
 #[test]
 fn fetch_reach_learns_with_plain_her_in_bf16() {
     let s = serial_run(&["--seed", "0", "--precision", "bf16"]);
-    assert_eq!(s["rule"], "None");
+    assert_eq!(s["rule"], "none");
     assert_eq!(s["precision"], "bf16");
     assert_learned(&s);
 }

@@ -34,7 +34,9 @@ pub fn find_assets_dir() -> Result<PathBuf, EnvError> {
 /// [`find_assets_dir`] with the environment variable's value passed in.
 pub fn assets_dir_from(env_value: Option<PathBuf>) -> Result<PathBuf, EnvError> {
     let dir = env_value.unwrap_or_else(default_assets_dir);
-    if dir.is_dir() { Ok(dir) } else { Err(EnvError::AssetsMissing(dir)) }
+    // A folder without the gymnasium-robotics layout is as missing as no folder.
+    let looks_right = dir.join("fetch").join("reach.xml").is_file() && dir.join("hand").is_dir();
+    if looks_right { Ok(dir) } else { Err(EnvError::AssetsMissing(dir)) }
 }
 
 /// `<workspace>/.deps/assets`, where `deploy/setup.sh` installs the assets.

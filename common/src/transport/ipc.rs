@@ -23,7 +23,8 @@
 //! on one host never see each other. `run_id` is 1–32 characters of `[A-Za-z0-9-]`: no `_`, so
 //! one run's prefix is never a prefix of another's and [`remove_run_files`] cannot touch a
 //! neighbour's files. The rest of the iceoryx2 configuration (e.g. `global.root-path`) comes
-//! from `Config::global_config()`, i.e. an `iceoryx2.toml` if the deployment has one.
+//! from the deployment's `iceoryx2.toml` if it has one ([`base_config`]), else from iceoryx2's
+//! defaults — without iceoryx2's "No config file was loaded" warning in every process's log.
 //!
 //! ## Failure handling
 //!
@@ -163,9 +164,30 @@ pub fn run_prefix(run_id: &str) -> Result<String, TransportError> {
     Ok(format!("erher_{run_id}_"))
 }
 
+/// Where iceoryx2 looks for its config file, first found wins (see its `Config::global_config`).
+fn config_file_candidates() -> Vec<std::path::PathBuf> {
+    let mut v = vec![std::path::PathBuf::from("config/iceoryx2.toml")];
+    if let Some(home) = std::env::var_os("HOME") {
+        v.push(std::path::Path::new(&home).join(".config/iceoryx2/iceoryx2.toml"));
+    }
+    v.push(std::path::PathBuf::from("/etc/iceoryx2/iceoryx2.toml"));
+    v
+}
+
+/// The iceoryx2 configuration every run starts from: the deployment's file when there is one
+/// (loaded through iceoryx2's own lookup), iceoryx2's defaults otherwise (asking it to look would
+/// only log a warning).
+pub fn base_config() -> Config {
+    if config_file_candidates().iter().any(|p| p.is_file()) {
+        Config::global_config().clone()
+    } else {
+        Config::default()
+    }
+}
+
 fn iox_config(run_id: &str) -> Result<Config, TransportError> {
     let prefix = run_prefix(run_id)?;
-    let mut cfg = Config::global_config().clone();
+    let mut cfg = base_config();
     cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| TransportError::ipc("set prefix", e))?;
     Ok(cfg)
 }
@@ -175,7 +197,7 @@ fn iox_config(run_id: &str) -> Result<Config, TransportError> {
 /// the run is alive (launchers, tests). Returns how many files were removed.
 pub fn remove_run_files(run_id: &str) -> Result<usize, TransportError> {
     let prefix = run_prefix(run_id)?;
-    let root = Config::global_config().global.root_path().as_str().to_string();
+    let root = base_config().global.root_path().as_str().to_string();
     let mut removed = 0;
     for dir in ["/dev/shm", root.as_str()] {
         removed += remove_prefixed(std::path::Path::new(dir), &prefix, 0)?;
@@ -247,7 +269,7 @@ pub struct CleanupReport {
 /// One iceoryx2 node of a run, from which the endpoints are made. Cheap to clone (shared); `!Send`.
 #[derive(Debug, Clone)]
 pub struct IpcNode {
-    node: Rc<Node<ipc::Service>>,
+    node: Rc<RunNode>,
     cfg: IpcConfig,
 }
 
@@ -303,7 +325,8 @@ impl IpcNode {
         let cleaned = node.try_cleanup_dead_nodes();
         restrict_run_files(&cfg.run_id)?;
         tracing::debug!(run_id = %cfg.run_id, name, stale, cleaned = cleaned.cleanups, "iceoryx2 node created");
-        Ok(IpcNode { node: Rc::new(node), cfg: cfg.clone() })
+        let last_out = LastOut { iox, run_id: cfg.run_id.clone() };
+        Ok(IpcNode { node: Rc::new(RunNode { node, _last_out: last_out }), cfg: cfg.clone() })
     }
 
     pub fn config(&self) -> &IpcConfig {
@@ -494,6 +517,51 @@ fn duration_nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
+/// This process's node of a run. Fields drop in order: the node first, then [`LastOut`].
+struct RunNode {
+    node: Node<ipc::Service>,
+    _last_out: LastOut,
+}
+
+impl std::ops::Deref for RunNode {
+    type Target = Node<ipc::Service>;
+    fn deref(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+}
+
+impl std::fmt::Debug for RunNode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunNode").field("run_id", &self._last_out.run_id).finish_non_exhaustive()
+    }
+}
+
+/// When the last live node of a run goes away (a standalone learner or actor exiting cleanly),
+/// takes the run's leftover files with it: iceoryx2 keeps a per-prefix management file in
+/// /dev/shm that no node owns.
+struct LastOut {
+    iox: Config,
+    run_id: String,
+}
+
+impl Drop for LastOut {
+    fn drop(&mut self) {
+        let mut alive = 0;
+        let listed = Node::<ipc::Service>::list(&self.iox, |state| {
+            if let NodeState::Alive(_) = state {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        });
+        if listed.is_ok() && alive == 0 {
+            match remove_run_files(&self.run_id) {
+                Ok(n) => tracing::debug!(run_id = %self.run_id, removed = n, "last node of the run: its files removed"),
+                Err(e) => tracing::debug!(run_id = %self.run_id, error = %e, "could not remove the run's files"),
+            }
+        }
+    }
+}
+
 /// Removes the stale resources of every dead node of the run; returns how many were removed.
 fn remove_stale_nodes(iox: &Config) -> usize {
     let mut removed = 0;
@@ -519,7 +587,7 @@ fn remove_stale_nodes(iox: &Config) -> usize {
 }
 
 struct PublisherLink {
-    node: Rc<Node<ipc::Service>>,
+    node: Rc<RunNode>,
     publisher: Publisher<ipc::Service, [f32], EpisodeHeader>,
     notifier: Notifier<ipc::Service>,
     /// Give-up time of the backpressure handler, in ns of blocking on a full queue.
@@ -637,7 +705,7 @@ pub struct IpcEpisodeSource {
     core: SourceCore,
     _service: pubsub_factory::PortFactory<ipc::Service, [f32], EpisodeHeader>,
     _ready: event_factory::PortFactory<ipc::Service>,
-    _node: Rc<Node<ipc::Service>>,
+    _node: Rc<RunNode>,
 }
 
 impl std::fmt::Debug for IpcEpisodeSource {
@@ -698,7 +766,7 @@ pub struct IpcWeightsPublisher {
     max_payload: usize,
     cfg: IpcConfig,
     _service: pubsub_factory::PortFactory<ipc::Service, [f32], WeightsHeader>,
-    _node: Rc<Node<ipc::Service>>,
+    _node: Rc<RunNode>,
 }
 
 impl std::fmt::Debug for IpcWeightsPublisher {
@@ -752,7 +820,7 @@ pub struct IpcWeightsSubscriber {
     rejected: u64,
     cfg: IpcConfig,
     _service: pubsub_factory::PortFactory<ipc::Service, [f32], WeightsHeader>,
-    _node: Rc<Node<ipc::Service>>,
+    _node: Rc<RunNode>,
 }
 
 impl std::fmt::Debug for IpcWeightsSubscriber {

@@ -52,7 +52,7 @@ fn files_of(run_id: &str) -> Vec<String> {
     let prefix = run_prefix(run_id).expect("valid id");
     let mut out = Vec::new();
     walk(std::path::Path::new("/dev/shm"), &prefix, &mut out);
-    walk(std::path::Path::new(Config::global_config().global.root_path().as_str()), &prefix, &mut out);
+    walk(std::path::Path::new(base_config().global.root_path().as_str()), &prefix, &mut out);
     out
 }
 

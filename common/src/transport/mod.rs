@@ -56,8 +56,8 @@ pub enum TransportError {
     TooLarge { what: &'static str, len: usize, max: usize },
     #[error("wrong task: the transport carries {expected}, the message is for {got}")]
     WrongTask { expected: TaskId, got: TaskId },
-    #[error("iceoryx2 {op} failed: {detail}")]
-    Ipc { op: &'static str, detail: String },
+    #[error("iceoryx2 {op} failed: {source}")]
+    Ipc { op: &'static str, source: Box<dyn std::error::Error + Send + Sync> },
     #[error("I/O error on {path}: {source}")]
     Io { path: String, source: std::io::Error },
     #[error(
@@ -68,8 +68,9 @@ pub enum TransportError {
 }
 
 impl TransportError {
-    pub(crate) fn ipc(op: &'static str, e: impl std::fmt::Debug) -> Self {
-        TransportError::Ipc { op, detail: format!("{e:?}") }
+    /// An iceoryx2 failure of `op`, keeping the error itself (its `Display` and its type).
+    pub(crate) fn ipc(op: &'static str, e: impl std::error::Error + Send + Sync + 'static) -> Self {
+        TransportError::Ipc { op, source: Box::new(e) }
     }
 }
 
@@ -81,6 +82,15 @@ pub enum Stall {
     /// A learner is connected but did not take the episode within the timeout (it is stalled or
     /// dead): it will be resent.
     Timeout,
+}
+
+impl std::fmt::Display for Stall {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Stall::NoLearner => "no learner",
+            Stall::Timeout => "learner not taking episodes",
+        })
+    }
 }
 
 /// Outcome of [`EpisodeSink::send`] / [`EpisodeSink::flush`].
@@ -130,6 +140,8 @@ pub struct SourceStats {
     /// Valid but already-seen episodes (same actor, incarnation and an old seq): dropped, not
     /// handed to the callback.
     pub duplicates_dropped: u64,
+    /// Valid episodes with an unbelievable sequence jump (forged or corrupted): dropped.
+    pub seq_out_of_range: u64,
     /// Sequence bookkeeping over the accepted episodes.
     pub seq: SeqTotals,
 }
@@ -316,7 +328,7 @@ impl Outbox {
         if stall != self.stalled {
             match stall {
                 Some(s) => {
-                    tracing::warn!(pending = self.queue.len(), reason = ?s, "episodes are waiting for the learner")
+                    tracing::warn!(pending = self.queue.len(), reason = %s, "episodes are waiting for the learner")
                 }
                 None if self.stalled.is_some() => {
                     tracing::info!(delivered, "learner reachable again, outbox drained")
@@ -330,6 +342,16 @@ impl Outbox {
         }
         Ok(SendReport { delivered, pending: self.queue.len(), stall })
     }
+}
+
+/// Whether the `n`-th occurrence of something is logged: 1, 2, …, 10, 20, …, 100, 200, … (so a
+/// flood is visible without flooding the log).
+fn sparse(n: u64) -> bool {
+    let mut p = 1;
+    while n >= p * 10 {
+        p *= 10;
+    }
+    n.is_multiple_of(p)
 }
 
 /// Decoding, counting and sequence tracking shared by the [`EpisodeSource`] implementations.
@@ -380,8 +402,29 @@ impl SourceCore {
                         "episodes missing from an actor's sequence"
                     ),
                     SeqEvent::Duplicate { expected } => {
-                        tracing::debug!(actor_id = m.actor_id, seq = m.seq, expected, "duplicate episode dropped");
                         self.stats.duplicates_dropped += 1;
+                        if sparse(self.stats.duplicates_dropped) {
+                            tracing::warn!(
+                                actor_id = m.actor_id,
+                                seq = m.seq,
+                                expected,
+                                total = self.stats.duplicates_dropped,
+                                "duplicate episode dropped"
+                            );
+                        }
+                        return;
+                    }
+                    SeqEvent::OutOfRange { expected } => {
+                        self.stats.seq_out_of_range += 1;
+                        if sparse(self.stats.seq_out_of_range) {
+                            tracing::warn!(
+                                actor_id = m.actor_id,
+                                seq = m.seq,
+                                expected,
+                                total = self.stats.seq_out_of_range,
+                                "episode with an unbelievable sequence number dropped (forged or corrupted)"
+                            );
+                        }
                         return;
                     }
                 }

@@ -1,7 +1,8 @@
 //! Per-actor sequence tracking for the learner: gaps, duplicates and restarts.
 //!
-//! Every actor process numbers its episodes `0, 1, 2, …` under a random `incarnation` drawn at
-//! start. The learner feeds every accepted episode's `(actor_id, incarnation, seq)` to a
+//! Every actor process numbers its episodes `0, 1, 2, …` under an `incarnation` drawn at start:
+//! its start time in Unix ms in the high bits and 20 random bits, so of two incarnations of one
+//! actor id the larger started later. The learner feeds every accepted episode's `(actor_id, incarnation, seq)` to a
 //! [`SeqTracker`], which says whether it is the next one, whether some are missing, whether it was
 //! seen already (a resend after a timeout can duplicate one), or whether it is the first of a new
 //! incarnation (an actor start or restart, or a learner restart meeting a running actor).
@@ -25,7 +26,15 @@ pub enum SeqEvent {
     Duplicate { expected: u64 },
     /// An older incarnation of an actor whose newer incarnation was already seen.
     StaleIncarnation { current: u64 },
+    /// Further ahead than any real gap can be ([`MAX_SEQ_JUMP`]): a forged or corrupted number.
+    /// Not accepted, and the expected number does not move (so it cannot starve the actor's
+    /// real episodes as duplicates).
+    OutOfRange { expected: u64 },
 }
+
+/// The largest believable jump of an actor's sequence: far more episodes than an actor's outbox
+/// and the learner's queue can lose.
+pub const MAX_SEQ_JUMP: u64 = 1 << 20;
 
 /// Running totals over all actors.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -39,6 +48,7 @@ pub struct SeqTotals {
     /// New incarnations of an actor id already seen.
     pub restarts: u64,
     pub stale: u64,
+    pub out_of_range: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -72,6 +82,8 @@ impl SeqTracker {
                 if seq == st.next {
                     st.next = seq.saturating_add(1);
                     SeqEvent::InOrder
+                } else if seq > st.next.saturating_add(MAX_SEQ_JUMP) {
+                    SeqEvent::OutOfRange { expected: st.next }
                 } else if seq > st.next {
                     let missing = seq - st.next;
                     st.next = seq.saturating_add(1);
@@ -82,7 +94,8 @@ impl SeqTracker {
             }
             Some(st) => {
                 let retired = self.retired.entry(actor_id).or_default();
-                if retired.contains(&incarnation) {
+                // An older process arriving late (its number is smaller) is not a restart.
+                if retired.contains(&incarnation) || incarnation < st.incarnation {
                     SeqEvent::StaleIncarnation { current: st.incarnation }
                 } else {
                     let previous = st.incarnation;
@@ -111,6 +124,7 @@ impl SeqTracker {
             }
             SeqEvent::Duplicate { .. } => t.duplicates += 1,
             SeqEvent::StaleIncarnation { .. } => t.stale += 1,
+            SeqEvent::OutOfRange { .. } => t.out_of_range += 1,
         }
         ev
     }
@@ -133,6 +147,17 @@ impl SeqTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_forged_huge_sequence_number_cannot_starve_the_real_episodes() {
+        let mut t = SeqTracker::new();
+        assert!(matches!(t.observe(1, 9, 0), SeqEvent::NewIncarnation { .. }));
+        assert_eq!(t.observe(1, 9, u64::MAX), SeqEvent::OutOfRange { expected: 1 });
+        assert_eq!(t.observe(1, 9, 1), SeqEvent::InOrder, "the real next one is still accepted");
+        assert_eq!(t.observe(1, 9, 2 + MAX_SEQ_JUMP + 1), SeqEvent::OutOfRange { expected: 2 });
+        assert_eq!(t.observe(1, 9, 2 + MAX_SEQ_JUMP), SeqEvent::Gap { missing: MAX_SEQ_JUMP });
+        assert_eq!(t.totals().out_of_range, 2);
+    }
 
     #[test]
     fn in_order_gaps_duplicates_and_restarts() {
@@ -161,6 +186,16 @@ mod tests {
         assert_eq!((tot.incarnations, tot.restarts), (3, 1));
         assert_eq!(tot.stale, 1);
         assert_eq!(t.actors(), 2);
+    }
+
+    #[test]
+    fn an_older_process_first_heard_from_late_is_stale_not_a_restart() {
+        let mut t = SeqTracker::new();
+        assert!(matches!(t.observe(3, 500, 0), SeqEvent::NewIncarnation { previous: None, .. }));
+        // Incarnation 400 started before 500 but its first episode arrives only now.
+        assert_eq!(t.observe(3, 400, 9), SeqEvent::StaleIncarnation { current: 500 });
+        assert_eq!(t.observe(3, 500, 1), SeqEvent::InOrder, "500 is still the current one");
+        assert_eq!(t.totals().restarts, 0);
     }
 
     #[test]

@@ -421,7 +421,8 @@ impl Workspace {
             fn rows(v: &[f32], w: usize, start: usize, len: usize) -> &[f32] {
                 &v[start * w..(start + len) * w]
             }
-            let parts = [rows(x, d, start, len), rows(x2, d, start, len), rows(u, a, start, len), rows(r, 1, start, len)];
+            let parts =
+                [rows(x, d, start, len), rows(x2, d, start, len), rows(u, a, start, len), rows(r, 1, start, len)];
             self.chunk(c, n, parts, &mut sums);
             start += len;
         }

@@ -1,9 +1,9 @@
-//! `erher-bench-transport`: the actor/learner transport (iceoryx2, through the real
+//! `bench_transport` (an example of `erher-common`, run by `deploy/bench-transport.sh`): the actor/learner transport (iceoryx2, through the real
 //! [`EpisodeSink`]/[`EpisodeSource`]/[`WeightsPublisher`]/[`WeightsSubscriber`]) against a Unix
 //! domain socket baseline (`UnixStream::pair`) carrying the same bytes, in one run.
 //!
 //! ```text
-//! erher-bench-transport [--episodes N] [--paced N] [--weights-rounds N] [--reps N]
+//! deploy/bench-transport.sh [--episodes N] [--paced N] [--weights-rounds N] [--reps N]
 //! ```
 //!
 //! For synthetic episodes (T = 50) of FetchReach, FetchPush and HandReach it prints:
@@ -46,13 +46,6 @@ use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
 type BoxError = Box<dyn Error + Send + Sync>;
 type Res<T> = Result<T, BoxError>;
 
-const USAGE: &str = "usage: erher-bench-transport [--episodes N] [--paced N] [--weights-rounds N] [--reps N]
-
-  --episodes N        episodes per burst-throughput measurement (default 20000)
-  --paced N           timed episodes per paced-latency measurement, one every ~1 ms (default 300)
-  --weights-rounds N  timed weights broadcasts per subscriber count (default 100)
-  --reps N            repetitions of the burst and paced measurements, round-robin (default 3)";
-
 const TASKS: [TaskId; 3] = [TaskId::FetchReach, TaskId::FetchPush, TaskId::HandReach];
 /// Episode length of the synthetic episodes.
 const STEPS: usize = 50;
@@ -75,48 +68,39 @@ const ROUND_GAP: Duration = Duration::from_millis(1);
 /// Read buffer of the socket episode receiver.
 const UDS_READ_BUF: usize = 256 * 1024;
 
-#[derive(Debug, Clone, Copy)]
+/// The actor/learner transport (iceoryx2) against a Unix-socket baseline carrying the same bytes,
+/// in one run: burst throughput, paced latency, weights broadcast cost.
+#[derive(Debug, Clone, Copy, clap::Parser)]
+#[command(name = "bench_transport")]
 struct Args {
+    /// Episodes per burst-throughput measurement.
+    #[arg(long, default_value_t = 20_000, value_parser = count)]
     episodes: usize,
+    /// Timed episodes per paced-latency measurement, one every ~1 ms.
+    #[arg(long, default_value_t = 300, value_parser = count)]
     paced: usize,
+    /// Timed weights broadcasts per subscriber count.
+    #[arg(long, default_value_t = 100, value_parser = count)]
     weights_rounds: usize,
+    /// Repetitions of the burst and paced measurements, round-robin.
+    #[arg(long, default_value_t = 3, value_parser = count)]
     reps: usize,
 }
 
-fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, String> {
-    let mut a = Args { episodes: 20_000, paced: 300, weights_rounds: 100, reps: 3 };
-    while let Some(arg) = it.next() {
-        let (flag, inline) = match arg.split_once('=') {
-            Some((f, v)) => (f.to_string(), Some(v.to_string())),
-            None => (arg.clone(), None),
-        };
-        let slot = match flag.as_str() {
-            "-h" | "--help" => return Ok(None),
-            "--episodes" => &mut a.episodes,
-            "--paced" => &mut a.paced,
-            "--weights-rounds" => &mut a.weights_rounds,
-            "--reps" => &mut a.reps,
-            _ => return Err(format!("unknown argument `{arg}`")),
-        };
-        let value = inline.or_else(|| it.next()).ok_or_else(|| format!("{flag} needs a value"))?;
-        *slot = match value.parse::<usize>() {
-            Ok(n) if (1..=10_000_000).contains(&n) => n,
-            _ => return Err(format!("{flag}: expected an integer in 1..=10000000, got `{value}`")),
-        };
+/// A count in 1..=10,000,000.
+fn count(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=10_000_000).contains(&n) => Ok(n),
+        _ => Err(format!("expected an integer in 1..=10000000, got `{s}`")),
     }
-    Ok(Some(a))
 }
 
 fn main() -> ExitCode {
-    let args = match parse_args(std::env::args().skip(1)) {
-        Ok(Some(a)) => a,
-        Ok(None) => {
-            println!("{USAGE}");
-            return ExitCode::SUCCESS;
-        }
+    let args = match <Args as clap::Parser>::try_parse() {
+        Ok(a) => a,
         Err(e) => {
-            eprintln!("erher-bench-transport: {e}\n{USAGE}");
-            return ExitCode::from(2);
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
         }
     };
     let mut runs = Runs::new();
@@ -125,7 +109,7 @@ fn main() -> ExitCode {
     match (result, cleaned) {
         (Ok(()), Ok(())) => ExitCode::SUCCESS,
         (Err(e), _) | (Ok(()), Err(e)) => {
-            eprintln!("erher-bench-transport: error: {e}");
+            eprintln!("bench_transport: error: {e}");
             ExitCode::FAILURE
         }
     }
@@ -167,7 +151,7 @@ impl Runs {
 impl Drop for Runs {
     fn drop(&mut self) {
         if let Err(e) = self.cleanup() {
-            eprintln!("erher-bench-transport: {e}");
+            eprintln!("bench_transport: {e}");
         }
     }
 }
@@ -181,7 +165,7 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
         .ok()
         .and_then(|s| s.split_whitespace().next().map(str::to_string))
         .unwrap_or_else(|| "?".into());
-    println!("erher-bench-transport: iceoryx2 (erher transport) vs Unix domain socket (UnixStream::pair)");
+    println!("bench_transport: iceoryx2 (erher transport) vs Unix domain socket (UnixStream::pair)");
     println!(
         "one process, one thread per endpoint; {cpus} CPUs, load average {load}; run ids {}-*; T = {STEPS} steps",
         runs.base
@@ -996,38 +980,4 @@ fn weights_uds(task: TaskId, subs: usize, rounds: usize) -> Res<Vec<u64>> {
     let costs = costs?;
     joined?;
     Ok(costs)
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn args_parse() {
-        let p = |v: &[&str]| parse_args(v.iter().map(|s| s.to_string()));
-        let a = p(&["--episodes", "5", "--paced=7", "--weights-rounds", "3", "--reps", "2"]).unwrap().unwrap();
-        assert_eq!((a.episodes, a.paced, a.weights_rounds, a.reps), (5, 7, 3, 2));
-        assert!(p(&["--help"]).unwrap().is_none());
-        assert!(p(&["--episodes"]).is_err());
-        assert!(p(&["--episodes", "0"]).is_err());
-        assert!(p(&["--bogus"]).is_err());
-    }
-
-    #[test]
-    fn socket_headers_round_trip() {
-        let ep = synthetic_episode(TaskId::HandReach);
-        let mut payload = Vec::new();
-        let h = wire::encode_episode(&ep, &mut payload).unwrap();
-        let mut bytes = Vec::new();
-        put_episode_header(&h, &mut bytes);
-        let arr: [u8; EPISODE_HEADER_BYTES] = bytes.as_slice().try_into().unwrap();
-        assert_eq!(get_episode_header(&arr), h);
-        let w = synthetic_weights(TaskId::FetchPush);
-        let h = wire::encode_weights_msg(&w, &mut payload).unwrap();
-        bytes.clear();
-        put_weights_header(&h, &mut bytes);
-        let arr: [u8; WEIGHTS_HEADER_BYTES] = bytes.as_slice().try_into().unwrap();
-        assert_eq!(get_weights_header(&arr), h);
-    }
 }

@@ -1,0 +1,118 @@
+//! Bad input on the real binaries (issue 14): every case gets one `error:` line naming the
+//! key, flag or file and exit code 2 — no panic (101), no abort (134), no half-made run folder.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use erher_tests::{actor_bin, learner_bin, reference_dir};
+
+fn learner() -> Command {
+    Command::new(learner_bin().unwrap())
+}
+
+fn actor() -> Command {
+    Command::new(actor_bin().unwrap())
+}
+
+/// The one `error:` line of a run that must exit 2.
+fn refused(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "expected exit 2:\n{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error: ")).collect();
+    assert_eq!(lines.len(), 1, "one error line:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    lines[0].to_string()
+}
+
+fn serial(config_text: &str, dir: &Path, extra: &[&str]) -> Output {
+    let cfg = dir.join("cfg.toml");
+    std::fs::write(&cfg, config_text).unwrap();
+    learner()
+        .args(["serial", "--progress", "never", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn config_values_that_used_to_panic_or_abort_name_their_key() {
+    let dir = tempfile::tempdir().unwrap();
+    for (text, key) in [
+        ("[checkpoint]\nevery_minutes = 1e300\n", "checkpoint.every_minutes"),
+        ("[checkpoint]\nevery_minutes = 1e-12\n", "checkpoint.every_minutes"),
+        ("[train]\nbuffer_size = 100000000000\n", "train.buffer_size"),
+        ("[train]\nbuffer_size = 900000000\n", "train.buffer_size"),
+        ("[ddpg]\nhidden = 100000\n", "ddpg.hidden"),
+    ] {
+        let line = refused(&serial(text, dir.path(), &[]));
+        assert!(line.contains(key), "{text}: {line}");
+        assert!(!dir.path().join("run").exists(), "{text}: a run folder was made before the error");
+    }
+    // The memory check says what the buffer needs and what the machine has.
+    let line = refused(&serial("task = \"fetch-push\"\n[train]\nbuffer_size = 900000000\n", dir.path(), &[]));
+    assert!(line.contains("GB of replay memory") && line.contains("available"), "{line}");
+}
+
+#[test]
+fn a_target_success_must_be_a_level() {
+    let dir = tempfile::tempdir().unwrap();
+    for t in ["NaN", "0", "1.5", "-0.3"] {
+        let line = refused(&serial("", dir.path(), &["--target-success", t]));
+        assert!(line.contains("--target-success"), "{t}: {line}");
+    }
+}
+
+#[test]
+fn a_missing_config_file_says_the_os_error_once() {
+    let o = learner().args(["serial", "--config", "/no/such/erher.toml"]).output().unwrap();
+    let line = refused(&o);
+    assert!(line.contains("/no/such/erher.toml"), "{line}");
+    assert_eq!(line.matches("No such file or directory").count(), 1, "{line}");
+}
+
+#[test]
+fn replay_with_wrong_assets_or_a_huge_position_exits_2() {
+    let golden = reference_dir().join("mujoco-2.2.2").join("FetchPush-v4.json");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.json");
+    let o = actor()
+        .args(["replay", "--assets", "/tmp", "--reference"])
+        .arg(&golden)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(refused(&o).contains("/tmp"));
+    // An object position of 1e308: refused naming the field, nothing written.
+    let text = std::fs::read_to_string(&golden).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["episodes"][0]["goal"][0] = serde_json::json!(1e308);
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, serde_json::to_string(&v).unwrap()).unwrap();
+    let o = actor().args(["replay", "--reference"]).arg(&bad).arg("--out").arg(&out).output().unwrap();
+    let line = refused(&o);
+    assert!(line.contains("episodes[0].goal[0]") && line.contains("1e308"), "{line}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn summarize_refuses_a_folder_given_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("metrics.csv"), "epoch,env_steps,eval_success\n0,100,0.5\n").unwrap();
+    let o = learner()
+        .args(["summarize", "--out"])
+        .arg(dir.path().join("out"))
+        .arg(&run)
+        .arg(&run)
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(refused(&o).contains("given more than once"));
+}
