@@ -19,12 +19,15 @@ cd "$repo"
 
 task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1
 learner_args=()
+value_flags="--task --actors --config --run-dir --resume --threshold --seed --env-steps --episodes --wall-secs \
+--target-success --threads --rule --her-mode --precision --workers-equivalent"
 while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
     --no-render) render=0; shift; continue ;;
     -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
   esac
+  [[ " $value_flags " == *" $1 "* ]] || { echo "launch: unknown flag $1 (see --help)" >&2; exit 2; }
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }
   case "$1" in
     --task) task="$2" ;;
@@ -32,9 +35,7 @@ while (($#)); do
     --config) config="$2" ;;
     --run-dir) run_dir="$2" ;;
     --resume) resume="$2" ;;
-    --threshold|--seed|--env-steps|--episodes|--wall-secs|--target-success|--threads|--rule|--her-mode|--precision|--workers-equivalent)
-      learner_args+=("$1" "$2") ;;
-    *) echo "launch: unknown flag $1 (see --help)" >&2; exit 2 ;;
+    *) learner_args+=("$1" "$2") ;;
   esac
   shift 2
 done

@@ -22,6 +22,8 @@ while (($#)); do
     --baseline) baseline=1; shift; continue ;;
     --) shift; extra=("$@"); break ;;
     -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    --task|--target|--seeds|--actors|--max-env-steps|--out) ;;
+    *) echo "race: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "race: $1 needs a value (see --help)" >&2; exit 2; }
   case "$1" in
@@ -31,7 +33,6 @@ while (($#)); do
     --actors) actors="$2" ;;
     --max-env-steps) max_steps="$2" ;;
     --out) out="$2" ;;
-    *) echo "race: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
   shift 2
 done

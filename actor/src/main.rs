@@ -72,8 +72,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            let line = format!("{e:#}").replace(['\n', '\r'], " ");
-            eprintln!("error: {line}");
+            eprintln!("error: {}", erher_common::report::one_line(e.as_ref()));
             let bad_input = e.chain().any(|c| c.is::<BadInput>());
             ExitCode::from(if bad_input { 2 } else { 1 })
         }

@@ -8,10 +8,13 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// The temporary file [`write_atomic`] writes before renaming it over `path`.
+/// The temporary file [`write_atomic`] writes before renaming it over `path`: `.NAME.tmp` beside
+/// it. The name is fixed (no PID) so that a leftover from a crash is overwritten by the next
+/// write instead of piling up, and so that a test can name the file whose rename it interrupts.
+/// Two processes never write one file: a run folder has one owner (see `owner`).
 pub fn temp_path(path: &Path) -> PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    folder_of(path).join(format!(".{name}.tmp-{}", std::process::id()))
+    folder_of(path).join(format!(".{name}.tmp"))
 }
 
 fn folder_of(path: &Path) -> &Path {
@@ -72,6 +75,6 @@ mod tests {
     fn errors_keep_their_kind_and_name_the_path() {
         let e = write_atomic(Path::new("/no/such/folder/x"), b"x").expect_err("no folder");
         assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
-        assert!(e.to_string().contains("/no/such/folder/.x.tmp-"), "{e}");
+        assert!(e.to_string().contains("/no/such/folder/.x.tmp"), "{e}");
     }
 }

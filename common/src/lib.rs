@@ -14,6 +14,7 @@
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
 //! - [`owner`]: one owner per run folder, run id and actor id (file locks);
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
+//! - [`report`]: the one-line error report of the binaries;
 //! - [`export`]: the policy export (`policy.safetensors` + `policy.json`), loadable with numpy.
 
 pub mod atomic;
@@ -27,6 +28,7 @@ pub mod ledger;
 pub mod normalizer;
 pub mod owner;
 pub mod policy;
+pub mod report;
 pub mod task;
 pub mod transport;
 pub mod wire;

@@ -26,7 +26,7 @@ enum Command {
         #[command(flatten)]
         args: TrainArgs,
         /// Stop at the first evaluation whose success rate reaches this value.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         target_success: Option<f64>,
     },
     /// Train as the learner of a distributed run: actors connect over iceoryx2 (see deploy/launch.sh).
@@ -37,7 +37,7 @@ enum Command {
         #[arg(long)]
         run_id: String,
         /// Stop at the first epoch whose evaluation success rate reaches this value.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         target_success: Option<f64>,
     },
     /// Remove every shared-memory and iceoryx2 file of a run (after all its processes ended).
@@ -78,7 +78,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", erher_common::report::one_line(e.as_ref()));
             ExitCode::from(2)
         }
     }

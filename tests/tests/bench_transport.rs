@@ -101,6 +101,6 @@ fn bad_arguments_exit_2() {
         let out = bench().args(args).output().unwrap();
         let (stdout, stderr) = text(&out);
         assert_eq!(out.status.code(), Some(2), "{args:?}\nstdout:\n{stdout}\nstderr:\n{stderr}");
-        assert!(stderr.contains("Usage:"), "{args:?}: {stderr}");
+        assert!(stderr.contains("error:") && stderr.contains(args[0]), "the error names the flag: {args:?}: {stderr}");
     }
 }

@@ -173,7 +173,8 @@ fn effective_uid() -> u32 {
 }
 
 /// A learner killed in the middle of writing a checkpoint: `strace` delivers SIGKILL at the
-/// `rename` that would publish the second checkpoint, after its bytes are written and synced.
+/// `rename` that would publish the second checkpoint, after its bytes are written and synced
+/// (strace 6.1 matches a rename by its source path, the temporary file).
 /// The first checkpoint stays the newest readable one, the half-published temp file is ignored,
 /// and `--resume` continues from the first checkpoint with the metrics rows written after it
 /// dropped, so the curve holds each epoch once.
@@ -189,7 +190,7 @@ fn a_kill_while_a_checkpoint_is_written_leaves_the_previous_one_and_resume_conti
     let second = run.join("checkpoint").join("ckpt-000000000800.erher");
     let out = Command::new("strace")
         .args(["-f", "-qq", "-o", "/dev/null", "-P"])
-        .arg(&second)
+        .arg(erher_common::atomic::temp_path(&second))
         .args(["-e", "trace=rename,renameat,renameat2", "-e", "inject=rename,renameat,renameat2:signal=KILL"])
         .arg(&learner)
         .args(["serial", "--threads", "1", "--env-steps", "3000", "--progress", "never", "--config"])
@@ -206,7 +207,7 @@ fn a_kill_while_a_checkpoint_is_written_leaves_the_previous_one_and_resume_conti
         .collect();
     assert!(names.contains(&"ckpt-000000000400.erher".to_string()), "{names:?}\n{err}");
     assert!(!second.exists(), "the second checkpoint was published: {names:?}");
-    assert!(names.iter().any(|n| n.starts_with(".tmp")), "no half-written temp file left: {names:?}");
+    assert!(names.contains(&".ckpt-000000000800.erher.tmp".to_string()), "no half-written temp file left: {names:?}");
     let rows_before = std::fs::read_to_string(run.join("metrics.csv")).unwrap().lines().count() - 1;
     assert_eq!(rows_before, 2, "epoch 1's row was written before its checkpoint");
 

@@ -163,11 +163,13 @@ fn summarize_reports_hand_computed_steps_and_finals() {
     let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
     // HER: finals 0.8, 0.6 → 0.7 ± 0.1; to 0.5: 2000, 3000 → 2500; to 0.9: only 3000.
     // ER_HER 0.3: finals 1.0, 0.9 → 0.95 ± 0.05; to 0.5: 1000, 2000; to 0.9: 2000, 3000.
+    // 0.9 sustained for 3 epochs: HER never; ER s0 from 2000 (0.9, 1.0, 1.0), ER s1 not
+    // (0.95 and 0.9 are only two epochs).
     assert_eq!(
         rows,
         [
-            "| HER | 2 | 0.700 ± 0.100 | 2500 (2/2) | 3000 (1/2) |",
-            "| ER_HER 0.3 | 2 | 0.950 ± 0.050 | 1500 (2/2) | 2500 (2/2) |"
+            "| HER | 2 | 0.700 ± 0.100 | 2500 (2/2) | 3000 (1/2) | — (0/2) |",
+            "| ER_HER 0.3 | 2 | 0.950 ± 0.050 | 1500 (2/2) | 2500 (2/2) | 2000 (1/2) |"
         ],
         "{md}"
     );
