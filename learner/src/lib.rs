@@ -10,10 +10,14 @@
 //! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
 //! - [`runs`], [`plot`], [`aggregate`], [`race`]: the tools over run folders;
 //! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing.
+//!
+//! `serial` and `calibrate` step MuJoCo in-process (through `erher-actor`) and exist only with the
+//! `env` feature (on by default); without it the crate links no MuJoCo.
 
 pub mod admission;
 pub mod aggregate;
 pub mod bench;
+#[cfg(feature = "env")]
 pub mod calibrate;
 pub mod checkpoint;
 pub mod cli;
@@ -33,6 +37,7 @@ pub mod replay;
 pub mod row;
 pub mod rundir;
 pub mod runs;
+#[cfg(feature = "env")]
 pub mod serial;
 pub mod session;
 pub mod tensorboard;

@@ -1,4 +1,6 @@
-//! `erher-learner`: train (single process with `serial`), and benchmark the learner's hot paths.
+//! `erher-learner`: train (as the learner of a distributed run, or in one process with `serial`),
+//! benchmark the learner's hot paths, and the tools over run folders. `serial` and `calibrate`
+//! need the `env` feature (default), which links MuJoCo.
 
 use std::process::ExitCode;
 
@@ -10,7 +12,7 @@ use anyhow::{Context, bail};
 use erher_common::config::Config;
 use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_learner::checkpoint::Checkpoint;
-use erher_learner::{rundir, serial};
+use erher_learner::rundir;
 
 #[derive(Parser)]
 #[command(name = "erher-learner", version, about = "DDPG + HER with Experience Ranking: the learner")]
@@ -22,6 +24,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train in one process (env, actor and learner together), the baselines loop.
+    #[cfg(feature = "env")]
     Serial {
         #[command(flatten)]
         args: TrainArgs,
@@ -54,6 +57,7 @@ enum Command {
     /// Wall seconds and env steps to a target success per seed (what deploy/race.sh prints).
     RaceReport(erher_learner::race::RaceArgs),
     /// Distances d(g', g) of HER's future goals under the initial policy, to pick a threshold.
+    #[cfg(feature = "env")]
     Calibrate(erher_learner::calibrate::CalibrateArgs),
 }
 
@@ -66,6 +70,7 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
+        #[cfg(feature = "env")]
         Command::Serial { args, target_success } => run_serial(&args, target_success),
         Command::Train { args, run_id, target_success } => run_train(&args, run_id, target_success),
         Command::CleanRun { run_id } => clean_run(&run_id),
@@ -73,6 +78,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
         Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
         Command::RaceReport(args) => erher_learner::race::run(&args).map_err(anyhow::Error::from),
+        #[cfg(feature = "env")]
         Command::Calibrate(args) => erher_learner::calibrate::run(&args).map_err(anyhow::Error::from),
     };
     match result {
@@ -169,7 +175,9 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
     );
 }
 
+#[cfg(feature = "env")]
 fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
+    use erher_learner::serial;
     check_target(target_success)?;
     let (cfg, dir, ck, _lock) = prepare(args)?;
     let session = erher_learner::session::SessionOptions { target_success, progress: args.progress };
