@@ -524,7 +524,26 @@ mod serve_tests {
         train: u64,
         eval: u64,
         quota_waits: u64,
+        /// Training episodes made but never sent (lost in flight on purpose).
+        lost: u32,
+        /// Weights messages that repeated the version held (the learner's heartbeat).
+        resends: u64,
+        /// Sends refused because the outbox was full (the learner not taking data).
+        outbox_full: u64,
+        /// Training episodes made beyond the per-version limit (by an actor ignoring it).
+        over_quota: u64,
     }
+
+    /// How a fake actor departs from `erher-actor run`.
+    #[derive(Debug, Clone, Copy)]
+    struct Quirks {
+        /// Honour the per-version limit and the learner's quota (false: produce without pause).
+        obey_quota: bool,
+        /// Lose this many training episodes made from version 2 on (never sent).
+        lose: u32,
+    }
+
+    const OBEDIENT: Quirks = Quirks { obey_quota: true, lose: 0 };
 
     /// Obeys the protocol as `erher-actor run` does: evaluation share first (success on even
     /// indices), training episodes up to the per-version limit, then waits for newer weights.
@@ -532,6 +551,7 @@ mod serve_tests {
         id: u32,
         task: TaskId,
         max_per_version: u32,
+        quirks: Quirks,
         mut sink: impl EpisodeSink,
         mut sub: impl WeightsSubscriber,
         stop: &AtomicBool,
@@ -546,9 +566,13 @@ mod serve_tests {
             }
         };
         let (mut made, mut seq, mut ran) = (0u32, 0u64, Vec::<(u64, u32)>::new());
+        let take = |w: &mut WeightsMsg, n: WeightsMsg, made: &mut u32, st: &mut FakeStats| {
+            st.resends += u64::from(n.version == w.version);
+            (*w, *made) = (n, 0);
+        };
         while !stop.load(Ordering::Relaxed) {
             if let Some(n) = sub.latest().unwrap() {
-                (w, made) = (n, 0);
+                take(&mut w, n, &mut made, &mut st);
             }
             let job = w.evals.iter().find_map(|r| {
                 erher_common::eval::share(&w.eval_actors, id, r.episodes, r.done)
@@ -569,20 +593,27 @@ mod serve_tests {
                     st.eval += 1;
                     episode(task, meta(EpisodeKind::Eval(EvalTag { epoch, index }), version), index % 2 == 0)
                 }
-                None if made >= limit(max_per_version, w.episode_quota) => {
+                None if quirks.obey_quota && made >= limit(max_per_version, w.episode_quota) => {
                     st.quota_waits += 1;
                     if let Some(n) = sub.wait_latest(Duration::from_millis(20)).unwrap() {
-                        (w, made) = (n, 0);
+                        take(&mut w, n, &mut made, &mut st);
                     }
                     continue;
                 }
                 None => {
                     made += 1;
+                    st.over_quota += u64::from(made > limit(max_per_version, w.episode_quota));
                     st.train += 1;
+                    if w.version >= 2 && st.lost < quirks.lose {
+                        st.lost += 1;
+                        seq += 1;
+                        continue;
+                    }
                     episode(task, meta(EpisodeKind::Train, w.version), false)
                 }
             };
             while sink.send(&ep).is_err() {
+                st.outbox_full += 1;
                 std::thread::sleep(Duration::from_millis(1));
             }
             seq += 1;
@@ -618,10 +649,20 @@ mod serve_tests {
     }
 
     fn serve_with_actors(cfg: &Config, actors: &[u32]) -> (Summary, Vec<FakeStats>, tempfile::TempDir) {
+        serve_with(cfg, actors, OBEDIENT)
+    }
+
+    /// Serves `cfg` to fake actors on their own threads; panics if the run does not end within a
+    /// minute (a learner and actors waiting on each other).
+    fn serve_with(cfg: &Config, actors: &[u32], quirks: Quirks) -> (Summary, Vec<FakeStats>, tempfile::TempDir) {
         let dir = tempfile::tempdir().unwrap();
         let n_params = erher_common::policy::MlpShape::new(13, 16, 1, 4).n_params();
         let mut icfg = InprocConfig::new(cfg.task);
         icfg.queue = 8;
+        if !quirks.obey_quota {
+            // A small outbox that gives up quickly: a flood meets refusal, not just slow sends.
+            (icfg.outbox, icfg.send_timeout) = (2, Duration::from_millis(5));
+        }
         let (sink, mut source) = inproc::episode_channel(icfg);
         let (mut publisher, sub) = inproc::weights_channel(cfg.task, Some(n_params));
         let stop = Arc::new(AtomicBool::new(false));
@@ -630,12 +671,22 @@ mod serve_tests {
             .map(|&id| {
                 let (sink, sub, stop) = (sink.clone(), sub.clone(), stop.clone());
                 let (task, max) = (cfg.task, cfg.max_episodes_per_version());
-                std::thread::spawn(move || fake_actor(id, task, max, sink, sub, &stop))
+                std::thread::spawn(move || fake_actor(id, task, max, quirks, sink, sub, &stop))
             })
             .collect();
         drop(sink);
-        let opts = LearnerOptions { run_id: "inproc".into(), learner: 0xBEEF, ..LearnerOptions::default() };
-        let summary = serve(cfg, dir.path(), &opts, &mut source, &mut publisher, &mut || {}).unwrap();
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        let (cfg2, path) = (cfg.clone(), dir.path().to_path_buf());
+        std::thread::spawn(move || {
+            let opts = LearnerOptions { run_id: "inproc".into(), learner: 0xBEEF, ..LearnerOptions::default() };
+            let _ = done_tx.send(
+                serve(&cfg2, &path, &opts, &mut source, &mut publisher, &mut || {}).map_err(|e| format!("{e:#}")),
+            );
+        });
+        let summary = done_rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the run hung: learner and actors wait on each other")
+            .expect("serve");
         stop.store(true, Ordering::Relaxed);
         let stats = handles.into_iter().map(|h| h.join().unwrap()).collect();
         (summary, stats, dir)
@@ -688,5 +739,39 @@ mod serve_tests {
         // Each evaluation's 4 episodes split 2 + 2 (the share follows the ids).
         assert_eq!((stats[0].eval, stats[1].eval), (6, 6), "{stats:?}");
         assert_eq!(s.evals.len(), 3);
+    }
+
+    /// An actor whose whole share of a version is lost in flight waits for newer weights while the
+    /// learner, having received nothing, has nothing to train on: only the heartbeat (the same
+    /// version re-sent after a second idle) releases it, and the run completes.
+    #[test]
+    fn the_heartbeat_releases_an_actor_whose_episodes_were_lost() {
+        let cfg = small_config();
+        let quota = cfg.max_episodes_per_version();
+        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: true, lose: quota });
+        assert_eq!(stats[0].lost, quota, "{stats:?}");
+        assert!(stats[0].resends >= 1, "no heartbeat reached the actor: {stats:?}");
+        assert_eq!((s.stop_reason.as_str(), s.evals.len()), ("episodes-budget", 3), "{s:?}");
+        assert!(s.episodes >= 18 && s.env_steps == 50 * s.episodes, "{s:?}");
+        assert_eq!(rows(dir.path()).len(), 3);
+    }
+
+    /// An actor that ignores its quota floods the queue: the learner takes data only while its
+    /// updates are not behind, so the update ratio and the epoch boundaries still hold (and the
+    /// episodes beyond the budget are never taken).
+    #[test]
+    fn a_flooding_actor_is_held_back_and_the_ratio_holds() {
+        let cfg = small_config();
+        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: false, lose: 0 });
+        assert!(stats[0].over_quota > 0, "the actor kept to its quota: {stats:?}");
+        assert!(stats[0].train > s.episodes, "{stats:?} {s:?}");
+        // 4 updates per 2 episodes, at most one cycle of updates short at the stop.
+        assert!(s.updates <= 2 * s.episodes && s.updates + 4 >= 2 * s.episodes, "{s:?}");
+        let rows = rows(dir.path());
+        assert_eq!(rows.len(), 3);
+        for (e, r) in rows.iter().enumerate() {
+            assert_eq!(r["env_steps"], (300 * (e + 1)).to_string(), "{r:?}");
+            assert_eq!(r["eval_episodes"], "4", "{r:?}");
+        }
     }
 }
