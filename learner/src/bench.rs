@@ -214,7 +214,9 @@ fn buffer_rates(task: TaskId, mode: HerMode, rule: RankRule, threshold: Option<f
     let cfg = ReplayConfig { task, capacity: 1_000_000, mode, k: 4, rule };
     let steps = task.spec().max_episode_steps;
     let Ok(mut rb) = ReplayBuffer::new(cfg, steps) else { return (0.0, 0.0) };
-    let n_insert = 4000;
+    // Filled to capacity: sampling a full buffer is what a long run pays (random reads over
+    // ~170 MB for FetchPush miss the caches and the TLB; a small buffer would flatter it).
+    let n_insert = cfg.capacity / steps;
     let t0 = Instant::now();
     for i in 0..n_insert {
         let _ = rb.insert(&eps[i % eps.len()], threshold, &mut rng);
@@ -299,7 +301,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let batch = args.batch.first().copied().unwrap_or(256);
     cfg.ddpg.batch_size = batch;
     println!(
-        "\nreplay buffer, 1e6 capacity, k = 4, batch {batch} (transitions/s through insert; rows/s through sample)"
+        "\nreplay buffer, 1e6 capacity filled, k = 4, batch {batch} (transitions/s through insert; rows/s through sample)"
     );
     println!("{:<32} {:>14} {:>14} {:>18}", "mode / rule", "insert tr/s", "sample rows/s", "share of learner");
     let cases = [

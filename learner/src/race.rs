@@ -49,8 +49,9 @@ pub fn median_if_all<T: Copy + Into<f64>>(v: &[Option<T>]) -> Option<f64> {
     median(all?)
 }
 
+/// A seed, or `?` for a run folder that does not say it.
 fn cell<T: std::fmt::Display>(v: Option<T>) -> String {
-    v.map_or_else(|| "not reached".to_string(), |x| x.to_string())
+    v.map_or_else(|| "?".to_string(), |x| x.to_string())
 }
 
 /// Builds the report's rows for one group of run folders.
@@ -85,17 +86,20 @@ pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
     for g in &groups {
         let rows = rows(&g.runs, args.target);
         let _ = writeln!(out, "{} (target {}):", g.label, args.target);
+        let reach = |secs: Option<f64>, steps: Option<u64>| match (secs, steps) {
+            (Some(t), Some(n)) => format!("{t:.0} s, {n} env steps"),
+            _ => "not reached".to_string(),
+        };
         for r in &rows {
-            let secs = r.secs.map(|s| format!("{s:.0} s"));
-            let sus = r.sustained_secs.map(|s| format!("{s:.0} s"));
             let _ = writeln!(
                 out,
-                "  seed {:>3}: first {} ({} env steps), sustained {} ({} env steps); {} on {}; {}",
+                "  seed {:>3}: first {}; sustained {}; {} on {}; {}",
                 cell(r.seed),
-                cell(secs),
-                cell(r.steps),
-                cell(sus),
-                cell(r.sustained_steps),
+                reach(r.secs, r.steps),
+                match (r.sustained_secs, r.sustained_steps) {
+                    (Some(t), Some(n)) => format!("{t:.0} s, {n} env steps"),
+                    _ => "–".to_string(),
+                },
                 r.precision,
                 r.cpu,
                 r.dir
@@ -107,11 +111,12 @@ pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
             (median_if_all(&secs), median_if_all(&steps.iter().map(|s| s.map(|x| x as f64)).collect::<Vec<_>>()));
         let _ = writeln!(
             out,
-            "  median over {} seed(s): {} , {} env steps{}",
+            "  median over {} seed(s): {}",
             rows.len(),
-            ms.map_or_else(|| "not reached by every seed".to_string(), |s| format!("{s:.0} s")),
-            mt.map_or_else(|| "–".to_string(), |s| format!("{s:.0}")),
-            if secs.iter().all(Option::is_some) { "" } else { " (a seed did not reach the target)" }
+            match (ms, mt) {
+                (Some(t), Some(n)) => format!("{t:.0} s, {n:.0} env steps"),
+                _ => "– (a seed did not reach the target)".to_string(),
+            }
         );
         medians.push((g.label.clone(), rows));
     }

@@ -188,6 +188,43 @@ fn summarize_reports_hand_computed_steps_and_finals() {
 }
 
 #[test]
+fn race_report_gives_hand_computed_times_medians_and_ratios() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = |n: &str| tmp.path().join(n);
+    // Wall seconds are the epoch numbers + 1 (write_run); the target is 0.9.
+    // fast s0: first 0.9 at epoch 1 (2000 steps, 2 s), sustained from there (0.95, 1.0, 1.0).
+    write_run(&d("fast-s0"), 0, Some(0.3), &[(1000, 0.5), (2000, 0.95), (3000, 1.0), (4000, 1.0)]);
+    // fast s1: first at epoch 3 (4000 steps, 4 s), not sustained. Medians: 3 s, 3000 steps.
+    write_run(&d("fast-s1"), 1, Some(0.3), &[(1000, 0.2), (2000, 0.6), (3000, 0.7), (4000, 0.9)]);
+    // slow s0: first at 4000 steps; slow s1 never (0.8 at best): no median.
+    write_run(&d("slow-s0"), 0, None, &[(1000, 0.1), (2000, 0.5), (3000, 0.7), (4000, 0.92)]);
+    write_run(&d("slow-s1"), 1, None, &[(1000, 0.1), (2000, 0.5), (3000, 0.8), (4000, 0.8)]);
+    let label =
+        |name: &str| format!("{name}={},{}", d(&format!("{name}-s0")).display(), d(&format!("{name}-s1")).display());
+    let (fast, slow) = (label("fast"), label("slow"));
+    let o =
+        learner(&[os("race-report"), os("--target"), os("0.9"), os("--label"), os(&fast), os("--label"), os(&slow)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "fast (target 0.9):", "{text}");
+    assert!(lines[1].starts_with("  seed   0: first 2 s, 2000 env steps; sustained 2 s, 2000 env steps;"), "{text}");
+    assert!(lines[2].starts_with("  seed   1: first 4 s, 4000 env steps; sustained –;"), "{text}");
+    assert_eq!(lines[3], "  median over 2 seed(s): 3 s, 3000 env steps", "{text}");
+    assert_eq!(lines[4], "slow (target 0.9):", "{text}");
+    assert!(lines[5].starts_with("  seed   0: first 4 s, 4000 env steps; sustained –;"), "{text}");
+    assert!(lines[6].starts_with("  seed   1: first not reached; sustained –;"), "{text}");
+    assert_eq!(lines[7], "  median over 2 seed(s): – (a seed did not reach the target)", "{text}");
+    assert_eq!(
+        &lines[8..],
+        ["env steps fast / slow, same seeds:", "  seed 0: 0.50", "  seed 1: slow did not reach the target"],
+        "{text}"
+    );
+    let o = learner(&[os("race-report"), os("--target"), os("1.5"), d("fast-s0").as_os_str()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
 fn calibrate_fetch_reach_gives_a_plausible_distance_range() {
     let o = learner(&[os("calibrate"), os("--task"), os("fetch-reach"), os("--episodes"), os("20"), os("--json")]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
