@@ -10,7 +10,8 @@
 # paper's -0.3 is 0.3), `none` is plain HER. Runs go to DIR/<label>-s<seed>/ (labels HER,
 # ER_HER_0.3, ...), each run's console output to DIR/<label>-s<seed>.out; a run that already has
 # summary.json is kept, an unfinished one is moved aside and redone. Then `erher-learner summarize`
-# writes DIR/summary.md, summary.csv and comparison.png. Default DIR: runs/grid-<task>-<time>.
+# writes DIR/summary.md, summary.csv and comparison.png, and the best run of each group is
+# rendered to DIR/<label>-best.gif. Default DIR: runs/grid-<task>-<time>.
 # --mode distributed (default) uses deploy/launch.sh; serial uses `erher-learner serial`.
 # Exits 2 on bad flags, 1 if any run failed (after summarizing the runs that finished).
 set -euo pipefail
@@ -31,7 +32,7 @@ while (($#)); do
       esac
       shift 2 ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     *) die "unknown flag $1 (see --help)" ;;
   esac
 done
@@ -106,7 +107,7 @@ for t in "${thr_list[@]}"; do
     if [ "$mode" = serial ]; then
       "$bin/erher-learner" serial --config "$config" --task "$task" --run-dir "$dir" "${args[@]}" >"$log" 2>&1 &
     else
-      launch=(--task "$task" --run-dir "$dir" "${args[@]}")
+      launch=(--task "$task" --run-dir "$dir" --no-render "${args[@]}")
       [ -n "$actors" ] && launch+=(--actors "$actors")
       [ "$profile" = debug ] && launch+=(--debug)
       bash deploy/launch.sh "${launch[@]}" >"$log" 2>&1 &
@@ -139,6 +140,25 @@ fi
 "$bin/erher-learner" summarize --out "$out" "${labels[@]}"
 echo "experiment: table: $out/summary.md"
 echo "experiment: plot:  $out/comparison.png"
+# The best run of each group (highest final eval success, the first on ties) as an animated GIF.
+for t in "${thr_list[@]}"; do
+  [ -n "${group_dirs[$t]:-}" ] || continue
+  best=""; best_final=-1
+  IFS=, read -r -a dirs <<<"${group_dirs[$t]}"
+  for d in "${dirs[@]}"; do
+    f=$(sed -n 's/.*"final_eval_success": *\([0-9.eE+-]*\).*/\1/p' "$d/summary.json" | head -n1)
+    [ -n "$f" ] || continue
+    if awk -v a="$f" -v b="$best_final" 'BEGIN { exit !(a > b) }'; then best=$d; best_final=$f; fi
+  done
+  [ -n "$best" ] && [ -f "$best/policy/policy.json" ] || continue
+  gif="$out/$(dir_of "$t")-best.gif"
+  if "$bin/erher-actor" render --checkpoint "$best" --episodes 3 --out "$gif" >/dev/null 2>"$gif.log"; then
+    echo "experiment: best run of $(dir_of "$t") ($best, final $best_final): $gif"
+    rm -f "$gif.log"
+  else
+    echo "experiment: rendering $best failed (see $gif.log)" >&2
+  fi
+done
 if ((failed)); then
   echo "experiment: $failed of $total runs failed (see the .out files in $out)" >&2
   exit 1

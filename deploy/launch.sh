@@ -5,14 +5,15 @@
 #                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
 #                    [--target-success X] [--threads N] [--precision auto|fp32|bf16]
 #                    [--workers-equivalent N] [--rule R] [--her-mode M] [--debug]
-#                    [--resume RUN_DIR]
+#                    [--resume RUN_DIR] [--no-render]
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. With --config FILE the task is the file's (a --task that contradicts it is an error).
 # Installs what is missing (deploy/setup.sh) and builds the release binaries first.
 # Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff 1, 2, 4, 8,
 # 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
-# and removes the run's shared memory.
+# and removes the run's shared memory. At the end it plots RUN/curve.png and renders 3 episodes
+# of the trained policy into RUN/policy.gif (unless --no-render).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -25,7 +26,7 @@ while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
     --no-render) render=0; shift; continue ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
   esac
   [[ " $value_flags " == *" $1 "* ]] || { echo "launch: unknown flag $1 (see --help)" >&2; exit 2; }
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }
@@ -142,5 +143,15 @@ echo "launch: results in $run_dir (metrics.csv, summary.json, learner.log, actor
 if [ -x "$bin/erher-learner" ] && "$bin/erher-learner" plot --help >/dev/null 2>&1; then
   "$bin/erher-learner" plot --out "$run_dir/curve.png" "$run_dir" >/dev/null 2>&1 \
     && echo "launch: learning curve: $run_dir/curve.png"
+fi
+# A look at the trained policy: 3 deterministic episodes as an animated GIF (a failure here is
+# reported but does not fail the run).
+if ((render)) && [ -f "$run_dir/policy/policy.json" ]; then
+  if "$bin/erher-actor" render --checkpoint "$run_dir" --episodes 3 --out "$run_dir/policy.gif" \
+      >"$run_dir/render.log" 2>&1; then
+    echo "launch: rendered the policy: $run_dir/policy.gif"
+  else
+    echo "launch: rendering the policy failed (see $run_dir/render.log)" >&2
+  fi
 fi
 exit $failed

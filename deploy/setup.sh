@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything erher needs on a fresh Debian 12 machine, idempotently and quietly when all
-# is present: Debian packages (MuJoCo 2.2.2, clang for bindgen), the gymnasium-robotics 1.4.2
+# is present: Debian packages (MuJoCo 2.2.2, clang for bindgen, Mesa's OSMesa for headless
+# rendering, strace for a fault-injection test), the gymnasium-robotics 1.4.2
 # MuJoCo assets (verified against shared/reference/assets.sha256), and libtorch 2.13.0 for tch.
 #
 # Writes `.deps/env.sh`, which every script sources to get LIBTORCH, LD_LIBRARY_PATH and
@@ -17,7 +18,7 @@ say() { echo "setup: $*" >&2; }
 die() { echo "setup: error: $*" >&2; exit 1; }
 
 # ---- Debian packages -------------------------------------------------------------------------
-apt_pkgs=(libmujoco-dev libclang-dev clang unzip python3-venv fonts-dejavu-core strace)
+apt_pkgs=(libmujoco-dev libclang-dev clang unzip python3-venv fonts-dejavu-core strace libosmesa6-dev)
 missing=()
 for p in "${apt_pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

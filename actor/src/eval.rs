@@ -157,22 +157,9 @@ pub fn cli(args: &EvalArgs) -> Result<EvalReport, EvalError> {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use erher_common::normalizer::{NormClip, NormStats};
-    use erher_common::policy::MlpShape;
 
     fn zero_policy(task: TaskId) -> PolicyExport {
-        let s = task.spec();
-        let shape = MlpShape::new(s.obs_dim + s.goal_dim, 8, 2, s.act_dim);
-        PolicyExport {
-            task,
-            params: vec![0.0; shape.n_params()],
-            shape,
-            obs_stats: NormStats::identity(s.obs_dim),
-            goal_stats: NormStats::identity(s.goal_dim),
-            clip: NormClip::default(),
-            max_u: 1.0,
-            policy_version: 3,
-        }
+        PolicyExport::zero(task, 8, 2, 3)
     }
 
     #[test]

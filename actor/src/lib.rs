@@ -7,12 +7,14 @@
 //! - [`replay`]: `erher-actor replay`, the golden-file conformance replay;
 //! - [`bench`]: `erher-actor bench`, env step rate against raw physics;
 //! - [`run`]: `erher-actor run`, one actor process of a distributed run (iceoryx2);
-//! - [`eval`]: `erher-actor eval`, deterministic evaluation of an exported policy.
+//! - [`eval`]: `erher-actor eval`, deterministic evaluation of an exported policy;
+//! - [`render`]: `erher-actor render`, episodes drawn headless into an animated GIF.
 
 pub mod bench;
 pub mod env;
 pub mod eval;
 pub mod mujoco;
+pub mod render;
 pub mod replay;
 pub mod rollout;
 pub mod run;

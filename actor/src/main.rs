@@ -1,5 +1,5 @@
 //! The `erher-actor` binary: a clap CLI with one module per subcommand (`replay`, `bench`, `run`,
-//! `eval`).
+//! `eval`, `render`).
 //!
 //! Errors are printed as a single `error: ...` line on stderr; bad input exits with code 2, other
 //! failures with 1. Logs go to stderr through tracing (`RUST_LOG`, default `info`).
@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use erher_actor::{bench, env::EnvError, eval, replay, run};
+use erher_actor::{bench, env::EnvError, eval, render, replay, run};
 
 /// The actor side of erher: MuJoCo tasks, conformance replay, benchmarks.
 #[derive(Debug, Parser)]
@@ -31,6 +31,9 @@ enum Command {
     Run(run::RunArgs),
     /// Evaluate an exported policy: N deterministic episodes, success rate and final distance.
     Eval(eval::EvalArgs),
+    /// Render deterministic episodes of an exported (or a random) policy into an animated GIF,
+    /// headless (MuJoCo's renderer on Mesa's OSMesa).
+    Render(render::RenderArgs),
 }
 
 /// Marks an error as caused by bad input (exit code 2).
@@ -53,6 +56,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
         }),
         Command::Eval(args) => eval::cli(&args).map(|_| ()).map_err(|e| {
+            if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
+        }),
+        Command::Render(args) => render::cli(&args).map(|_| ()).map_err(|e| {
             if e.is_bad_input() { anyhow::Error::new(BadInput(e.to_string())) } else { anyhow::Error::new(e) }
         }),
     }

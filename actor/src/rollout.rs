@@ -41,6 +41,20 @@ pub fn run_episode<R: Rng>(
     scratch: &mut Scratch,
     ep: &mut Episode,
 ) -> Result<(), EnvError> {
+    run_episode_observed(env, policy, explore, rng, scratch, ep, |_, _| {})
+}
+
+/// [`run_episode`] calling `observe(env, t)` after the reset (t = 0) and after each step t; the
+/// observer sees the env read-only, so it cannot change the trajectory (rendering uses this).
+pub fn run_episode_observed<R: Rng>(
+    env: &mut dyn GoalEnv,
+    policy: &mut ActorPolicy,
+    explore: Option<Explore>,
+    rng: &mut R,
+    scratch: &mut Scratch,
+    ep: &mut Episode,
+    mut observe: impl FnMut(&dyn GoalEnv, usize),
+) -> Result<(), EnvError> {
     ep.clear();
     ep.task = env.task();
     let ad = env.task().spec().act_dim;
@@ -50,6 +64,7 @@ pub fn run_episode<R: Rng>(
     push_f32(&mut ep.obs, &obs.observation);
     push_f32(&mut ep.ag, &obs.achieved_goal);
     push_f32(&mut ep.goal, &obs.desired_goal);
+    observe(&*env, 0);
     loop {
         let obs = env.obs();
         scratch.o.clear();
@@ -78,6 +93,7 @@ pub fn run_episode<R: Rng>(
         push_f32(&mut ep.obs, &obs.observation);
         push_f32(&mut ep.ag, &obs.achieved_goal);
         ep.success.push(if out.is_success { 1.0 } else { 0.0 });
+        observe(&*env, ep.success.len());
         if out.truncated {
             return Ok(());
         }

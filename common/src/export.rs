@@ -112,6 +112,26 @@ pub struct PolicyExport {
     pub policy_version: u64,
 }
 
+impl PolicyExport {
+    /// A policy of `task` that always outputs 0: zero weights (`layers × hidden` ReLU units),
+    /// identity statistics. The starting point of a random policy (with `random_eps = 1`) and a
+    /// fixed, known policy for tests.
+    pub fn zero(task: TaskId, hidden: usize, layers: usize, policy_version: u64) -> PolicyExport {
+        let s = task.spec();
+        let shape = MlpShape::new(s.obs_dim + s.goal_dim, hidden, layers, s.act_dim);
+        PolicyExport {
+            task,
+            params: vec![0.0; shape.n_params()],
+            shape,
+            obs_stats: NormStats::identity(s.obs_dim),
+            goal_stats: NormStats::identity(s.goal_dim),
+            clip: NormClip::default(),
+            max_u: 1.0,
+            policy_version,
+        }
+    }
+}
+
 type Layout = &'static [(&'static str, usize, usize)];
 
 /// tasks.md §4.8 (Push / PickAndPlace / Slide).

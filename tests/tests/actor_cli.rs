@@ -50,18 +50,7 @@ fn random_policy(task: TaskId, hidden: usize, layers: usize, version: u64, seed:
 fn eval_prints_the_success_rate_the_library_computes() {
     let assets = tasks::find_assets_dir().unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let s = TaskId::FetchReach.spec();
-    let shape = MlpShape::new(s.obs_dim + s.goal_dim, 8, 2, s.act_dim);
-    let zero = PolicyExport {
-        task: TaskId::FetchReach,
-        params: vec![0.0; shape.n_params()],
-        shape,
-        obs_stats: NormStats::identity(s.obs_dim),
-        goal_stats: NormStats::identity(s.goal_dim),
-        clip: NormClip::default(),
-        max_u: 1.0,
-        policy_version: 9,
-    };
+    let zero = PolicyExport::zero(TaskId::FetchReach, 8, 2, 9);
     let random = random_policy(TaskId::FetchPush, 16, 2, 4, 1);
     for (name, policy) in [("zero", zero), ("random", random)] {
         // A checkpoint directory with a policy/ subdirectory.

@@ -4,6 +4,7 @@
 //! This module is the only place in the crate with `unsafe` code. Every accessor returns a slice
 //! whose length comes from the model's sizes, so callers index plain Rust slices.
 
+pub mod render;
 mod sys;
 
 use std::ffi::{CStr, CString, c_char, c_int};
