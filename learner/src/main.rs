@@ -158,12 +158,12 @@ fn prepare(args: &TrainArgs) -> anyhow::Result<(Config, PathBuf, Option<Checkpoi
 fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
     let rate = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"));
     let reach = |steps: Option<u64>, secs: Option<f64>| match (steps, secs) {
-        (Some(n), Some(t)) => format!("{n} env steps, {t:.0} s"),
-        (Some(n), None) => format!("{n} env steps"),
+        (Some(n), Some(t)) => format!("at {n} env steps, {t:.0} s"),
+        (Some(n), None) => format!("at {n} env steps"),
         _ => "not reached".to_string(),
     };
     println!(
-        "run folder: {}\nfinal eval success {}, best {}; 0.9 first at {}, sustained from {} ({}, {} env steps, {:.0} s)",
+        "run folder: {}\nfinal eval success {}, best {}; 0.9 first {}, sustained {} ({}, {} env steps, {:.0} s)",
         dir.display(),
         rate(s.final_eval_success),
         rate(s.best_eval_success),
