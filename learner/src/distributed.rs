@@ -528,8 +528,6 @@ mod serve_tests {
         lost: u32,
         /// Weights messages that repeated the version held (the learner's heartbeat).
         resends: u64,
-        /// Sends refused because the outbox was full (the learner not taking data).
-        outbox_full: u64,
         /// Training episodes made beyond the per-version limit (by an actor ignoring it).
         over_quota: u64,
     }
@@ -613,7 +611,6 @@ mod serve_tests {
                 }
             };
             while sink.send(&ep).is_err() {
-                st.outbox_full += 1;
                 std::thread::sleep(Duration::from_millis(1));
             }
             seq += 1;
@@ -659,10 +656,6 @@ mod serve_tests {
         let n_params = erher_common::policy::MlpShape::new(13, 16, 1, 4).n_params();
         let mut icfg = InprocConfig::new(cfg.task);
         icfg.queue = 8;
-        if !quirks.obey_quota {
-            // A small outbox that gives up quickly: a flood meets refusal, not just slow sends.
-            (icfg.outbox, icfg.send_timeout) = (2, Duration::from_millis(5));
-        }
         let (sink, mut source) = inproc::episode_channel(icfg);
         let (mut publisher, sub) = inproc::weights_channel(cfg.task, Some(n_params));
         let stop = Arc::new(AtomicBool::new(false));

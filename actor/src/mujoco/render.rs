@@ -139,6 +139,8 @@ impl Renderer {
         if offw < width || offh < height {
             return Err(RenderError::MuJoCo { width: offw, height: offh, reason: "smaller than the frame" });
         }
+        // Everything that can fail without a GL context comes first: nothing to undo on error.
+        let scratch = Data::new(model.clone())?;
         let osmesa = OsMesa::open()?;
         // SAFETY: OSMesaCreateContextExt with a valid format and no share list.
         let gl = unsafe { (osmesa.create)(OSMESA_RGBA, 24, 8, 0, std::ptr::null_mut()) };
@@ -156,7 +158,6 @@ impl Renderer {
             unsafe { (osmesa.destroy)(gl) };
             return Err(RenderError::Context("OSMesaMakeCurrent failed"));
         }
-        let scratch = Data::new(model.clone())?;
         // SAFETY: all-zero is a valid bit pattern for these plain C structs (integers, floats,
         // arrays and raw pointers); the mjv/mjr default and make functions then fill them in.
         let (mut scene, mut context, mut cam, mut option): (
