@@ -5,7 +5,7 @@
 #                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
 #                    [--target-success X] [--threads N] [--precision auto|fp32|bf16]
 #                    [--workers-equivalent N] [--rule R] [--her-mode M] [--debug]
-#                    [--resume RUN_DIR] [--no-render]
+#                    [--resume RUN_DIR] [--no-render] [--listen tcp/ADDR:PORT]
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. With --config FILE the task is the file's (a --task that contradicts it is an error).
@@ -14,19 +14,24 @@
 # 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
 # and removes the run's shared memory. At the end it plots RUN/curve.png and renders 3 episodes
 # of the trained policy into RUN/policy.gif (unless --no-render).
+# --listen also takes actors on other machines over Zenoh (nothing listens without it): it makes
+# the run's secret and a join folder RUN/remote/ (secret, config.toml, run-id) to copy to each
+# actor host, which runs deploy/actors.sh --connect tcp/ADDR:PORT --join DIR --actors N.
+# With --listen, --actors 0 (only remote actors) is allowed, and --resume keeps the run id and
+# secret, so remote actors carry on without a restart.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1
+task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1; listen=""
 learner_args=()
 value_flags="--task --actors --config --run-dir --resume --threshold --seed --env-steps --episodes --wall-secs \
---target-success --threads --rule --her-mode --precision --workers-equivalent"
+--target-success --threads --rule --her-mode --precision --workers-equivalent --listen"
 while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
     --no-render) render=0; shift; continue ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
   esac
   [[ " $value_flags " == *" $1 "* ]] || { echo "launch: unknown flag $1 (see --help)" >&2; exit 2; }
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }
@@ -36,13 +41,17 @@ while (($#)); do
     --config) config="$2" ;;
     --run-dir) run_dir="$2" ;;
     --resume) resume="$2" ;;
+    --listen) listen="$2" ;;
     *) learner_args+=("$1" "$2") ;;
   esac
   shift 2
 done
 if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=1; fi
 # Decimal only (a leading zero would be octal to bash arithmetic).
-[[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors" >&2; exit 2; }
+if [ -n "$listen" ] && [ "$actors" = 0 ]; then :
+else
+  [[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16 (0 only with --listen), got $actors" >&2; exit 2; }
+fi
 actors=$((10#$actors))
 if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
   echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
@@ -73,6 +82,20 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
 mkdir -p "$(dirname "$run_dir")"
+remote_args=()
+if [ -n "$listen" ]; then
+  join="$run_dir/remote"
+  # A resumed run keeps its run id and secret: remote actors need no restart.
+  if [ -n "$resume" ] && [ -f "$join/run-id" ] && [ -f "$join/secret" ]; then
+    run_id=$(cat "$join/run-id")
+  else
+    mkdir -p "$join"; chmod 700 "$join"
+    rm -f "$join/secret"
+    "$bin/erher-learner" secret --run-id "$run_id" --out "$join/secret" >/dev/null
+    echo "$run_id" >"$join/run-id"
+  fi
+  remote_args=(--listen "$listen" --secret "$join/secret")
+fi
 
 learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); failed=0; stopping=0
 stop_all() {
@@ -82,12 +105,12 @@ stop_all() {
 trap 'echo "launch: stopping (signal)" >&2; stop_all' INT TERM
 
 if [ -n "$resume" ]; then
-  "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${learner_args[@]}" &
+  "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${remote_args[@]}" "${learner_args[@]}" &
   learner_pid=$!
   sleep 1
 else
   "$bin/erher-learner" train --config "$config" "${task_args[@]}" --run-id "$run_id" --run-dir "$run_dir" \
-    "${learner_args[@]}" &
+    "${remote_args[@]}" "${learner_args[@]}" &
   learner_pid=$!
   for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done
 fi
@@ -107,6 +130,11 @@ start_actor() {
 }
 for i in $(seq 0 $((actors - 1))); do start_actor "$i"; deaths[$i]=0; done
 echo "launch: run $run_id: learner + $actors actor(s), task $task, folder $run_dir" >&2
+if [ -n "$listen" ]; then
+  cp "$run_dir/config.toml" "$join/config.toml"
+  echo "launch: listening on $listen for remote actors; copy $join/ to each actor host and run there:" >&2
+  echo "launch:   deploy/actors.sh --connect $listen --join <copied folder> --actors N" >&2
+fi
 
 while kill -0 "$learner_pid" 2>/dev/null; do
   for i in "${!actor_pid[@]}"; do
@@ -127,7 +155,7 @@ while kill -0 "$learner_pid" 2>/dev/null; do
       sleep "$delay"; start_actor "$i"
     fi
   done
-  ((${#actor_pid[@]})) || { echo "launch: no actor left" >&2; failed=1; stop_all; break; }
+  ((${#actor_pid[@]} || actors == 0)) || { echo "launch: no actor left" >&2; failed=1; stop_all; break; }
   sleep 0.5
 done
 learner_rc=0; wait "$learner_pid" || learner_rc=$?

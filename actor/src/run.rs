@@ -31,6 +31,7 @@ use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
+use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
 use erher_common::transport::{EpisodeSink, TransportError, WeightsSubscriber};
 use erher_common::wire::{EvalRequest, PolicySnapshot, WeightsMsg};
 use erher_common::{Episode, EpisodeKind, EpisodeMeta, EvalTag, TaskId};
@@ -71,6 +72,17 @@ pub struct RunArgs {
     /// count episodes lost if this process dies (`deploy/launch.sh` passes `<run dir>/ledger`).
     #[arg(long, value_name = "DIR")]
     pub ledger: Option<PathBuf>,
+    /// Reach a learner on another machine over Zenoh at this endpoint (its `--listen`), instead
+    /// of iceoryx2 on this host.
+    #[arg(long, value_name = "tcp/HOST:PORT", value_parser = parse_endpoint, requires = "secret")]
+    pub connect: Option<Endpoint>,
+    /// The run's secret file (from the learner host's `<run>/remote/secret`).
+    #[arg(long, value_name = "FILE", requires = "connect")]
+    pub secret: Option<PathBuf>,
+}
+
+fn parse_endpoint(s: &str) -> Result<Endpoint, String> {
+    Endpoint::parse(s)
 }
 
 /// Why an actor cannot run.
@@ -107,7 +119,11 @@ impl RunError {
                 | RunError::ConfigInvalid { .. }
                 | RunError::Env(EnvError::AssetsMissing(_))
                 | RunError::Owner(erher_common::owner::OwnerError::Busy { .. })
-                | RunError::Transport(TransportError::InvalidRunId { .. } | TransportError::InvalidConfig { .. })
+                | RunError::Transport(
+                    TransportError::InvalidRunId { .. }
+                        | TransportError::InvalidConfig { .. }
+                        | TransportError::Secret { .. }
+                )
         )
     }
 }
@@ -257,10 +273,26 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
         Some(dir) => Some(LedgerWriter::create(dir, args.actor_id, incarnation)?),
         None => None,
     };
-    let node = IpcNode::new(&icfg, &format!("actor-{}", args.actor_id))?;
-    let mut sink = node.episode_sink()?;
-    let mut weights = node.weights_subscriber()?;
-    let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?;
+    let s = match (&args.connect, &args.secret) {
+        (Some(endpoint), Some(file)) => {
+            let secret = Secret::load(file, &args.run_id)?;
+            let mut zcfg = ZenohConfig::new(args.run_id.as_str(), cfg.task, icfg.n_params, endpoint.clone(), secret);
+            zcfg.send_timeout = icfg.send_timeout;
+            tracing::info!(%endpoint, "connecting to a remote learner over Zenoh");
+            let node = ZenohNode::connect(&zcfg)?;
+            let mut sink = node.episode_sink()?;
+            let mut weights = node.weights_subscriber()?;
+            let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?;
+            tracing::info!(resent = sink.resent(), refused_frames = sink.refused(), "remote link");
+            s
+        }
+        _ => {
+            let node = IpcNode::new(&icfg, &format!("actor-{}", args.actor_id))?;
+            let mut sink = node.episode_sink()?;
+            let mut weights = node.weights_subscriber()?;
+            actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?
+        }
+    };
     tracing::info!(
         "actor finished: {} episodes ({} eval), {} delivered, {} weights versions (last {}), {} pending lost{}",
         s.episodes,

@@ -22,6 +22,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use erher_common::config::Config;
 use erher_common::transport::ipc::{IpcConfig, IpcNode};
+use erher_common::transport::merge::{Fanout, MergedSource};
+use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
 use erher_common::transport::{EpisodeSource, TransportError, WeightsPublisher};
 use erher_common::wire::{MAX_EVAL_ACTORS, PolicySnapshot, WeightsMsg};
 use erher_common::{Episode, EpisodeKind};
@@ -46,6 +48,15 @@ pub struct LearnerOptions<'a> {
     pub started_ms: u64,
     /// This learner's incarnation (random per process; 0: drawn by [`run`]).
     pub learner: u64,
+    /// Also serve actors on other machines over Zenoh.
+    pub remote: Option<Remote>,
+}
+
+/// Where remote actors connect, and the secret they must present.
+#[derive(Debug, Clone)]
+pub struct Remote {
+    pub endpoint: Endpoint,
+    pub secret: Secret,
 }
 
 /// What one receive brought, for the loop to hand out.
@@ -231,7 +242,35 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
             info!(cleaned = c.cleaned, "cleaned up dead actor nodes");
         }
     };
-    serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping)
+    let Some(remote) = &opts.remote else {
+        return serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping);
+    };
+    let mut zcfg = ZenohConfig::new(opts.run_id.clone(), cfg.task, n_params, remote.endpoint.clone(), remote.secret.clone());
+    zcfg.send_timeout = icfg.send_timeout;
+    let private = run_dir.join("remote");
+    std::fs::create_dir_all(&private).with_context(|| format!("cannot create {}", private.display()))?;
+    let znode = ZenohNode::listen(&zcfg, &private.join("zenoh-users"))
+        .with_context(|| format!("cannot listen on {} for remote actors", remote.endpoint))?;
+    info!(endpoint = %remote.endpoint, "listening for remote actors (Zenoh, authenticated by the run's secret)");
+    let mut source = MergedSource::new(source, znode.episode_source()?);
+    let mut publisher = Fanout { a: publisher, b: znode.weights_publisher(opts.learner)? };
+    let summary = serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping)?;
+    let remote_stats = source.b.remote_stats();
+    info!(taken = remote_stats.taken, duplicates = remote_stats.duplicates, ahead = remote_stats.ahead,
+        queue_full = remote_stats.queue_full, refused_frames = ?remote_stats.refused_frames,
+        refused_connections = remote_stats.refused_connections, "remote actors");
+    add_to_report(&run_dir.join("transport.json"), "remote", serde_json::to_value(&remote_stats)?)?;
+    Ok(summary)
+}
+
+/// Adds `key: value` to the JSON object in `path` (rewritten atomically).
+fn add_to_report(path: &Path, key: &str, value: serde_json::Value) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut report: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    report[key] = value;
+    crate::rundir::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
+    Ok(())
 }
 
 /// The learner loop over any transport. `housekeeping` runs every few seconds (dead-node cleanup

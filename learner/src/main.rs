@@ -42,6 +42,21 @@ enum Command {
         /// Stop at the first epoch whose evaluation success rate reaches this value.
         #[arg(long, allow_hyphen_values = true)]
         target_success: Option<f64>,
+        /// Also take actors on other machines over Zenoh, listening here (e.g. tcp/0.0.0.0:7447).
+        /// Nothing listens without it.
+        #[arg(long, value_name = "tcp/ADDR:PORT", value_parser = parse_endpoint, requires = "secret")]
+        listen: Option<erher_common::transport::zenoh::Endpoint>,
+        /// The run's secret (made by deploy/launch.sh --listen); remote actors must present it.
+        #[arg(long, value_name = "FILE", requires = "listen")]
+        secret: Option<PathBuf>,
+    },
+    /// Make a run's secret for remote actors (mode 0600; deploy/launch.sh --listen does this).
+    Secret {
+        #[arg(long)]
+        run_id: String,
+        /// Where to write it; an existing file is left alone (an error).
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
     },
     /// Remove every shared-memory and iceoryx2 file of a run (after all its processes ended).
     CleanRun {
@@ -72,8 +87,11 @@ fn main() -> ExitCode {
     let result = match cli.command {
         #[cfg(feature = "env")]
         Command::Serial { args, target_success } => run_serial(&args, target_success),
-        Command::Train { args, run_id, target_success } => run_train(&args, run_id, target_success),
+        Command::Train { args, run_id, target_success, listen, secret } => {
+            run_train(&args, run_id, target_success, listen.zip(secret))
+        }
         Command::CleanRun { run_id } => clean_run(&run_id),
+        Command::Secret { run_id, out } => make_secret(&run_id, &out),
         Command::Bench(args) => erher_learner::bench::run(&args),
         Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
         Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
@@ -88,6 +106,20 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+fn parse_endpoint(s: &str) -> Result<erher_common::transport::zenoh::Endpoint, String> {
+    erher_common::transport::zenoh::Endpoint::parse(s)
+}
+
+/// Writes a fresh secret for `run_id` to `out`, which must not exist yet.
+fn make_secret(run_id: &str, out: &std::path::Path) -> anyhow::Result<()> {
+    if out.exists() {
+        bail!("--out {}: already exists; a run keeps its secret (remove the file to make a new one)", out.display());
+    }
+    erher_common::transport::zenoh::Secret::generate(run_id)?.save(out)?;
+    println!("wrote the secret of run {run_id} to {}", out.display());
+    Ok(())
 }
 
 /// Removes a run's shared memory and lock files, unless a process of the run still lives.
@@ -186,11 +218,23 @@ fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<(
     Ok(())
 }
 
-fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> anyhow::Result<()> {
+fn run_train(
+    args: &TrainArgs,
+    run_id: String,
+    target_success: Option<f64>,
+    listen: Option<(erher_common::transport::zenoh::Endpoint, PathBuf)>,
+) -> anyhow::Result<()> {
     // Before the run folder exists: actors start when its config.toml appears.
     let started_ms = erher_learner::distributed::unix_ms();
     check_target(target_success)?;
     erher_common::transport::ipc::validate_run_id(&run_id)?;
+    let remote = match listen {
+        Some((endpoint, file)) => {
+            let secret = erher_common::transport::zenoh::Secret::load(&file, &run_id).context("--secret")?;
+            Some(erher_learner::distributed::Remote { endpoint, secret })
+        }
+        None => None,
+    };
     // The run id first: a second learner on a live run id is refused before it touches anything.
     let learner = {
         use rand::TryRngCore as _;
@@ -209,6 +253,7 @@ fn run_train(args: &TrainArgs, run_id: String, target_success: Option<f64>) -> a
         resume: ck.as_ref(),
         started_ms,
         learner,
+        remote,
     };
     let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);

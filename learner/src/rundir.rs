@@ -186,5 +186,7 @@ pub fn init_tracing(dir: Option<&Path>, name: &str) {
                 .with_target(false)
                 .with_filter(filter())
         });
-    let _ = tracing_subscriber::registry().with(stderr).with(file).try_init();
+    // Counts the remote connections Zenoh refuses (its handshake reports them only as debug events).
+    let refusals = erher_common::transport::zenoh::AuthRefusals::layer();
+    let _ = tracing_subscriber::registry().with(stderr).with(file).with(refusals).try_init();
 }

@@ -29,7 +29,9 @@
 
 pub mod inproc;
 pub mod ipc;
+pub mod merge;
 pub mod seq;
+pub mod zenoh;
 
 use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -58,6 +60,10 @@ pub enum TransportError {
     WrongTask { expected: TaskId, got: TaskId },
     #[error("iceoryx2 {op} failed: {source}")]
     Ipc { op: &'static str, source: Box<dyn std::error::Error + Send + Sync> },
+    #[error("zenoh {op} failed: {reason}")]
+    Zenoh { op: &'static str, reason: String },
+    #[error("{path}: {reason}")]
+    Secret { path: String, reason: String },
     #[error("I/O error on {path}: {source}")]
     Io { path: String, source: std::io::Error },
     #[error(
@@ -346,7 +352,7 @@ impl Outbox {
 
 /// Whether the `n`-th occurrence of something is logged: 1, 2, …, 10, 20, …, 100, 200, … (so a
 /// flood is visible without flooding the log).
-fn sparse(n: u64) -> bool {
+pub(crate) fn sparse(n: u64) -> bool {
     let mut p = 1;
     while n >= p * 10 {
         p *= 10;

@@ -1,0 +1,395 @@
+//! The learner's side of the Zenoh transport: the episode source (authenticate, gate, queue,
+//! acknowledge), the weights publisher (publish, beacon, answer late joiners), and the count of
+//! refused connections.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use zenoh::Wait as _;
+use zenoh::qos::CongestionControl;
+
+use super::frame::{self, Ack, Beacon, FrameKey, Kind};
+use super::gate::{Gate, Verdict};
+use super::{BEACON_EVERY, ZenohConfig, zerr};
+use crate::transport::{EpisodeSource, RecvFn, SourceCore, SourceStats, TransportError, WeightsPublisher, sparse};
+use crate::wire::{self, EpisodeHeader, WeightsMsg};
+
+/// Remote episodes the learner holds before it refuses more (unacknowledged: they are resent).
+pub const QUEUE_CAP: usize = 1024;
+
+/// Counters of the Zenoh side of the learner (besides the [`SourceStats`] every source has).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RemoteStats {
+    /// Frames that arrived on the episodes key.
+    pub frames: u64,
+    /// Episodes taken (in sequence) into the learner's queue.
+    pub taken: u64,
+    /// Resends of episodes already held (dropped, acknowledged again).
+    pub duplicates: u64,
+    /// Episodes after a hole (dropped until the actor resends from the hole).
+    pub ahead: u64,
+    /// Episodes refused because the queue was full (resent later).
+    pub queue_full: u64,
+    /// Episodes of incarnations beyond the gate's bound.
+    pub too_many_incarnations: u64,
+    /// Frames that failed authentication or framing, by reason.
+    pub refused_frames: BTreeMap<&'static str, u64>,
+    /// Connections refused during Zenoh's authentication (wrong secret, run, or none).
+    pub refused_connections: u64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Refused connections.
+
+static REFUSED: AtomicU64 = AtomicU64::new(0);
+static INSTALLED: AtomicBool = AtomicBool::new(false);
+static LAST_REFUSAL: Mutex<String> = Mutex::new(String::new());
+
+/// Counts the connections Zenoh refuses in its user/password handshake. Zenoh reports those only
+/// as debug events of its handshake module; this `tracing` layer (install it with
+/// [`AuthRefusals::layer`]) picks them out, so the learner can count and log them. The matching
+/// is on Zenoh's message text ("UsrPwd extension - …"), pinned by the Zenoh version in
+/// `Cargo.lock`; the remote integration test fails if an upgrade changes it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AuthRefusals;
+
+/// Where Zenoh logs a failed handshake of an incoming link (its `accept_link`).
+const HANDSHAKE_TARGET: &str = "zenoh_transport::unicast::establishment::accept";
+
+impl AuthRefusals {
+    /// The layer, with its own filter (Zenoh's handshake debug events only; nothing else of the
+    /// subscriber's filtering changes).
+    pub fn layer<S>() -> impl tracing_subscriber::Layer<S>
+    where
+        S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+    {
+        use tracing_subscriber::Layer as _;
+        INSTALLED.store(true, Ordering::Relaxed);
+        AuthRefusals.with_filter(tracing_subscriber::filter::Targets::new().with_target(HANDSHAKE_TARGET, tracing::Level::DEBUG))
+    }
+
+    /// Connections refused since the process started.
+    pub fn count() -> u64 {
+        REFUSED.load(Ordering::Relaxed)
+    }
+
+    /// Zenoh's words for the last refusal.
+    pub fn last() -> String {
+        lock(&LAST_REFUSAL).clone()
+    }
+
+    /// Whether [`Self::layer`] was installed (otherwise refusals are not counted).
+    pub fn installed() -> bool {
+        INSTALLED.load(Ordering::Relaxed)
+    }
+
+    /// Counts `message` if it is a refusal (the layer's test, public for unit tests).
+    pub fn observe(target: &str, message: &str) -> bool {
+        // "UsrPwd extension - Recv InitSyn. Expected extension." (no credentials), "… Recv OpenSyn.
+        // Invalid user." (another run), "… Invalid password." (another secret).
+        let refusal = target == HANDSHAKE_TARGET && message.contains("UsrPwd extension - Recv");
+        if refusal {
+            REFUSED.fetch_add(1, Ordering::Relaxed);
+            *lock(&LAST_REFUSAL) = message.to_string();
+        }
+        refusal
+    }
+}
+
+struct MessageVisitor(String);
+
+impl tracing::field::Visit for MessageVisitor {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        }
+    }
+}
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for AuthRefusals {
+    fn on_event(&self, event: &tracing::Event<'_>, _ctx: tracing_subscriber::layer::Context<'_, S>) {
+        let mut v = MessageVisitor(String::new());
+        event.record(&mut v);
+        AuthRefusals::observe(event.metadata().target(), &v.0);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Episodes.
+
+struct Inbox {
+    queue: VecDeque<(EpisodeHeader, Vec<f32>)>,
+    gate: Gate,
+    stats: RemoteStats,
+}
+
+struct Shared {
+    inbox: Mutex<Inbox>,
+    ready: Condvar,
+}
+
+/// The learner's source of remote episodes.
+pub struct ZenohEpisodeSource {
+    shared: Arc<Shared>,
+    core: SourceCore,
+    batch: Vec<(EpisodeHeader, Vec<f32>)>,
+    refusals_logged: u64,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl std::fmt::Debug for ZenohEpisodeSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohEpisodeSource").field("stats", self.core.stats()).finish()
+    }
+}
+
+impl ZenohEpisodeSource {
+    pub(super) fn new(
+        session: &zenoh::Session,
+        cfg: &ZenohConfig,
+        frames: &FrameKey,
+    ) -> Result<ZenohEpisodeSource, TransportError> {
+        if !AuthRefusals::installed() {
+            tracing::warn!("the AuthRefusals tracing layer is not installed: refused remote connections are not counted");
+        }
+        let shared = Arc::new(Shared {
+            inbox: Mutex::new(Inbox { queue: VecDeque::new(), gate: Gate::new(), stats: RemoteStats::default() }),
+            ready: Condvar::new(),
+        });
+        let acks = session
+            .declare_publisher(cfg.key("acks"))
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| zerr("declare the ack publisher", e))?;
+        let (sh, key, task) = (Arc::clone(&shared), frames.clone(), cfg.task);
+        let max_payload = wire::payload_len(task, crate::wire::MAX_STEPS as usize);
+        let subscriber = session
+            .declare_subscriber(cfg.key("episodes"))
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                let mut payload = Vec::new();
+                let parsed = key.open(Kind::Episode, &bytes).and_then(|body| {
+                    if body.len() > EpisodeHeader::BYTES + 4 * max_payload {
+                        return Err(frame::FrameError::Body { what: "episode", len: body.len() });
+                    }
+                    frame::parse_episode(body, &mut payload)
+                });
+                let mut inbox = lock(&sh.inbox);
+                inbox.stats.frames += 1;
+                let h = match parsed {
+                    Ok(h) => h,
+                    Err(e) => {
+                        let n = inbox.stats.refused_frames.entry(e.reason()).or_insert(0);
+                        *n += 1;
+                        if sparse(*n) {
+                            tracing::warn!(reason = e.reason(), error = %e, total = *n, "remote frame refused");
+                        }
+                        return;
+                    }
+                };
+                let room = inbox.queue.len() < QUEUE_CAP;
+                let verdict = inbox.gate.decide(h.actor_id, h.incarnation, h.seq, room);
+                match verdict {
+                    Verdict::Take { .. } => {
+                        inbox.stats.taken += 1;
+                        inbox.queue.push_back((h, payload));
+                        sh.ready.notify_all();
+                    }
+                    Verdict::Duplicate { .. } => inbox.stats.duplicates += 1,
+                    Verdict::Ahead { .. } => inbox.stats.ahead += 1,
+                    Verdict::Full => inbox.stats.queue_full += 1,
+                    Verdict::TooMany => inbox.stats.too_many_incarnations += 1,
+                }
+                drop(inbox);
+                if let Some(next_seq) = verdict.ack() {
+                    let ack = Ack { actor_id: h.actor_id, incarnation: h.incarnation, next_seq };
+                    if let Err(e) = acks.put(key.seal(Kind::Ack, &ack.to_bytes())).wait() {
+                        tracing::warn!(error = %e, "cannot send an ack (the actor will resend)");
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| zerr("declare the episode subscriber", e))?;
+        Ok(ZenohEpisodeSource {
+            shared,
+            core: SourceCore::new(cfg.task),
+            batch: Vec::new(),
+            refusals_logged: 0,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// The Zenoh-side counters, refused connections included.
+    pub fn remote_stats(&self) -> RemoteStats {
+        let mut s = lock(&self.shared.inbox).stats.clone();
+        s.refused_connections = AuthRefusals::count();
+        s
+    }
+
+    /// Logs refused connections since the last call (once per call, with the total).
+    fn log_refusals(&mut self) {
+        let n = AuthRefusals::count();
+        if n > self.refusals_logged {
+            tracing::warn!(
+                new = n - self.refusals_logged,
+                total = n,
+                last = %AuthRefusals::last(),
+                "refused remote connections (authentication failed: wrong secret or run, or none)"
+            );
+            self.refusals_logged = n;
+        }
+    }
+}
+
+impl EpisodeSource for ZenohEpisodeSource {
+    fn recv(&mut self, max: usize, out: &mut RecvFn<'_>) -> Result<usize, TransportError> {
+        self.log_refusals();
+        {
+            let mut inbox = lock(&self.shared.inbox);
+            let n = max.min(inbox.queue.len());
+            self.batch.extend(inbox.queue.drain(..n));
+        }
+        let n = self.batch.len();
+        for (h, payload) in self.batch.drain(..) {
+            self.core.handle(&h, &payload, out);
+        }
+        Ok(n)
+    }
+
+    fn wait(&mut self, timeout: Duration) -> Result<bool, TransportError> {
+        let inbox = lock(&self.shared.inbox);
+        if !inbox.queue.is_empty() {
+            return Ok(true);
+        }
+        let (inbox, _) = self
+            .shared
+            .ready
+            .wait_timeout_while(inbox, timeout.min(crate::transport::MAX_WAIT), |i| i.queue.is_empty())
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        Ok(!inbox.queue.is_empty())
+    }
+
+    fn stats(&self) -> &SourceStats {
+        self.core.stats()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Weights.
+
+/// The learner's weights publisher for remote actors; also sends the beacon and answers the
+/// queries of actors that joined (or came back) since the last publish.
+pub struct ZenohWeightsPublisher {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    beacon: zenoh::pubsub::Publisher<'static>,
+    current: Arc<Mutex<Option<Vec<u8>>>>,
+    frames: FrameKey,
+    learner: u64,
+    beacons: u64,
+    last_beacon: Option<Instant>,
+    buf: Vec<f32>,
+    body: Vec<u8>,
+    _queryable: zenoh::query::Queryable<()>,
+}
+
+impl std::fmt::Debug for ZenohWeightsPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZenohWeightsPublisher").field("learner", &self.learner).field("beacons", &self.beacons).finish()
+    }
+}
+
+impl ZenohWeightsPublisher {
+    pub(super) fn new(
+        session: &zenoh::Session,
+        cfg: &ZenohConfig,
+        frames: &FrameKey,
+        learner: u64,
+    ) -> Result<ZenohWeightsPublisher, TransportError> {
+        let publisher = session
+            .declare_publisher(cfg.key("weights"))
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| zerr("declare the weights publisher", e))?;
+        let beacon = session
+            .declare_publisher(cfg.key("beacon"))
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| zerr("declare the beacon publisher", e))?;
+        let current: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+        let cur = Arc::clone(&current);
+        let queryable = session
+            .declare_queryable(cfg.key("weights"))
+            .callback(move |query| {
+                let Some(frame) = lock(&cur).clone() else { return };
+                if let Err(e) = query.reply(query.key_expr().clone(), frame).wait() {
+                    tracing::debug!(error = %e, "cannot answer a weights query");
+                }
+            })
+            .wait()
+            .map_err(|e| zerr("declare the weights queryable", e))?;
+        Ok(ZenohWeightsPublisher {
+            publisher,
+            beacon,
+            current,
+            frames: frames.clone(),
+            learner,
+            beacons: 0,
+            last_beacon: None,
+            buf: Vec::new(),
+            body: Vec::new(),
+            _queryable: queryable,
+        })
+    }
+}
+
+impl WeightsPublisher for ZenohWeightsPublisher {
+    fn publish(&mut self, msg: &WeightsMsg) -> Result<(), TransportError> {
+        let header = wire::encode_weights_msg(msg, &mut self.buf)?;
+        frame::weights_body(&header, &self.buf, &mut self.body);
+        let sealed = self.frames.seal(Kind::Weights, &self.body);
+        *lock(&self.current) = Some(sealed.clone());
+        // Newest wins: a message Zenoh drops under congestion is replaced by the next publish,
+        // and an actor without weights asks the queryable.
+        self.publisher.put(sealed).wait().map_err(|e| zerr("publish weights", e))?;
+        self.tick()
+    }
+
+    fn tick(&mut self) -> Result<(), TransportError> {
+        if self.last_beacon.is_some_and(|t| t.elapsed() < BEACON_EVERY) {
+            return Ok(());
+        }
+        self.beacons += 1;
+        let b = Beacon { learner: self.learner, n: self.beacons };
+        self.beacon.put(self.frames.seal(Kind::Beacon, &b.to_bytes())).wait().map_err(|e| zerr("send the beacon", e))?;
+        self.last_beacon = Some(Instant::now());
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_zenoh_usrpwd_handshake_failures_count_as_refusals() {
+        let before = AuthRefusals::count();
+        assert!(AuthRefusals::observe(
+            "zenoh_transport::unicast::establishment::accept",
+            "UsrPwd extension - Recv OpenSyn. Invalid password."
+        ));
+        assert!(!AuthRefusals::observe("zenoh_transport::unicast::establishment::accept", "New transport link accepted"));
+        assert!(!AuthRefusals::observe("erher_learner", "UsrPwd extension - Recv OpenSyn. Invalid password."));
+        assert!(!AuthRefusals::observe(
+            "zenoh_transport::unicast::establishment::ext::auth::usrpwd",
+            "UsrPwd extension - From config. User-password authentication is enabled."
+        ));
+        assert!(AuthRefusals::count() > before);
+        assert!(AuthRefusals::last().contains("Invalid password"));
+    }
+}
