@@ -283,7 +283,12 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
             let mut sink = node.episode_sink()?;
             let mut weights = node.weights_subscriber()?;
             let s = actor_loop(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?;
-            tracing::info!(resent = sink.resent(), refused_frames = sink.refused(), "remote link");
+            tracing::info!(
+                resent = sink.resent(),
+                learner_appearances = sink.learner_appearances(),
+                refused_frames = sink.refused(),
+                "remote link"
+            );
             s
         }
         _ => {

@@ -97,7 +97,9 @@ impl ZenohEpisodeSink {
         let shared = Arc::new(SinkShared::default());
         let publisher = session
             .declare_publisher(cfg.key("episodes"))
-            .congestion_control(CongestionControl::Drop)
+            // Block: a full link queue slows the actor instead of dropping (Zenoh closes a link
+            // blocked for 5 s; what it held is resent after reconnecting).
+            .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(|e| zerr("declare the episode publisher", e))?;
         let (sh, key) = (Arc::clone(&shared), frames.clone());
@@ -160,6 +162,12 @@ impl ZenohEpisodeSink {
         self.resent
     }
 
+    /// How often a learner's beacon appeared after a silence of [`BEACON_TIMEOUT`] (1 for a link
+    /// that never broke; each outage or learner restart adds one).
+    pub fn learner_appearances(&self) -> u64 {
+        lock(&self.shared.presence).appearances
+    }
+
     /// Frames (acks, beacons) refused so far.
     pub fn refused(&self) -> u64 {
         self.shared.refused.load(Ordering::Relaxed)
@@ -186,6 +194,10 @@ impl ZenohEpisodeSink {
     fn transmit_due(&mut self) -> Result<(), TransportError> {
         let appearances = lock(&self.shared.presence).appearances;
         let again = appearances != self.seen_appearances;
+        if again && appearances > 1 {
+            let unacked = self.queue.iter().filter(|p| p.sent.is_some()).count();
+            tracing::info!(appearances, unacked, "learner reachable again; resending what it did not acknowledge");
+        }
         self.seen_appearances = appearances;
         for p in &mut self.queue {
             let due = match p.sent {

@@ -38,6 +38,8 @@ pub struct RemoteStats {
     pub refused_frames: BTreeMap<&'static str, u64>,
     /// Connections refused during Zenoh's authentication (wrong secret, run, or none).
     pub refused_connections: u64,
+    /// Episodes taken but not yet handed to the learner (at a stop: taken, never trained on).
+    pub queued: u64,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -227,7 +229,10 @@ impl ZenohEpisodeSource {
 
     /// The Zenoh-side counters, refused connections included.
     pub fn remote_stats(&self) -> RemoteStats {
-        let mut s = lock(&self.shared.inbox).stats.clone();
+        let inbox = lock(&self.shared.inbox);
+        let mut s = inbox.stats.clone();
+        s.queued = inbox.queue.len() as u64;
+        drop(inbox);
         s.refused_connections = AuthRefusals::count();
         s
     }

@@ -4,6 +4,7 @@
 //!
 //! ```text
 //! deploy/bench-transport.sh [--episodes N] [--paced N] [--weights-rounds N] [--reps N]
+//!                           [--zenoh-episodes N] [--no-zenoh]
 //! ```
 //!
 //! For synthetic episodes (T = 50) of FetchReach, FetchPush and HandReach it prints:
@@ -13,7 +14,11 @@
 //!    reaching the receiver callback (send timestamps shared through an `Arc<[AtomicU64]>`
 //!    indexed by seq), for a busy-polling and a `wait()`-based iceoryx2 receiver;
 //! 3. the learner-side cost of one weights broadcast (the default 3 × 256 actor) to 1, 2 and 4
-//!    subscriber threads, p50 over the rounds.
+//!    subscriber threads, p50 over the rounds;
+//! 4. remote actors ([`zenoh`]): Zenoh between two processes — across a veth pair into a network
+//!    namespace when root, else loopback TCP — against iceoryx2, FetchPush: burst episodes/s,
+//!    paced latency p50/p99, weights publish cost and publish-to-actor delivery
+//!    (`--zenoh-episodes N`, `--no-zenoh` to skip).
 //!
 //! The burst and paced measurements are repeated `--reps` times in round-robin order (iceoryx2
 //! and socket alternating which goes first): burst reports the median, paced the percentiles of
@@ -43,6 +48,8 @@ use erher_common::transport::{EpisodeSink, EpisodeSource, TransportError, Weight
 use erher_common::wire::{self, EpisodeHeader, WeightsHeader, WeightsMsg};
 use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
 
+mod zenoh;
+
 type BoxError = Box<dyn Error + Send + Sync>;
 type Res<T> = Result<T, BoxError>;
 
@@ -70,7 +77,7 @@ const UDS_READ_BUF: usize = 256 * 1024;
 
 /// The actor/learner transport (iceoryx2) against a Unix-socket baseline carrying the same bytes,
 /// in one run: burst throughput, paced latency, weights broadcast cost.
-#[derive(Debug, Clone, Copy, clap::Parser)]
+#[derive(Debug, Clone, clap::Parser)]
 #[command(name = "bench_transport")]
 struct Args {
     /// Episodes per burst-throughput measurement.
@@ -85,6 +92,19 @@ struct Args {
     /// Repetitions of the burst and paced measurements, round-robin.
     #[arg(long, default_value_t = 3, value_parser = count)]
     reps: usize,
+    /// Episodes of the Zenoh burst (and of its iceoryx2 comparison).
+    #[arg(long, default_value_t = 2_000, value_parser = count)]
+    zenoh_episodes: usize,
+    /// Skip the Zenoh (remote actors) section.
+    #[arg(long)]
+    no_zenoh: bool,
+    /// Internal: run as the Zenoh actor process of the Zenoh section, connecting here.
+    #[arg(long, hide = true, requires_all = ["zenoh_run", "zenoh_secret"])]
+    zenoh_actor: Option<String>,
+    #[arg(long, hide = true)]
+    zenoh_run: Option<String>,
+    #[arg(long, hide = true)]
+    zenoh_secret: Option<std::path::PathBuf>,
 }
 
 /// A count in 1..=10,000,000.
@@ -103,6 +123,15 @@ fn main() -> ExitCode {
             return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
         }
     };
+    if let (Some(endpoint), Some(run_id), Some(secret)) = (&args.zenoh_actor, &args.zenoh_run, &args.zenoh_secret) {
+        return match zenoh::actor_main(&args, endpoint, run_id, secret) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("bench_transport (zenoh actor): error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let mut runs = Runs::new();
     let result = run(&args, &mut runs);
     let cleaned = runs.cleanup();
@@ -281,6 +310,9 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
                 uds.p50 / iox.p50
             );
         }
+    }
+    if !args.no_zenoh {
+        zenoh::section(args, runs)?;
     }
     Ok(())
 }
