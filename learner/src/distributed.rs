@@ -245,7 +245,8 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let Some(remote) = &opts.remote else {
         return serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping);
     };
-    let mut zcfg = ZenohConfig::new(opts.run_id.clone(), cfg.task, n_params, remote.endpoint.clone(), remote.secret.clone());
+    let mut zcfg =
+        ZenohConfig::new(opts.run_id.clone(), cfg.task, n_params, remote.endpoint.clone(), remote.secret.clone());
     zcfg.send_timeout = icfg.send_timeout;
     let private = run_dir.join("remote");
     std::fs::create_dir_all(&private).with_context(|| format!("cannot create {}", private.display()))?;

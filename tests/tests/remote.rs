@@ -84,7 +84,8 @@ impl Net {
             .filter_map(|l| {
                 let f: Vec<&str> = l.split_whitespace().collect();
                 // sl local_address rem_address st …; st 0A is LISTEN.
-                (f.len() > 3 && f[3] == "0A").then(|| f[1].rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()))?
+                (f.len() > 3 && f[3] == "0A")
+                    .then(|| f[1].rsplit(':').next().and_then(|p| u16::from_str_radix(p, 16).ok()))?
             })
             .collect()
     }
@@ -113,7 +114,8 @@ fn u64_at(v: &serde_json::Value, path: &[&str]) -> u64 {
 
 /// `(produced, delivered)` of the single ledger in `dir`.
 fn ledger(dir: &Path) -> (u64, u64) {
-    let files: Vec<PathBuf> = std::fs::read_dir(dir).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default();
+    let files: Vec<PathBuf> =
+        std::fs::read_dir(dir).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default();
     assert_eq!(files.len(), 1, "one actor incarnation, one ledger in {}: {files:?}", dir.display());
     let line = std::fs::read_to_string(&files[0]).expect("ledger");
     let field = |k: &str| -> u64 {
@@ -175,7 +177,11 @@ fn a_remote_actor_across_a_veth_pair_trains_fetch_reach_through_a_10s_outage_and
     let learner_pid = spawn("learner", &mut cmd);
     let started = Instant::now();
     while !run_dir.join("config.toml").is_file() {
-        assert!(procs.alive(learner_pid) && started.elapsed() < Duration::from_secs(60), "learner did not start\n{}", logs());
+        assert!(
+            procs.alive(learner_pid) && started.elapsed() < Duration::from_secs(60),
+            "learner did not start\n{}",
+            logs()
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 
@@ -234,7 +240,9 @@ fn a_remote_actor_across_a_veth_pair_trains_fetch_reach_through_a_10s_outage_and
         actor_log
             .lines()
             .rev()
-            .find_map(|l| l.split_once(&format!("{name}=")).and_then(|(_, r)| r.split_whitespace().next()?.parse().ok()))
+            .find_map(|l| {
+                l.split_once(&format!("{name}=")).and_then(|(_, r)| r.split_whitespace().next()?.parse().ok())
+            })
             .unwrap_or_else(|| panic!("no {name} in the actor's `remote link` line\n{}", logs()))
     };
     assert!(field("learner_appearances") >= 2, "the outage was seen by the actor\n{}", logs());

@@ -194,7 +194,10 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
         .ok()
         .and_then(|s| s.split_whitespace().next().map(str::to_string))
         .unwrap_or_else(|| "?".into());
-    println!("bench_transport: iceoryx2 (erher transport) vs Unix domain socket (UnixStream::pair)");
+    println!(
+        "bench_transport: iceoryx2 (erher transport) vs Unix domain socket (UnixStream::pair), and Zenoh (remote actors)"
+    );
+    println!("CPU: {}", erher_common::cpu::this_cpu().describe());
     println!(
         "one process, one thread per endpoint; {cpus} CPUs, load average {load}; run ids {}-*; T = {STEPS} steps",
         runs.base

@@ -121,8 +121,17 @@ pub fn section(args: &Args, runs: &mut Runs) -> Res<()> {
     let iox_publish = percentiles(weights_ipc(&runs.next()?, TASK, 1, args.weights_rounds)?);
     let (zp, zpub, zdel) = (percentiles(z.paced), percentiles(z.publish), percentiles(z.delivery));
     println!("{:<44} {:>12} {:>12} {:>10}", "", "zenoh", "iceoryx2", "iox/zenoh");
-    println!("{:<44} {:>12.0} {:>12.0} {:>10.2}", "burst throughput [episodes/s]", z.burst, iox_burst, iox_burst / z.burst);
-    for (what, zv, iv) in [("paced latency p50 [us] (iox: wait receiver)", zp.p50, iox_paced.p50), ("paced latency p99 [us]", zp.p99, iox_paced.p99)] {
+    println!(
+        "{:<44} {:>12.0} {:>12.0} {:>10.2}",
+        "burst throughput [episodes/s]",
+        z.burst,
+        iox_burst,
+        iox_burst / z.burst
+    );
+    for (what, zv, iv) in [
+        ("paced latency p50 [us] (iox: wait receiver)", zp.p50, iox_paced.p50),
+        ("paced latency p99 [us]", zp.p99, iox_paced.p99),
+    ] {
         println!("{:<44} {:>12.1} {:>12.1} {:>10.2}", what, us(zv), us(iv), zv / iv);
     }
     println!(
@@ -132,12 +141,7 @@ pub fn section(args: &Args, runs: &mut Runs) -> Res<()> {
         us(iox_publish.p50),
         zpub.p50 / iox_publish.p50
     );
-    println!(
-        "{:<44} {:>12.1} {:>12}",
-        "weights publish → actor has it, p50 [us]",
-        us(zdel.p50),
-        "–"
-    );
+    println!("{:<44} {:>12.1} {:>12}", "weights publish → actor has it, p50 [us]", us(zdel.p50), "–");
     println!("{:<44} {:>12.1} {:>12}", "weights publish → actor has it, p99 [us]", us(zdel.p99), "–");
     Ok(())
 }
@@ -246,7 +250,9 @@ fn learner_side(
         publisher.publish(&msg)?;
         let cost = mono_ns() - t0;
         let (v, t) = loop {
-            let r = weights_seen.recv_timeout(Duration::from_secs(30)).map_err(|_| format!("weights {version} never arrived"))?;
+            let r = weights_seen
+                .recv_timeout(Duration::from_secs(30))
+                .map_err(|_| format!("weights {version} never arrived"))?;
             if r.0 == version {
                 break r;
             }

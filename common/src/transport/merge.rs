@@ -133,7 +133,11 @@ mod tests {
         assert!(m.wait(Duration::from_millis(10)).unwrap());
         let mut from = Vec::new();
         let n = m.recv(2, &mut |r| from.push(r.unwrap().meta.actor_id)).unwrap();
-        assert_eq!((n, from.as_slice()), (2, &[2, 2][..]), "b first on the first call, a fills the rest only if b had less");
+        assert_eq!(
+            (n, from.as_slice()),
+            (2, &[2, 2][..]),
+            "b first on the first call, a fills the rest only if b had less"
+        );
         from.clear();
         m.recv(1, &mut |r| from.push(r.unwrap().meta.actor_id)).unwrap();
         assert_eq!(from, [1], "a first on the next call");

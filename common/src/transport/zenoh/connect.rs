@@ -247,7 +247,11 @@ impl EpisodeSink for ZenohEpisodeSink {
     fn send(&mut self, ep: &Episode) -> Result<SendReport, TransportError> {
         let header = wire::encode_episode(ep, &mut self.buf)?;
         if self.buf.len() > self.max_payload {
-            return Err(TransportError::TooLarge { what: "episode payload", len: self.buf.len(), max: self.max_payload });
+            return Err(TransportError::TooLarge {
+                what: "episode payload",
+                len: self.buf.len(),
+                max: self.max_payload,
+            });
         }
         {
             let mut st = lock(&self.shared.acks);
@@ -265,7 +269,11 @@ impl EpisodeSink for ZenohEpisodeSink {
             }
         }
         frame::episode_body(&header, &self.buf, &mut self.body);
-        self.queue.push_back(Pending { seq: header.seq, frame: self.frames.seal(Kind::Episode, &self.body), sent: None });
+        self.queue.push_back(Pending {
+            seq: header.seq,
+            frame: self.frames.seal(Kind::Episode, &self.body),
+            sent: None,
+        });
         // Non-blocking: send, take the acks that are in; the outbox holds the rest.
         let mut r = self.pump(usize::MAX, Instant::now())?;
         r.delivered += delivered;

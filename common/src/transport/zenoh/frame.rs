@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! frame := magic "ERZ1" | kind u8 | 0 0 0 | body_len u32 LE | body | tag (32 bytes)
-//! tag   := HMAC-SHA3-256(secret, "erher-zenoh-1" | run_id | 0 | kind | body_len | body)
+//! tag   := HMAC-SHA-256(secret, "erher-zenoh-1" | run_id | 0 | kind | body_len | body)
 //! ```
 //!
 //! | kind | body |
@@ -21,7 +21,7 @@
 //! for iceoryx2. Everything here is pure.
 
 use hmac::{Hmac, Mac};
-use sha3::Sha3_256;
+use sha2::Sha256;
 
 use crate::wire::{EpisodeHeader, WeightsHeader};
 
@@ -36,7 +36,9 @@ pub const TAG: usize = 32;
 pub const MAX_BODY: usize = 256 << 20;
 const DOMAIN: &[u8] = b"erher-zenoh-1";
 
-type HmacSha3 = Hmac<Sha3_256>;
+/// SHA-256 (the `sha2` crate uses the CPU's SHA extensions where present: ~0.3 ms for a
+/// FetchPush weights message on an AMD EPYC, against ~2 ms for SHA3-256).
+type HmacSha = Hmac<Sha256>;
 
 /// What a frame carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,7 +98,7 @@ impl FrameError {
 /// The key both sides of a run share: the secret and the run id it is for.
 #[derive(Clone)]
 pub struct FrameKey {
-    mac: HmacSha3,
+    mac: HmacSha,
 }
 
 impl std::fmt::Debug for FrameKey {
@@ -108,14 +110,14 @@ impl std::fmt::Debug for FrameKey {
 impl FrameKey {
     pub fn new(secret: &[u8], run_id: &str) -> FrameKey {
         // HMAC takes keys of any length; `new_from_slice` cannot fail for it.
-        let mut mac = <HmacSha3 as Mac>::new_from_slice(secret).unwrap_or_else(|_| unreachable!("HMAC accepts any key"));
+        let mut mac = <HmacSha as Mac>::new_from_slice(secret).unwrap_or_else(|_| unreachable!("HMAC accepts any key"));
         mac.update(DOMAIN);
         mac.update(run_id.as_bytes());
         mac.update(&[0]);
         FrameKey { mac }
     }
 
-    fn mac(&self, kind: Kind, body: &[u8]) -> HmacSha3 {
+    fn mac(&self, kind: Kind, body: &[u8]) -> HmacSha {
         let mut m = self.mac.clone();
         m.update(&[kind as u8]);
         m.update(&(body.len() as u32).to_le_bytes());
@@ -181,9 +183,7 @@ pub fn weights_body(header: &WeightsHeader, payload: &[f32], out: &mut Vec<u8>) 
 }
 
 fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
+    out.extend(v.iter().flat_map(|x| x.to_le_bytes()));
 }
 
 /// Splits an episode body into its header and payload (into `payload`, reused). The header is
@@ -268,7 +268,8 @@ impl Beacon {
     }
 
     pub fn parse(body: &[u8]) -> Result<Beacon, FrameError> {
-        let b: &[u8; Self::BYTES] = body.try_into().map_err(|_| FrameError::Body { what: "beacon", len: body.len() })?;
+        let b: &[u8; Self::BYTES] =
+            body.try_into().map_err(|_| FrameError::Body { what: "beacon", len: body.len() })?;
         let (l, n) = b.split_at(8);
         Ok(Beacon {
             learner: u64::from_le_bytes(l.try_into().unwrap_or_default()),

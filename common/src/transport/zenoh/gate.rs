@@ -83,7 +83,11 @@ mod tests {
     #[test]
     fn in_order_is_taken_older_is_duplicate_newer_waits_for_the_resend() {
         let mut g = Gate::new();
-        assert_eq!(g.decide(1, 9, 5, true), Verdict::Take { next: 6 }, "the first episode heard starts the incarnation");
+        assert_eq!(
+            g.decide(1, 9, 5, true),
+            Verdict::Take { next: 6 },
+            "the first episode heard starts the incarnation"
+        );
         assert_eq!(g.decide(1, 9, 6, true), Verdict::Take { next: 7 });
         assert_eq!(g.decide(1, 9, 6, true), Verdict::Duplicate { next: 7 });
         assert_eq!(g.decide(1, 9, 0, true), Verdict::Duplicate { next: 7 });

@@ -73,7 +73,9 @@ impl AuthRefusals {
     {
         use tracing_subscriber::Layer as _;
         INSTALLED.store(true, Ordering::Relaxed);
-        AuthRefusals.with_filter(tracing_subscriber::filter::Targets::new().with_target(HANDSHAKE_TARGET, tracing::Level::DEBUG))
+        AuthRefusals.with_filter(
+            tracing_subscriber::filter::Targets::new().with_target(HANDSHAKE_TARGET, tracing::Level::DEBUG),
+        )
     }
 
     /// Connections refused since the process started.
@@ -158,7 +160,9 @@ impl ZenohEpisodeSource {
         frames: &FrameKey,
     ) -> Result<ZenohEpisodeSource, TransportError> {
         if !AuthRefusals::installed() {
-            tracing::warn!("the AuthRefusals tracing layer is not installed: refused remote connections are not counted");
+            tracing::warn!(
+                "the AuthRefusals tracing layer is not installed: refused remote connections are not counted"
+            );
         }
         let shared = Arc::new(Shared {
             inbox: Mutex::new(Inbox { queue: VecDeque::new(), gate: Gate::new(), stats: RemoteStats::default() }),
@@ -371,7 +375,10 @@ impl WeightsPublisher for ZenohWeightsPublisher {
         }
         self.beacons += 1;
         let b = Beacon { learner: self.learner, n: self.beacons };
-        self.beacon.put(self.frames.seal(Kind::Beacon, &b.to_bytes())).wait().map_err(|e| zerr("send the beacon", e))?;
+        self.beacon
+            .put(self.frames.seal(Kind::Beacon, &b.to_bytes()))
+            .wait()
+            .map_err(|e| zerr("send the beacon", e))?;
         self.last_beacon = Some(Instant::now());
         Ok(())
     }
@@ -388,7 +395,10 @@ mod tests {
             "zenoh_transport::unicast::establishment::accept",
             "UsrPwd extension - Recv OpenSyn. Invalid password."
         ));
-        assert!(!AuthRefusals::observe("zenoh_transport::unicast::establishment::accept", "New transport link accepted"));
+        assert!(!AuthRefusals::observe(
+            "zenoh_transport::unicast::establishment::accept",
+            "New transport link accepted"
+        ));
         assert!(!AuthRefusals::observe("erher_learner", "UsrPwd extension - Recv OpenSyn. Invalid password."));
         assert!(!AuthRefusals::observe(
             "zenoh_transport::unicast::establishment::ext::auth::usrpwd",

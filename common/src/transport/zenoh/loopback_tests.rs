@@ -83,3 +83,54 @@ fn episodes_arrive_once_in_order_weights_reach_a_late_actor_and_a_wrong_secret_g
     assert_eq!(source.recv(64, &mut |_| panic!("nothing may arrive")).unwrap(), 0);
     assert_eq!(source.remote_stats().frames, 20, "not even a frame of the intruder reached the learner");
 }
+
+#[test]
+fn a_restarted_learner_gets_what_the_old_one_never_acknowledged_without_an_actor_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let ep = free_endpoint();
+    let c = cfg("restart", &ep, 3);
+    let actor = ZenohNode::connect(&c).unwrap();
+    let mut sink = actor.episode_sink().unwrap();
+    let episode = |seq| sample_episode(TaskId::FetchReach, 50, seq);
+    let mut seqs = Vec::new();
+    {
+        let learner = ZenohNode::listen(&c, &dir.path().join("users")).unwrap();
+        let mut source = learner.episode_source().unwrap();
+        let mut publisher = learner.weights_publisher(1).unwrap();
+        wait_for("the first learner", Duration::from_secs(20), || {
+            publisher.tick().unwrap();
+            sink.flush(Duration::from_millis(10)).unwrap();
+            sink.learner_present()
+        });
+        for seq in 0..5 {
+            sink.send(&episode(seq)).unwrap();
+        }
+        assert_eq!(sink.flush(Duration::from_secs(10)).unwrap().pending, 0);
+        wait_for("5 episodes", Duration::from_secs(10), || {
+            source.recv(64, &mut |e| seqs.push(e.unwrap().meta.seq)).unwrap();
+            seqs.len() >= 5
+        });
+    }
+    // The learner is gone: what the actor makes now waits in its outbox.
+    std::thread::sleep(BEACON_TIMEOUT + Duration::from_millis(500));
+    for seq in 5..10 {
+        sink.send(&episode(seq)).unwrap();
+    }
+    let r = sink.flush(Duration::from_millis(300)).unwrap();
+    assert_eq!((r.pending, r.stall), (5, Some(Stall::NoLearner)));
+
+    let learner = ZenohNode::listen(&c, &dir.path().join("users")).unwrap();
+    let mut source = learner.episode_source().unwrap();
+    let mut publisher = learner.weights_publisher(2).unwrap();
+    wait_for("the outbox to drain into the new learner", Duration::from_secs(30), || {
+        publisher.tick().unwrap();
+        sink.flush(Duration::from_millis(20)).unwrap().pending == 0
+    });
+    wait_for("5 more episodes", Duration::from_secs(10), || {
+        source.recv(64, &mut |e| seqs.push(e.unwrap().meta.seq)).unwrap();
+        seqs.len() >= 10
+    });
+    assert_eq!(seqs, (0..10).collect::<Vec<_>>(), "each episode once, in order, across the restart");
+    assert!(sink.learner_appearances() >= 2);
+    assert_eq!(source.stats().seq.missing, 0);
+}

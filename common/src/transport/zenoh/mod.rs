@@ -37,7 +37,7 @@
 //! is authenticated by Zenoh's user/password extension (user = run id, password = the run's
 //! [`secret`]); a peer with another secret, another run id or no credentials is refused during the
 //! handshake, and the learner counts and logs it ([`listen::AuthRefusals`]). Every frame also
-//! carries an HMAC tag with the same secret ([`frame`]), so actors authenticate the learner's
+//! carries an HMAC-SHA-256 tag with the same secret ([`frame`]), so actors authenticate the learner's
 //! weights and acks, and a frame of another run never verifies. Scouting (multicast and gossip)
 //! is off: peers meet only at the endpoint given. The link itself is not encrypted (plain TCP); use
 //! a VPN or a private network for confidentiality.
@@ -245,6 +245,7 @@ impl ZenohNode {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

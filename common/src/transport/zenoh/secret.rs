@@ -72,7 +72,8 @@ impl Secret {
 
     /// Parses the file's line; `path` only names the file in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Secret, TransportError> {
-        let expected = "expected one line `erher-secret 1 run=<run id> key=<64 hex digits>` (made by deploy/launch.sh --listen)";
+        let expected =
+            "expected one line `erher-secret 1 run=<run id> key=<64 hex digits>` (made by deploy/launch.sh --listen)";
         let line = text.strip_suffix('\n').unwrap_or(text);
         let Some(rest) = line.strip_prefix(MAGIC).and_then(|r| r.strip_prefix(" run=")) else {
             return Err(err(path, format!("not an erher secret: {expected}")));
