@@ -46,8 +46,10 @@ fn positive(cells: &[&str], row: &[&str]) -> Vec<f64> {
 
 #[test]
 fn tiny_benchmark_prints_every_row_with_positive_figures_and_cleans_up() {
-    let out =
-        bench().args(["--episodes", "30", "--paced", "5", "--weights-rounds", "3", "--reps", "1"]).output().unwrap();
+    let out = bench()
+        .args(["--episodes", "30", "--paced", "5", "--weights-rounds", "3", "--reps", "1", "--zenoh-episodes", "40"])
+        .output()
+        .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "exit {:?}\nstdout:\n{stdout}\nstderr:\n{stderr}", out.status);
 
@@ -82,13 +84,41 @@ fn tiny_benchmark_prints_every_row_with_positive_figures_and_cleans_up() {
         positive(&row[1..], row);
     }
 
+    // Remote actors: Zenoh in a second process (across a veth pair when root) against iceoryx2,
+    // label then zenoh, iceoryx2, ratio (the delivery rows have no iceoryx2 figure).
+    let start = stdout.lines().position(|l| l.starts_with("== Remote actors: Zenoh over ")).expect("zenoh section");
+    let rows: Vec<&str> = stdout.lines().skip(start + 3).take_while(|l| !l.trim().is_empty()).collect();
+    let labels = [
+        "burst throughput",
+        "paced latency p50",
+        "paced latency p99",
+        "weights publish cost",
+        "weights publish → actor",
+    ];
+    for label in labels {
+        let row =
+            rows.iter().find(|l| l.starts_with(label)).unwrap_or_else(|| panic!("no `{label}` row in:\n{stdout}"));
+        let cells: Vec<&str> = row.split_whitespace().filter(|c| c.parse::<f64>().is_ok()).collect();
+        let figures: Vec<&str> =
+            cells.iter().rev().take(if label.ends_with("actor") { 1 } else { 3 }).copied().collect();
+        positive(&figures, &[row]);
+    }
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        assert!(stdout.contains("veth pair into network namespace erher-bench-"), "{stdout}");
+        let ns = std::process::Command::new("ip").args(["netns", "list"]).output().unwrap();
+        let pid = stdout.split("erher-bench-").nth(1).and_then(|r| r.split_whitespace().next()).unwrap_or("?");
+        assert!(!String::from_utf8_lossy(&ns.stdout).contains(&format!("erher-bench-{pid}")), "netns removed");
+    }
+
     // Every run id the binary used (`bench-<pid>-<k>`: with one repetition 3 burst, 6 paced and
-    // 9 weights runs) is gone from /dev/shm and the iceoryx2 root.
+    // 9 weights runs, then 1 Zenoh and 3 iceoryx2 runs of the remote section) is gone from /dev/shm
+    // and the iceoryx2 root.
     let base = stdout
         .split_whitespace()
         .find_map(|w| w.strip_prefix("bench-").and_then(|r| r.strip_suffix("-*;")))
         .unwrap_or_else(|| panic!("no `run ids bench-<pid>-*` in:\n{stdout}"));
-    for k in 0..(3 + 6 + 9) {
+    for k in 0..(3 + 6 + 9 + 4) {
         let run_id = format!("bench-{base}-{k}");
         let left = erher_tests::run_files_left(&run_id);
         assert!(left.is_empty(), "files of {run_id} left behind: {left:?}");
