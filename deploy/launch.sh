@@ -50,7 +50,7 @@ if [ -z "$actors" ]; then actors=$(( $(nproc) - 1 )); ((actors >= 1)) || actors=
 # Decimal only (a leading zero would be octal to bash arithmetic).
 if [ -n "$listen" ] && [ "$actors" = 0 ]; then :
 else
-  [[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16 (0 only with --listen), got $actors" >&2; exit 2; }
+  [[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors (0 only with --listen)" >&2; exit 2; }
 fi
 actors=$((10#$actors))
 if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
@@ -134,6 +134,7 @@ if [ -n "$listen" ]; then
   cp "$run_dir/config.toml" "$join/config.toml"
   echo "launch: listening on $listen for remote actors; copy $join/ to each actor host and run there:" >&2
   echo "launch:   deploy/actors.sh --connect $listen --join <copied folder> --actors N" >&2
+  echo "launch:   (with this host's address in place of a 0.0.0.0 or [::] listen address)" >&2
 fi
 
 while kill -0 "$learner_pid" 2>/dev/null; do

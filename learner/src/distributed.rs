@@ -248,9 +248,9 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut zcfg =
         ZenohConfig::new(opts.run_id.clone(), cfg.task, n_params, remote.endpoint.clone(), remote.secret.clone());
     zcfg.send_timeout = icfg.send_timeout;
-    let private = run_dir.join("remote");
-    std::fs::create_dir_all(&private).with_context(|| format!("cannot create {}", private.display()))?;
-    let znode = ZenohNode::listen(&zcfg, &private.join("zenoh-users"))
+    // Zenoh reads the accepted credentials from a file (mode 0600), kept out of RUN/remote/, the
+    // folder that is copied to actor hosts.
+    let znode = ZenohNode::listen(&zcfg, &run_dir.join("zenoh-users"))
         .with_context(|| format!("cannot listen on {} for remote actors", remote.endpoint))?;
     info!(endpoint = %remote.endpoint, "listening for remote actors (Zenoh, authenticated by the run's secret)");
     let mut source = MergedSource::new(source, znode.episode_source()?);
