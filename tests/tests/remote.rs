@@ -249,15 +249,20 @@ fn a_remote_actor_across_a_veth_pair_trains_fetch_reach_through_a_10s_outage_and
     eprintln!("remote actor: resent {} episodes after the outage", field("resent"));
 
     // Nothing lost: every episode the actor counts as delivered was taken by the learner, once,
-    // with no hole in the sequence.
+    // with no hole in the sequence (what was taken reached the trainer or was still queued).
     let transport = read_json(&run_dir.join("transport.json"));
     let (produced, delivered) = ledger(&good_ledger);
-    assert_eq!(u64_at(&transport, &["remote", "taken"]), delivered, "{transport}");
-    assert!(produced >= delivered && produced - delivered <= 8, "produced {produced}, delivered {delivered}");
+    // `taken` may exceed `delivered` by acks still on the way when the learner stopped.
+    let taken = u64_at(&transport, &["remote", "taken"]);
+    assert!(
+        delivered <= taken && taken <= produced && taken - delivered <= 5,
+        "delivered {delivered}, taken {taken}, produced {produced}: {transport}"
+    );
+    assert!(produced - delivered <= 8, "produced {produced}, delivered {delivered}");
     assert_eq!(u64_at(&transport, &["gaps_missing"]), 0, "{transport}");
     assert_eq!(u64_at(&transport, &["rejected"]), 0, "{transport}");
     assert_eq!(u64_at(&transport, &["incarnations"]), 1, "only the good actor got in: {transport}");
-    assert!(u64_at(&transport, &["received"]) + u64_at(&transport, &["remote", "queued"]) == delivered, "{transport}");
+    assert_eq!(u64_at(&transport, &["received"]) + u64_at(&transport, &["remote", "queued"]), taken, "{transport}");
 
     // The intruder got nothing in or out, and the learner counted it.
     assert!(u64_at(&transport, &["remote", "refused_connections"]) >= 1, "{transport}");
@@ -267,4 +272,106 @@ fn a_remote_actor_across_a_veth_pair_trains_fetch_reach_through_a_10s_outage_and
     let learner_log = std::fs::read_to_string(run_dir.join("learner.log")).expect("learner.log");
     assert!(learner_log.contains("refused remote connections"), "the learner logs the refusal");
     drop(net);
+}
+
+/// The two scripts as a user runs them, on loopback (no root needed): `launch.sh --listen` with no
+/// local actor makes the join folder, `actors.sh --connect --join` feeds the learner from it, and
+/// FetchReach reaches its target; `actors.sh` refuses a missing or mismatched join folder.
+#[test]
+fn launch_listen_and_actors_sh_train_fetch_reach_over_loopback() {
+    let (_learner, _actor) = runtime_bins().expect("build erher-learner and erher-actor");
+    let procs = ProcessGuard::new();
+    let dog = Watchdog::start(LIMIT, "launch --listen + actors.sh", procs.killer());
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let target = erher_tests::target_dir().expect("target dir");
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let (run_dir, log_dir) = (tmp.path().join("run"), tmp.path().join("remote-logs"));
+    let script = |name: &str, args: &[&str]| {
+        let mut cmd = Command::new("bash");
+        cmd.current_dir(workspace_root()).arg(format!("deploy/{name}")).args(args).env("CARGO_TARGET_DIR", &target);
+        if erher_tests::debug_build() {
+            cmd.arg("--debug");
+        }
+        cmd
+    };
+    let spawn = |name: &str, mut cmd: Command| -> u32 {
+        let out = std::fs::File::create(tmp.path().join(format!("{name}.out"))).expect("log");
+        cmd.stdin(Stdio::null()).stdout(out.try_clone().expect("dup")).stderr(out);
+        procs.spawn(name, &mut cmd, true).unwrap_or_else(|e| panic!("cannot start {name}: {e}"))
+    };
+    let logs = || {
+        ["launch", "actors"]
+            .iter()
+            .map(|n| format!("---- {n} ----\n{}\n", tail(&tmp.path().join(format!("{n}.out")), 30)))
+            .collect::<String>()
+    };
+
+    // Bad input first: no join folder, a folder without the secret, a run id that is not the folder's.
+    let (run_s, log_s) = (run_dir.to_str().expect("utf-8"), log_dir.to_str().expect("utf-8"));
+    for (args, needle) in [
+        (vec!["--connect", endpoint.as_str()], "--join DIR is required"),
+        (vec!["--connect", endpoint.as_str(), "--join", log_s], "no secret there"),
+    ] {
+        let out = script("actors.sh", &args).output().expect("actors.sh");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+
+    let launch = script(
+        "launch.sh",
+        &["--listen", &endpoint, "--actors", "0", "--target-success", "0.9", "--run-dir", run_s, "--no-render"],
+    );
+    let launch_pid = spawn("launch", launch);
+    let join = run_dir.join("remote");
+    let t = Instant::now();
+    while !join.join("config.toml").is_file() {
+        assert!(procs.alive(launch_pid) && t.elapsed() < Duration::from_secs(240), "no join folder\n{}", logs());
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    use std::os::unix::fs::PermissionsExt as _;
+    let mode = std::fs::metadata(join.join("secret")).expect("secret").permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600, "the secret is private");
+    let mut names: Vec<String> = std::fs::read_dir(&join)
+        .expect("join")
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["config.toml", "run-id", "secret"], "the join folder holds what an actor host needs, no more");
+    let run_id = std::fs::read_to_string(join.join("run-id")).expect("run-id").trim().to_string();
+
+    let join_s = join.to_str().expect("utf-8");
+    let out = script("actors.sh", &["--connect", &endpoint, "--join", join_s, "--run-id", "other-run"])
+        .output()
+        .expect("actors.sh");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&format!("is for run {run_id}")));
+
+    let actors_pid = spawn(
+        "actors",
+        script("actors.sh", &["--connect", &endpoint, "--join", join_s, "--actors", "1", "--log-dir", log_s]),
+    );
+    let status = procs.wait(launch_pid, LIMIT, &|| dog.fired()).expect("launch exit");
+    dog.check();
+    assert!(status.success(), "launch.sh failed: {status:?}\n{}", logs());
+    procs.signal(actors_pid, libc::SIGTERM);
+    let status = procs.wait(actors_pid, Duration::from_secs(60), &|| false).expect("actors.sh exit");
+    assert!(status.success(), "actors.sh after SIGTERM: {status:?}\n{}", logs());
+
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["stop_reason"], "target-success", "{summary}\n{}", logs());
+    let transport = read_json(&run_dir.join("transport.json"));
+    let (produced, delivered) = ledger(&log_dir.join("ledger"));
+    let taken = u64_at(&transport, &["remote", "taken"]);
+    assert!(
+        delivered > 0 && delivered <= taken && taken <= produced,
+        "delivered {delivered}, taken {taken}, produced {produced}"
+    );
+    assert!(taken - delivered <= 5, "acks missing for {} episodes: {transport}", taken - delivered);
+    assert_eq!(u64_at(&transport, &["gaps_missing"]), 0, "{transport}");
+    assert!(
+        std::fs::read_to_string(log_dir.join("actor-100.log")).expect("actor log").contains("first weights received")
+    );
 }
