@@ -41,6 +41,29 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     }
 }
 
+/// Like [`write_atomic`], for a file only its owner may read (mode 0600 from its creation: a
+/// secret is never readable by others, not even as the temporary file).
+pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::os::unix::fs::OpenOptionsExt as _;
+    let tmp = temp_path(path);
+    // A leftover temporary file could have another mode; `mode` applies only when creating.
+    let _ = std::fs::remove_file(&tmp);
+    let written = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)
+        .map_err(|e| named(&tmp, "cannot create", e))
+        .and_then(|mut f| f.write_all(bytes).map_err(|e| named(&tmp, "cannot write", e)));
+    match written {
+        Ok(()) => publish(&tmp, path),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
 /// Makes a complete temporary file `tmp` (in `path`'s folder) the content of `path`: fsync,
 /// rename, fsync of the folder. `tmp` is removed on failure.
 pub fn publish(tmp: &Path, path: &Path) -> std::io::Result<()> {

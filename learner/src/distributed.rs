@@ -256,22 +256,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let mut source = MergedSource::new(source, znode.episode_source()?);
     let mut publisher = Fanout { a: publisher, b: znode.weights_publisher(opts.learner)? };
     let summary = serve(cfg, run_dir, &opts, &mut source, &mut publisher, &mut housekeeping)?;
-    let remote_stats = source.b.remote_stats();
-    info!(taken = remote_stats.taken, duplicates = remote_stats.duplicates, ahead = remote_stats.ahead,
-        queue_full = remote_stats.queue_full, refused_frames = ?remote_stats.refused_frames,
-        refused_connections = remote_stats.refused_connections, "remote actors");
-    add_to_report(&run_dir.join("transport.json"), "remote", serde_json::to_value(&remote_stats)?)?;
+    let r = source.b.remote_stats();
+    info!(taken = r.taken, duplicates = r.duplicates, ahead = r.ahead, queue_full = r.queue_full,
+        refused_frames = ?r.refused_frames, refused_connections = r.refused_connections, "remote actors");
     Ok(summary)
-}
-
-/// Adds `key: value` to the JSON object in `path` (rewritten atomically).
-fn add_to_report(path: &Path, key: &str, value: serde_json::Value) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut report: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-    report[key] = value;
-    crate::rundir::write_atomic(path, serde_json::to_string_pretty(&report)?.as_bytes())?;
-    Ok(())
 }
 
 /// The learner loop over any transport. `housekeeping` runs every few seconds (dead-node cleanup
@@ -438,18 +426,18 @@ pub fn serve(
         eval_refused = session.eval_refused, foreign_evals, refused = ?refusals.by_reason, "learner stopping");
     let eval_refused = session.eval_refused;
     let summary = session.finish(&trainer, stop_reason, &[])?;
-    crate::rundir::write_atomic(
-        &run_dir.join("transport.json"),
-        serde_json::to_string_pretty(&serde_json::json!({
+    let mut report = serde_json::json!({
             "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
             "duplicates_dropped": st.duplicates_dropped, "seq_out_of_range": st.seq_out_of_range,
             "refused_by_reason": refusals.by_reason, "incarnations": st.seq.incarnations,
             "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
             "eval_refused": eval_refused, "eval_foreign": foreign_evals,
-        }))?
-        .as_bytes(),
-    )?;
+    });
+    if let Some((key, value)) = source.extra_report() {
+        report[key] = value;
+    }
+    crate::rundir::write_atomic(&run_dir.join("transport.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
     Ok(summary)
 }
 

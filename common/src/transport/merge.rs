@@ -87,6 +87,11 @@ impl<A: EpisodeSource, B: EpisodeSource> EpisodeSource for MergedSource<A, B> {
     fn stats(&self) -> &SourceStats {
         &self.stats
     }
+
+    /// `B`'s extra counters, else `A`'s.
+    fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
+        self.b.extra_report().or_else(|| self.a.extra_report())
+    }
 }
 
 /// Weights to `A` and `B`.

@@ -168,6 +168,12 @@ pub trait EpisodeSource {
 
     /// Counters since creation.
     fn stats(&self) -> &SourceStats;
+
+    /// Counters particular to this transport, for the run's `transport.json` (e.g. the Zenoh
+    /// side's), as `(key, value)`; none by default.
+    fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
+        None
+    }
 }
 
 /// Learner side of the weights flow.

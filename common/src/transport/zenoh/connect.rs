@@ -4,27 +4,24 @@
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait as _;
 use zenoh::qos::CongestionControl;
 
 use super::frame::{self, Ack, Beacon, FrameKey, Kind};
-use super::{BEACON_TIMEOUT, RESEND_AFTER, ZenohConfig, zerr};
+use super::{BEACON_TIMEOUT, RESEND_AFTER, ZenohConfig, lock, zerr};
 use crate::episode::Episode;
 use crate::task::TaskId;
 use crate::transport::{EpisodeSink, SendReport, Stall, TransportError, WeightsSubscriber, deadline_after, sparse};
 use crate::wire::{self, WeightsMsg};
 
-/// Longest single wait for acks (then the resend and presence checks run again).
+/// Longest single wait for acks (then the resend and presence checks run again: a learner that
+/// reappears is sent the unacknowledged episodes within this).
 const ACK_SLICE: Duration = Duration::from_millis(50);
 /// An actor that got no weights for this long asks the learner for the current ones.
 const ASK_AFTER: Duration = Duration::from_secs(5);
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
 
 #[derive(Debug, Default)]
 struct AckState {
@@ -60,7 +57,8 @@ fn refuse(counter: &AtomicU64, what: &str, e: &frame::FrameError) {
 #[derive(Debug)]
 struct Pending {
     seq: u64,
-    frame: Vec<u8>,
+    /// The episode body; its base is set and the frame sealed at each send.
+    body: Vec<u8>,
     sent: Option<Instant>,
 }
 
@@ -77,7 +75,7 @@ pub struct ZenohEpisodeSink {
     seen_appearances: u64,
     resent: u64,
     buf: Vec<f32>,
-    body: Vec<u8>,
+    sealed: Vec<u8>,
     _acks: zenoh::pubsub::Subscriber<()>,
     _beacon: zenoh::pubsub::Subscriber<()>,
 }
@@ -133,8 +131,6 @@ impl ZenohEpisodeSink {
                 if gone || p.learner != b.learner {
                     p.appearances += 1;
                     p.learner = b.learner;
-                    // Wake a flush waiting for acks: it resends now.
-                    sh.acked.notify_all();
                 }
                 p.last = Some(Instant::now());
             })
@@ -151,7 +147,7 @@ impl ZenohEpisodeSink {
             seen_appearances: 0,
             resent: 0,
             buf: Vec::new(),
-            body: Vec::new(),
+            sealed: Vec::new(),
             _acks: acks,
             _beacon: beacon,
         })
@@ -199,6 +195,8 @@ impl ZenohEpisodeSink {
             tracing::info!(appearances, unacked, "learner reachable again; resending what it did not acknowledge");
         }
         self.seen_appearances = appearances;
+        // The oldest unacknowledged episode: where a learner that does not know this actor starts.
+        let base = self.queue.front().map_or(0, |p| p.seq);
         for p in &mut self.queue {
             let due = match p.sent {
                 None => true,
@@ -210,7 +208,9 @@ impl ZenohEpisodeSink {
             if p.sent.is_some() {
                 self.resent += 1;
             }
-            self.publisher.put(p.frame.as_slice()).wait().map_err(|e| zerr("publish an episode", e))?;
+            frame::set_base(&mut p.body, base);
+            self.frames.seal_into(Kind::Episode, &p.body, &mut self.sealed);
+            self.publisher.put(self.sealed.as_slice()).wait().map_err(|e| zerr("publish an episode", e))?;
             p.sent = Some(Instant::now());
         }
         Ok(())
@@ -268,12 +268,9 @@ impl EpisodeSink for ZenohEpisodeSink {
                 return Err(TransportError::OutboxFull { capacity: self.capacity });
             }
         }
-        frame::episode_body(&header, &self.buf, &mut self.body);
-        self.queue.push_back(Pending {
-            seq: header.seq,
-            frame: self.frames.seal(Kind::Episode, &self.body),
-            sent: None,
-        });
+        let mut body = Vec::new();
+        frame::episode_body(0, &header, &self.buf, &mut body);
+        self.queue.push_back(Pending { seq: header.seq, body, sent: None });
         // Non-blocking: send, take the acks that are in; the outbox holds the rest.
         let mut r = self.pump(usize::MAX, Instant::now())?;
         r.delivered += delivered;

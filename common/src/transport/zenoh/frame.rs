@@ -9,7 +9,7 @@
 //!
 //! | kind | body |
 //! |---|---|
-//! | episode | [`EpisodeHeader::to_le_bytes`] + payload (f32 LE, `payload_len` of them) |
+//! | episode | base u64 (the actor's oldest unacknowledged seq, see [`super::gate`]) + [`EpisodeHeader::to_le_bytes`] + payload (f32 LE, `payload_len` of them) |
 //! | weights | [`WeightsHeader::to_le_bytes`] + payload (f32 LE) |
 //! | ack | actor_id u32, incarnation u64, next_seq u64 (LE) |
 //! | beacon | learner u64, beacon number u64 (LE) |
@@ -166,12 +166,23 @@ impl FrameKey {
     }
 }
 
-/// The body of an episode frame.
-pub fn episode_body(header: &EpisodeHeader, payload: &[f32], out: &mut Vec<u8>) {
+/// Bytes of an episode body before the header: the base.
+pub const BASE_BYTES: usize = 8;
+
+/// The body of an episode frame; its base can be set again before each send ([`set_base`]).
+pub fn episode_body(base: u64, header: &EpisodeHeader, payload: &[f32], out: &mut Vec<u8>) {
     out.clear();
-    out.reserve(EpisodeHeader::BYTES + 4 * payload.len());
+    out.reserve(BASE_BYTES + EpisodeHeader::BYTES + 4 * payload.len());
+    out.extend_from_slice(&base.to_le_bytes());
     out.extend_from_slice(&header.to_le_bytes());
     extend_f32(out, payload);
+}
+
+/// Sets the base of an episode body made by [`episode_body`].
+pub fn set_base(body: &mut [u8], base: u64) {
+    if let Some(b) = body.first_chunk_mut::<BASE_BYTES>() {
+        *b = base.to_le_bytes();
+    }
 }
 
 /// The body of a weights frame.
@@ -186,13 +197,14 @@ fn extend_f32(out: &mut Vec<u8>, v: &[f32]) {
     out.extend(v.iter().flat_map(|x| x.to_le_bytes()));
 }
 
-/// Splits an episode body into its header and payload (into `payload`, reused). The header is
-/// untrusted: the wire decoder validates it against the payload.
-pub fn parse_episode(body: &[u8], payload: &mut Vec<f32>) -> Result<EpisodeHeader, FrameError> {
+/// Splits an episode body into its base, header and payload (into `payload`, reused). The header
+/// is untrusted: the wire decoder validates it against the payload.
+pub fn parse_episode(body: &[u8], payload: &mut Vec<f32>) -> Result<(u64, EpisodeHeader), FrameError> {
+    let (base, body) = split_header::<BASE_BYTES>(body, "episode")?;
     let (h, rest) = split_header::<{ EpisodeHeader::BYTES }>(body, "episode")?;
     let header = EpisodeHeader::from_le_bytes(h);
     read_f32(rest, header.payload_len as usize, "episode", payload)?;
-    Ok(header)
+    Ok((u64::from_le_bytes(*base), header))
 }
 
 /// Splits a weights body into its header and payload (into `payload`, reused).
@@ -350,11 +362,12 @@ mod tests {
         let mut payload = Vec::new();
         let header = wire::encode_episode(&ep, &mut payload).unwrap();
         let mut body = Vec::new();
-        episode_body(&header, &payload, &mut body);
+        episode_body(3, &header, &payload, &mut body);
+        set_base(&mut body, 11);
         let frame = key().seal(Kind::Episode, &body);
         let mut back = Vec::new();
-        let h = parse_episode(key().open(Kind::Episode, &frame).unwrap(), &mut back).unwrap();
-        assert_eq!((h, &back), (header, &payload));
+        let (base, h) = parse_episode(key().open(Kind::Episode, &frame).unwrap(), &mut back).unwrap();
+        assert_eq!((base, h, &back), (11, header, &payload));
         let mut out = Episode::with_capacity(task, 50);
         wire::decode_episode(&h, &back, task, &mut out).unwrap();
         assert_eq!(out, ep);

@@ -4,7 +4,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait as _;
@@ -12,7 +12,7 @@ use zenoh::qos::CongestionControl;
 
 use super::frame::{self, Ack, Beacon, FrameKey, Kind};
 use super::gate::{Gate, Verdict};
-use super::{BEACON_EVERY, ZenohConfig, zerr};
+use super::{BEACON_EVERY, ZenohConfig, lock, zerr};
 use crate::transport::{EpisodeSource, RecvFn, SourceCore, SourceStats, TransportError, WeightsPublisher, sparse};
 use crate::wire::{self, EpisodeHeader, WeightsMsg};
 
@@ -40,10 +40,6 @@ pub struct RemoteStats {
     pub refused_connections: u64,
     /// Episodes taken but not yet handed to the learner (at a stop: taken, never trained on).
     pub queued: u64,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -181,15 +177,15 @@ impl ZenohEpisodeSource {
                 let bytes = sample.payload().to_bytes();
                 let mut payload = Vec::new();
                 let parsed = key.open(Kind::Episode, &bytes).and_then(|body| {
-                    if body.len() > EpisodeHeader::BYTES + 4 * max_payload {
+                    if body.len() > frame::BASE_BYTES + EpisodeHeader::BYTES + 4 * max_payload {
                         return Err(frame::FrameError::Body { what: "episode", len: body.len() });
                     }
                     frame::parse_episode(body, &mut payload)
                 });
                 let mut inbox = lock(&sh.inbox);
                 inbox.stats.frames += 1;
-                let h = match parsed {
-                    Ok(h) => h,
+                let (base, h) = match parsed {
+                    Ok(parsed) => parsed,
                     Err(e) => {
                         let n = inbox.stats.refused_frames.entry(e.reason()).or_insert(0);
                         *n += 1;
@@ -200,7 +196,7 @@ impl ZenohEpisodeSource {
                     }
                 };
                 let room = inbox.queue.len() < QUEUE_CAP;
-                let verdict = inbox.gate.decide(h.actor_id, h.incarnation, h.seq, room);
+                let verdict = inbox.gate.decide(h.actor_id, h.incarnation, h.seq, base, room);
                 match verdict {
                     Verdict::Take { .. } => {
                         inbox.stats.taken += 1;
@@ -286,6 +282,10 @@ impl EpisodeSource for ZenohEpisodeSource {
 
     fn stats(&self) -> &SourceStats {
         self.core.stats()
+    }
+
+    fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
+        serde_json::to_value(self.remote_stats()).ok().map(|v| ("remote", v))
     }
 }
 

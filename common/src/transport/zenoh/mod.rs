@@ -167,6 +167,11 @@ impl std::fmt::Debug for ZenohNode {
     }
 }
 
+/// Locks `m`; a panic of another holder does not make the state unusable (counters and queues).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn zerr(op: &'static str, e: impl std::fmt::Display) -> TransportError {
     TransportError::Zenoh { op, reason: e.to_string() }
 }

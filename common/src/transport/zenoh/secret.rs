@@ -5,8 +5,7 @@
 //! refuses a file that others may read (as ssh does with keys), a malformed line, or a secret of
 //! another run, and every error names the file.
 
-use std::io::Write as _;
-use std::os::unix::fs::{OpenOptionsExt as _, PermissionsExt as _};
+use std::os::unix::fs::PermissionsExt as _;
 use std::path::Path;
 
 use crate::transport::TransportError;
@@ -125,12 +124,8 @@ impl Secret {
 }
 
 fn write_private(path: &Path, bytes: &[u8]) -> Result<(), TransportError> {
-    let io = |e: std::io::Error| TransportError::Io { path: path.display().to_string(), source: e };
-    let tmp = path.with_extension("tmp");
-    let _ = std::fs::remove_file(&tmp);
-    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp).map_err(io)?;
-    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    crate::atomic::write_atomic_private(path, bytes)
+        .map_err(|e| TransportError::Io { path: path.display().to_string(), source: e })
 }
 
 #[cfg(test)]
