@@ -175,7 +175,7 @@ pub struct TrainConfig {
     /// Deterministic evaluation episodes at the end of every epoch, with the weights of that
     /// moment (baselines' n_test_rollouts), 1..=64.
     pub eval_episodes: usize,
-    /// libtorch threads of the learner.
+    /// Threads of the learner's update: fp32 lanes sharing a batch's chunks, bf16 libtorch threads.
     pub threads: usize,
     /// Probability of a uniformly random action.
     pub random_eps: f64,

@@ -37,7 +37,7 @@ pub struct BenchArgs {
     /// Precisions (comma-separated): fp32, bf16.
     #[arg(long, value_delimiter = ',', default_value = "fp32,bf16", value_parser = parse_precision)]
     pub precision: Vec<ResolvedPrecision>,
-    /// libtorch threads (comma-separated).
+    /// Update threads (comma-separated): fp32 lanes over the batch's chunks, bf16 libtorch threads.
     #[arg(long, value_delimiter = ',', default_value = "1")]
     pub threads: Vec<usize>,
     /// Seconds per timing repeat (3 repeats per row and side, the median is shown).
@@ -117,6 +117,7 @@ impl ErherUpdate {
             stats: (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim)),
             n: 0,
         };
+        tch::set_num_threads(u.d.intra_op_threads());
         for _ in 0..5 {
             u.step();
         }
@@ -268,7 +269,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     );
     let flops = update_flops_per_sample(&cfg);
     for &threads in &args.threads {
-        tch::set_num_threads(threads as i32);
+        cfg.train.threads = threads;
         for &batch in &args.batch {
             for &precision in &args.precision {
                 cfg.ddpg.batch_size = batch;
@@ -310,7 +311,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         ("sample / none", HerMode::Sample, RankRule::None, None),
         ("sample / released-code 0.4", HerMode::Sample, RankRule::ReleasedCode, Some(0.4)),
     ];
-    tch::set_num_threads(1);
+    cfg.train.threads = 1;
     let update_rate = ErherUpdate::new(&cfg, ResolvedPrecision::Fp32).rate(args.seconds.min(1.0)) / batch as f64;
     let upd_per_ep = cfg.train.updates_per_cycle as f64 / cfg.train.episodes_per_cycle as f64;
     for (name, mode, rule, thr) in cases {

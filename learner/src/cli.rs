@@ -59,7 +59,7 @@ pub struct TrainArgs {
     /// Stop after this many seconds of wall time.
     #[arg(long)]
     pub wall_secs: Option<f64>,
-    /// libtorch threads for the learner.
+    /// Threads of the update (fp32: lanes over the batch's chunks; bf16: libtorch threads).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16), fp32 or bf16.

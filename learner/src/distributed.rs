@@ -274,6 +274,7 @@ pub fn serve(
 ) -> anyhow::Result<Summary> {
     tch::set_num_threads(cfg.train.threads as i32);
     let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
+    tch::set_num_threads(trainer.ddpg.intra_op_threads());
     let learner = opts.learner;
     let mut session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
     let mut actors = ActorBook::new();

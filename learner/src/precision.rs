@@ -88,6 +88,7 @@ pub fn bench_ddpg(cfg: &Config, precision: ResolvedPrecision, seed: u64) -> Ddpg
         max_u: d.max_u,
         clip: Default::default(),
         precision,
+        threads: cfg.train.threads,
     };
     Ddpg::new(s.obs_dim, s.goal_dim, s.act_dim, d.hidden, d.layers, params, &mut ChaCha8Rng::seed_from_u64(seed))
 }

@@ -39,6 +39,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let mut env = tasks::make_env(cfg.task, model.clone())?;
     let mut eval_env = tasks::make_env(cfg.task, model)?;
     let (mut trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
+    tch::set_num_threads(trainer.ddpg.intra_op_threads());
     let mut policy = trainer.make_policy()?;
     let mut env_rng = match resumed.as_ref().and_then(|l| l.extra_rngs.first()) {
         Some(r) => r.restore(),

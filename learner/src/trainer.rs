@@ -121,6 +121,7 @@ impl Trainer {
             max_u: d.max_u,
             clip,
             precision: precision.precision,
+            threads: cfg.train.threads,
         };
         let ddpg = Ddpg::new(spec.obs_dim, spec.goal_dim, spec.act_dim, d.hidden, d.layers, params, &mut rng);
         let buffer = ReplayBuffer::new(

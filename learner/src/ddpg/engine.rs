@@ -14,6 +14,9 @@
 //! critic's last layer (Q values reach −50, where bf16 steps by 0.25), the TD target, both
 //! losses and everything Adam touches.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, PoisonError};
+
 use tch::{Kind, Tensor};
 
 use super::mlp::Mlp;
@@ -122,12 +125,12 @@ struct Rows {
     ones32: Tensor,
 }
 
-/// Preallocated state of the update for one batch capacity and precision.
+/// Preallocated state of the update for one batch capacity, precision and lane count.
 pub(crate) struct Workspace {
     precision: ResolvedPrecision,
     pub cap: usize,
-    d_in: usize,
-    act: usize,
+    actor: Mlp,
+    critic: Mlp,
     /// Pointers of the masters the views below were made from (rebuilt if they move).
     master_ptrs: [usize; 4],
     // Parameter copies in the update's kind (the masters themselves in fp32).
@@ -135,28 +138,61 @@ pub(crate) struct Workspace {
     critic_k: Tensor,
     actor_tk: Tensor,
     critic_tk: Tensor,
-    // Gradients in the update's kind and in fp32 (the same tensors in fp32).
-    actor_gk: Tensor,
-    critic_gk: Tensor,
+    /// A batch's gradients, fp32: the sum of its chunks' slots, in chunk order.
     pub actor_g: Tensor,
     pub critic_g: Tensor,
+    /// fp32 view of the critic's last-layer gradient inside `critic_g`.
+    c_glast: Linear,
+    lanes: Vec<Lane>,
+    /// One per chunk of the largest batch seen.
+    slots: Vec<Mutex<Slot>>,
+}
+
+/// What one thread works with: its own views of the parameter copies (tensors are `Send`, not
+/// `Sync`) and its own row buffers.
+struct Lane {
+    d_in: usize,
+    act: usize,
     a_k: Vec<Linear>,
     c_k: Vec<Linear>,
     at_k: Vec<Linear>,
     ct_k: Vec<Linear>,
-    a_gk: Vec<Linear>,
-    c_gk: Vec<Linear>,
     /// The critic's and critic target's last layer, fp32 views of the masters.
     c_last: Linear,
     ct_last: Linear,
-    /// fp32 view of the critic's last-layer gradient, and its scratch.
-    c_glast: Linear,
-    glast_w: Tensor,
-    glast_b: Tensor,
     full: Rows,
     rows: Option<Rows>,
 }
 
+/// One chunk's gradients (in the update's kind; the critic's last layer in fp32) and loss sums.
+/// Every chunk of a batch has its own slot, written once by whichever lane takes the chunk, so
+/// the batch's sum is taken in chunk order and does not depend on the lanes or their timing.
+struct Slot {
+    actor: Tensor,
+    critic: Tensor,
+    a_g: Vec<Linear>,
+    c_g: Vec<Linear>,
+    glast_w: Tensor,
+    glast_b: Tensor,
+    sums: Sums,
+}
+
+impl Slot {
+    fn new(kind: Kind, actor: &Mlp, critic: &Mlp) -> Slot {
+        let (na, nc) = (actor.shape.n_params() as i64, critic.shape.n_params() as i64);
+        let hidden = actor.shape.0[1] as i64;
+        let (a, c) = (zeros(&[na], kind), zeros(&[nc], kind));
+        Slot {
+            a_g: linears(&a, actor),
+            c_g: linears(&c, critic),
+            actor: a,
+            critic: c,
+            glast_w: zeros(&[1, hidden], Kind::Float),
+            glast_b: zeros(&[1, 1], Kind::Float),
+            sums: Sums::default(),
+        }
+    }
+}
 /// What one update measured.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Losses {
@@ -316,7 +352,7 @@ fn backward_hidden(
     for l in (1..=top).rev() {
         let inp = &hidden[l - 1];
         if let Some(gr) = grads {
-            accumulate_grads(&gr[l], &g, inp, ones);
+            write_grads(&gr[l], &g, inp, ones);
         }
         let _ = g.mm_out(&other, &lin[l].w);
         let _ = inp.threshold_backward_grad_input(&other, &other, 0.0);
@@ -326,9 +362,12 @@ fn backward_hidden(
 }
 
 impl Workspace {
+    /// `lanes` threads share a batch's chunks (fp32; bf16 runs one chunk on one lane).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         precision: ResolvedPrecision,
         cap: usize,
+        lanes: usize,
         actor: &Mlp,
         critic: &Mlp,
         obs_goal: usize,
@@ -342,52 +381,55 @@ impl Workspace {
         let (actor_k, critic_k, actor_tk, critic_tk) =
             (copy(m.actor), copy(m.critic), copy(m.actor_t), copy(m.critic_t));
         let (na, nc) = (actor.shape.n_params() as i64, critic.shape.n_params() as i64);
-        let actor_gk = zeros(&[na], kind);
-        let critic_gk = zeros(&[nc], kind);
-        let (actor_g, critic_g) = if kind == Kind::Float {
-            (actor_gk.shallow_clone(), critic_gk.shallow_clone())
-        } else {
-            (zeros(&[na], Kind::Float), zeros(&[nc], Kind::Float))
-        };
-        let last = |v: Vec<Linear>| v.into_iter().last();
-        let c_last = last(linears(m.critic, critic)).expect("an MLP has a layer");
-        let ct_last = last(linears(m.critic_t, critic)).expect("an MLP has a layer");
-        let c_glast = last(linears(&critic_g, critic)).expect("an MLP has a layer");
-        let full = Rows::alloc(cap, obs_goal, act, hidden, layers, kind);
+        let (actor_g, critic_g) = (zeros(&[na], Kind::Float), zeros(&[nc], Kind::Float));
+        let last = |v: Vec<Linear>| v.into_iter().last().expect("an MLP has a layer");
+        let c_glast = last(linears(&critic_g, critic));
+        let lanes = if precision == ResolvedPrecision::Fp32 { lanes.max(1) } else { 1 };
+        let lanes = (0..lanes)
+            .map(|_| Lane {
+                d_in: obs_goal,
+                act,
+                a_k: linears(&actor_k, actor),
+                c_k: linears(&critic_k, critic),
+                at_k: linears(&actor_tk, actor),
+                ct_k: linears(&critic_tk, critic),
+                c_last: last(linears(m.critic, critic)),
+                ct_last: last(linears(m.critic_t, critic)),
+                full: Rows::alloc(cap, obs_goal, act, hidden, layers, kind),
+                rows: None,
+            })
+            .collect();
         Workspace {
             precision,
             cap,
-            d_in: obs_goal,
-            act,
+            actor: actor.clone(),
+            critic: critic.clone(),
             master_ptrs: m.ptrs(),
-            a_k: linears(&actor_k, actor),
-            c_k: linears(&critic_k, critic),
-            at_k: linears(&actor_tk, actor),
-            ct_k: linears(&critic_tk, critic),
-            a_gk: linears(&actor_gk, actor),
-            c_gk: linears(&critic_gk, critic),
-            glast_w: zeros(&[1, hidden as i64], Kind::Float),
-            glast_b: zeros(&[1, 1], Kind::Float),
-            c_last,
-            ct_last,
-            c_glast,
             actor_k,
             critic_k,
             actor_tk,
             critic_tk,
-            actor_gk,
-            critic_gk,
             actor_g,
             critic_g,
-            full,
-            rows: None,
+            c_glast,
+            lanes,
+            slots: Vec::new(),
         }
     }
 
-    /// Whether this workspace serves `precision`, `n` rows and these masters.
-    pub fn fits(&self, precision: ResolvedPrecision, n: usize, m: &Masters<'_>) -> bool {
-        let chunked = precision == ResolvedPrecision::Fp32 && self.cap >= FP32_CHUNK;
-        self.precision == precision && (n <= self.cap || chunked) && self.master_ptrs == m.ptrs()
+    /// How many lanes share a batch's chunks.
+    pub fn lanes(&self) -> usize {
+        self.lanes.len()
+    }
+
+    /// Whether this workspace serves `precision`, `n` rows, `lanes` lanes and these masters.
+    pub fn fits(&self, precision: ResolvedPrecision, n: usize, lanes: usize, m: &Masters<'_>) -> bool {
+        let fp32 = precision == ResolvedPrecision::Fp32;
+        let chunked = fp32 && self.cap >= FP32_CHUNK;
+        self.precision == precision
+            && (n <= self.cap || chunked)
+            && (!fp32 || self.lanes.len() == lanes.max(1))
+            && self.master_ptrs == m.ptrs()
     }
 
     /// Computes both networks' gradients (into [`Self::actor_g`] / [`Self::critic_g`], fp32) for
@@ -395,12 +437,15 @@ impl Workspace {
     /// and rewards `r`. Both gradients are taken before either network moves (baselines).
     ///
     /// In fp32 the rows go through in chunks of at most [`FP32_CHUNK`] (the workspace's
-    /// capacity), their weight gradients summed in place: the activations of a chunk stay in the
-    /// core's cache, which large fp32 batches otherwise thrash. bf16 runs the whole batch at once
-    /// (its gradients are summed by the matmul in fp32, not across chunks in bf16).
+    /// capacity): the activations of a chunk stay in the core's cache, which large fp32 batches
+    /// otherwise thrash. The lanes take chunks from a shared counter (a lane the actor's process
+    /// preempts just takes fewer), each chunk into its own slot, and the slots are summed in chunk
+    /// order, so the result is the same for any number of lanes. bf16 runs the whole batch at
+    /// once on one lane (its gradients are summed by the matmul in fp32, not across chunks in
+    /// bf16), with libtorch's own threads.
     pub fn gradients(&mut self, m: &Masters<'_>, c: Coefs, x: &[f32], x2: &[f32], u: &[f32], r: &[f32]) -> Losses {
         let n = r.len();
-        let (d, a) = (self.d_in, self.act);
+        let (d, a) = (self.lanes[0].d_in, self.lanes[0].act);
         if self.precision == ResolvedPrecision::Bf16 {
             for (dst, src) in [
                 (&mut self.actor_k, m.actor),
@@ -411,41 +456,72 @@ impl Workspace {
                 dst.copy_(src);
             }
         }
-        for g in [&mut self.actor_gk, &mut self.critic_gk, &mut self.glast_w, &mut self.glast_b] {
-            let _ = g.zero_();
+        let (cap, chunks) = (self.cap, n.div_ceil(self.cap));
+        while self.slots.len() < chunks {
+            self.slots.push(Mutex::new(Slot::new(self.precision.kind(), &self.actor, &self.critic)));
         }
-        let mut sums = Sums::default();
-        let mut start = 0;
-        while start < n {
-            let len = (n - start).min(self.cap);
+        let slots = &self.slots[..chunks];
+        let part = |i: usize| {
+            let (start, len) = (i * cap, (n - i * cap).min(cap));
             fn rows(v: &[f32], w: usize, start: usize, len: usize) -> &[f32] {
                 &v[start * w..(start + len) * w]
             }
-            let parts =
-                [rows(x, d, start, len), rows(x2, d, start, len), rows(u, a, start, len), rows(r, 1, start, len)];
-            self.chunk(c, n, parts, &mut sums);
-            start += len;
+            [rows(x, d, start, len), rows(x2, d, start, len), rows(u, a, start, len), rows(r, 1, start, len)]
+        };
+        let next = AtomicUsize::new(0);
+        let work = |lane: &mut Lane| loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= chunks {
+                break;
+            }
+            let mut slot = slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+            lane.chunk(c, n, part(i), &mut slot);
+        };
+        let used = self.lanes.len().min(chunks);
+        if let Some((first, rest)) = self.lanes[..used].split_first_mut() {
+            std::thread::scope(|s| {
+                for lane in rest {
+                    s.spawn(|| {
+                        // libtorch's thread count is per thread: one per lane.
+                        tch::set_num_threads(1);
+                        work(lane)
+                    });
+                }
+                work(first);
+            });
         }
-        // fp32 gradients for Adam.
-        if self.precision == ResolvedPrecision::Bf16 {
-            self.actor_g.copy_(&self.actor_gk);
-            self.critic_g.copy_(&self.critic_gk);
+        // The batch's fp32 gradients and loss sums, in chunk order.
+        let mut sums = Sums::default();
+        let mut gw = self.c_glast.w.shallow_clone();
+        let mut gb = self.c_glast.b_row.shallow_clone();
+        for (i, slot) in slots.iter().enumerate() {
+            let slot = slot.lock().unwrap_or_else(PoisonError::into_inner);
+            if i == 0 {
+                self.actor_g.copy_(&slot.actor);
+                self.critic_g.copy_(&slot.critic);
+                gw.copy_(&slot.glast_w);
+                gb.copy_(&slot.glast_b);
+            } else {
+                let _ = self.actor_g.g_add_(&slot.actor);
+                let _ = self.critic_g.g_add_(&slot.critic);
+                let _ = gw.g_add_(&slot.glast_w);
+                let _ = gb.g_add_(&slot.glast_b);
+            }
+            sums.add(&slot.sums);
         }
-        let mut w = self.c_glast.w.shallow_clone();
-        w.copy_(&self.glast_w);
-        let mut b = self.c_glast.b_row.shallow_clone();
-        b.copy_(&self.glast_b);
         let n = n as f64;
         Losses {
             critic_loss: sums.sq_err / n,
-            actor_loss: -sums.q_pi / n + c.action_l2 * sums.pi_sq / (n * self.act as f64),
+            actor_loss: -sums.q_pi / n + c.action_l2 * sums.pi_sq / (n * a as f64),
             mean_q: sums.q / n,
         }
     }
+}
 
-    /// One chunk of `[x, x2, u, r]` rows of a batch of `n_total`: adds its share of both
-    /// gradients and of the loss sums.
-    fn chunk(&mut self, c: Coefs, n_total: usize, [x, x2, u, r]: [&[f32]; 4], sums: &mut Sums) {
+impl Lane {
+    /// One chunk of `[x, x2, u, r]` rows of a batch of `n_total`: its share of both gradients
+    /// and of the loss sums, into `slot`.
+    fn chunk(&mut self, c: Coefs, n_total: usize, [x, x2, u, r]: [&[f32]; 4], slot: &mut Slot) {
         let (d, a) = (self.d_in as i64, self.act as i64);
         let n = r.len();
         let nn = n as i64;
@@ -488,25 +564,26 @@ impl Workspace {
         critic_hidden(&self.c_k, &rw.xu, &mut rw.crit_h, &mut rw.crit_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.q, &rw.crit_last, &self.c_last.w.tr());
         let _ = rw.q.sub_out(&rw.dq, &rw.y);
-        sums.sq_err += rw.dq.square().sum(Kind::Float).double_value(&[]);
-        sums.q += rw.q.sum(Kind::Float).double_value(&[]);
+        let sums = &mut slot.sums;
+        sums.sq_err = rw.dq.square().sum(Kind::Float).double_value(&[]);
+        sums.q = rw.q.sum(Kind::Float).double_value(&[]);
         let _ = rw.dq.g_mul_scalar_(2.0 / total);
-        let _ = self.glast_w.addmm_(&rw.dq.tr(), &rw.crit_last);
-        let _ = self.glast_b.addmm_(&rw.ones32, &rw.dq);
+        let _ = rw.dq.tr().mm_out(&slot.glast_w, &rw.crit_last);
+        let _ = rw.ones32.mm_out(&slot.glast_b, &rw.dq);
         let g32 = rw.g32.as_ref().unwrap_or(&rw.g_a);
         let _ = rw.dq.mm_out(g32, &self.c_last.w);
         let _ = rw.crit_last.threshold_backward_grad_input(&rw.g_a, g32, 0.0);
         let top = layers - 1;
         let g = backward_hidden(
             &self.c_k,
-            Some(&self.c_gk),
+            Some(&slot.c_g),
             &rw.crit_h,
             top,
             &rw.ones,
             rw.g_a.shallow_clone(),
             rw.g_b.shallow_clone(),
         );
-        accumulate_grads(&self.c_gk[0], &g, &rw.xu, &rw.ones);
+        write_grads(&slot.c_g[0], &g, &rw.xu, &rw.ones);
 
         // Actor: loss −mean(Q(x, π(x))) + λ·mean((π/max_u)²), through the critic to the actions.
         forward_hidden(&self.a_k, &rw.x, &mut rw.act_h);
@@ -515,8 +592,9 @@ impl Workspace {
         rw.xpi_act.copy_(&rw.pi32);
         critic_hidden(&self.c_k, &rw.xpi, &mut rw.pi_h, &mut rw.pi_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.qpi, &rw.pi_last, &self.c_last.w.tr());
-        sums.pi_sq += rw.pi32.square().sum(Kind::Float).double_value(&[]);
-        sums.q_pi += rw.qpi.sum(Kind::Float).double_value(&[]);
+        let sums = &mut slot.sums;
+        sums.pi_sq = rw.pi32.square().sum(Kind::Float).double_value(&[]);
+        sums.q_pi = rw.qpi.sum(Kind::Float).double_value(&[]);
         let vrow = self.c_last.w.g_mul_scalar(-1.0 / total);
         let hidden = rw.g_a.size()[1];
         let _ = rw.pi_last.threshold_backward_grad_input(&rw.g_a, &vrow.expand([nn, hidden], false), 0.0);
@@ -526,19 +604,19 @@ impl Workspace {
         let _ = rw.pi32.g_mul_scalar(2.0 * c.action_l2 / (total * self.act as f64)).add_out(&rw.dpi32, &rw.dact);
         let _ = Tensor::tanh_backward_grad_input(&rw.gz32, &rw.dpi32, &rw.pi32);
         rw.gz.copy_(&rw.gz32);
-        accumulate_grads(&self.a_gk[layers], &rw.gz, &rw.act_h[layers - 1], &rw.ones);
+        write_grads(&slot.a_g[layers], &rw.gz, &rw.act_h[layers - 1], &rw.ones);
         let _ = rw.gz.mm_out(&rw.g_a, &self.a_k[layers].w);
         let _ = rw.act_h[layers - 1].threshold_backward_grad_input(&rw.g_a, &rw.g_a, 0.0);
         let g = backward_hidden(
             &self.a_k,
-            Some(&self.a_gk),
+            Some(&slot.a_g),
             &rw.act_h,
             layers - 1,
             &rw.ones,
             rw.g_a.shallow_clone(),
             rw.g_b.shallow_clone(),
         );
-        accumulate_grads(&self.a_gk[0], &g, &rw.x, &rw.ones);
+        write_grads(&slot.a_g[0], &g, &rw.x, &rw.ones);
     }
 }
 
@@ -546,8 +624,8 @@ impl Workspace {
 /// keep a chunk's activations in the core's L2 cache.
 pub const FP32_CHUNK: usize = 512;
 
-/// Loss sums over the chunks of a batch.
-#[derive(Debug, Default)]
+/// Loss sums of a chunk, or over the chunks of a batch.
+#[derive(Debug, Default, Clone, Copy)]
 struct Sums {
     sq_err: f64,
     q: f64,
@@ -555,12 +633,19 @@ struct Sums {
     pi_sq: f64,
 }
 
-/// `W += gᵀ·input`, `b += 1ᵀ·g` for one layer.
-fn accumulate_grads(grads: &Linear, g: &Tensor, input: &Tensor, ones: &Tensor) {
-    let mut w = grads.w.shallow_clone();
-    let _ = w.addmm_(&g.tr(), input);
-    let mut b = grads.b_row.shallow_clone();
-    let _ = b.addmm_(ones, g);
+impl Sums {
+    fn add(&mut self, o: &Sums) {
+        self.sq_err += o.sq_err;
+        self.q += o.q;
+        self.q_pi += o.q_pi;
+        self.pi_sq += o.pi_sq;
+    }
+}
+
+/// `W = gᵀ·input`, `b = 1ᵀ·g` for one layer (each layer's slot is written once per chunk).
+fn write_grads(grads: &Linear, g: &Tensor, input: &Tensor, ones: &Tensor) {
+    let _ = g.tr().mm_out(&grads.w, input);
+    let _ = ones.mm_out(&grads.b_row, g);
 }
 
 impl std::fmt::Debug for Workspace {

@@ -44,6 +44,10 @@ pub struct DdpgParams {
     pub max_u: f64,
     pub clip: NormClip,
     pub precision: ResolvedPrecision,
+    /// Threads of an update: in fp32 that many lanes share the batch's chunks, each on one
+    /// libtorch thread; in bf16 libtorch's own threads over the whole batch
+    /// ([`Ddpg::intra_op_threads`]).
+    pub threads: usize,
 }
 
 /// Losses and statistics of one update.
@@ -115,6 +119,15 @@ impl Ddpg {
         }
     }
 
+    /// The libtorch thread count the caller should set (`tch::set_num_threads`) for this
+    /// learner's updates: 1 in fp32 (the parallelism is across lanes), `threads` in bf16.
+    pub fn intra_op_threads(&self) -> i32 {
+        match self.params.precision {
+            ResolvedPrecision::Fp32 => 1,
+            ResolvedPrecision::Bf16 => self.params.threads.max(1) as i32,
+        }
+    }
+
     /// Normalizes `[o, g]` rows of a batch into `out` (`n × (obs_dim + goal_dim)`).
     fn normalize_inputs(o: &[f32], g: &[f32], stats: (&NormStats, &NormStats), clip: NormClip, out: &mut Vec<f32>) {
         let (os, gs) = stats;
@@ -143,12 +156,12 @@ impl Ddpg {
         self.u.extend(b.u[..n * ad].iter().map(|&v| (f64::from(v) / pr.max_u) as f32));
         let m =
             Masters { actor: &self.actor_p, critic: &self.critic_p, actor_t: &self.actor_t, critic_t: &self.critic_t };
-        if !self.ws.as_ref().is_some_and(|ws| ws.fits(pr.precision, n, &m)) {
+        if !self.ws.as_ref().is_some_and(|ws| ws.fits(pr.precision, n, pr.threads, &m)) {
             // Grow to the largest batch seen (a masked batch may be smaller than the next one);
             // fp32 works in chunks of at most `FP32_CHUNK` rows.
             let cap = self.ws.as_ref().map_or(n, |ws| ws.cap.max(n));
             let cap = if pr.precision == ResolvedPrecision::Fp32 { cap.min(engine::FP32_CHUNK) } else { cap };
-            self.ws = Some(Workspace::new(pr.precision, cap, &self.actor, &self.critic, od + gd, ad, &m));
+            self.ws = Some(Workspace::new(pr.precision, cap, pr.threads, &self.actor, &self.critic, od + gd, ad, &m));
         }
         let ws = self.ws.as_mut()?;
         let c = Coefs { gamma: pr.gamma, clip_return: 1.0 / (1.0 - pr.gamma), action_l2: pr.action_l2 };
@@ -215,6 +228,7 @@ mod tests {
             max_u: 1.0,
             clip: NormClip::default(),
             precision,
+            threads: 1,
         }
     }
 
@@ -339,6 +353,34 @@ mod tests {
         }
         // The masters and Adam stay fp32.
         assert_eq!((d.actor_p.kind(), d.actor_opt.m.kind()), (Kind::Float, Kind::Float));
+    }
+
+    /// A batch of several fp32 chunks (512, 512, 276 rows) gives the autograd gradients, and the
+    /// same bits whether one, two or three lanes share its chunks (each chunk has its own slot,
+    /// summed in chunk order).
+    #[test]
+    fn chunks_match_autograd_and_lanes_do_not_change_a_bit() {
+        let (d0, _, os, gs) = trained(ResolvedPrecision::Fp32, 6);
+        let b = batch(1300, d0.obs_dim, d0.goal_dim, d0.act_dim, &mut ChaCha8Rng::seed_from_u64(60));
+        let (ga, gc, [cl, _, mq]) = autograd_gradients(&d0, &b, &os, &gs);
+        let mut runs = Vec::new();
+        for lanes in [1, 2, 3] {
+            let (mut d, _, _, _) = trained(ResolvedPrecision::Fp32, 6);
+            d.params.threads = lanes;
+            let l = d.gradients(&b, &os, &gs).expect("losses");
+            let ws = d.ws.as_ref().expect("workspace");
+            assert_eq!((ws.lanes(), ws.cap), (lanes, engine::FP32_CHUNK));
+            runs.push((l, to_vec(&ws.actor_g), to_vec(&ws.critic_g)));
+        }
+        let (l, a, c) = &runs[0];
+        let (ea, ec) = (rel_err(a, &ga), rel_err(c, &gc));
+        assert!(ea < 1e-5 && ec < 1e-5, "actor {ea:e}, critic {ec:e}");
+        assert!(
+            (l.critic_loss - cl).abs() <= 1e-5 * cl.abs().max(1.0) && (l.mean_q - mq).abs() <= 1e-5 * mq.abs().max(1.0)
+        );
+        for (i, r) in runs.iter().enumerate().skip(1) {
+            assert!(r == &runs[0], "{} lanes differ from one lane", i + 1);
+        }
     }
 
     #[test]
