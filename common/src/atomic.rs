@@ -28,31 +28,29 @@ pub fn named(path: &Path, op: &str, e: std::io::Error) -> std::io::Error {
 
 /// Writes `bytes` to `path` atomically (see the module docs).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = temp_path(path);
-    let written = std::fs::File::create(&tmp)
-        .map_err(|e| named(&tmp, "cannot create", e))
-        .and_then(|mut f| f.write_all(bytes).map_err(|e| named(&tmp, "cannot write", e)));
-    match written {
-        Ok(()) => publish(&tmp, path),
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
-    }
+    write_via(path, bytes, |tmp: &Path| std::fs::File::create(tmp))
 }
 
 /// Like [`write_atomic`], for a file only its owner may read (mode 0600 from its creation: a
 /// secret is never readable by others, not even as the temporary file).
 pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::os::unix::fs::OpenOptionsExt as _;
-    let tmp = temp_path(path);
     // A leftover temporary file could have another mode; `mode` applies only when creating.
-    let _ = std::fs::remove_file(&tmp);
-    let written = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(&tmp)
+    let _ = std::fs::remove_file(temp_path(path));
+    fn create_private(tmp: &Path) -> std::io::Result<std::fs::File> {
+        std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(tmp)
+    }
+    write_via(path, bytes, create_private)
+}
+
+/// Writes `bytes` into the temporary file `create` makes, then [`publish`]es it over `path`.
+fn write_via(
+    path: &Path,
+    bytes: &[u8],
+    create: impl FnOnce(&Path) -> std::io::Result<std::fs::File>,
+) -> std::io::Result<()> {
+    let tmp = temp_path(path);
+    let written = create(&tmp)
         .map_err(|e| named(&tmp, "cannot create", e))
         .and_then(|mut f| f.write_all(bytes).map_err(|e| named(&tmp, "cannot write", e)));
     match written {

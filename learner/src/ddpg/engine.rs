@@ -166,7 +166,8 @@ struct Lane {
 
 /// One chunk's gradients (in the update's kind; the critic's last layer in fp32) and loss sums.
 /// Every chunk of a batch has its own slot, written once by whichever lane takes the chunk, so
-/// the batch's sum is taken in chunk order and does not depend on the lanes or their timing.
+/// the batch's sum is taken in chunk order and does not depend on the lanes or their timing. In
+/// fp32 the first slot is the batch's gradient tensors themselves (the other chunks add to it).
 struct Slot {
     actor: Tensor,
     critic: Tensor,
@@ -180,8 +181,12 @@ struct Slot {
 impl Slot {
     fn new(kind: Kind, actor: &Mlp, critic: &Mlp) -> Slot {
         let (na, nc) = (actor.shape.n_params() as i64, critic.shape.n_params() as i64);
+        Slot::over(zeros(&[na], kind), zeros(&[nc], kind), actor, critic)
+    }
+
+    /// A slot writing into the flat gradient tensors `a` and `c`.
+    fn over(a: Tensor, c: Tensor, actor: &Mlp, critic: &Mlp) -> Slot {
         let hidden = actor.shape.0[1] as i64;
-        let (a, c) = (zeros(&[na], kind), zeros(&[nc], kind));
         Slot {
             a_g: linears(&a, actor),
             c_g: linears(&c, critic),
@@ -459,7 +464,13 @@ impl Workspace {
         }
         let (cap, chunks) = (self.cap, n.div_ceil(self.cap));
         while self.slots.len() < chunks {
-            self.slots.push(Mutex::new(Slot::new(self.precision.kind(), &self.actor, &self.critic)));
+            // In fp32 the first chunk writes the batch's gradient itself: no copy for one chunk.
+            let slot = if self.slots.is_empty() && self.precision == ResolvedPrecision::Fp32 {
+                Slot::over(self.actor_g.shallow_clone(), self.critic_g.shallow_clone(), &self.actor, &self.critic)
+            } else {
+                Slot::new(self.precision.kind(), &self.actor, &self.critic)
+            };
+            self.slots.push(Mutex::new(slot));
         }
         let slots = &self.slots[..chunks];
         let part = |i: usize| {
@@ -498,8 +509,10 @@ impl Workspace {
         for (i, slot) in slots.iter().enumerate() {
             let slot = slot.lock().unwrap_or_else(PoisonError::into_inner);
             if i == 0 {
-                self.actor_g.copy_(&slot.actor);
-                self.critic_g.copy_(&slot.critic);
+                if slot.actor.data_ptr() != self.actor_g.data_ptr() {
+                    self.actor_g.copy_(&slot.actor);
+                    self.critic_g.copy_(&slot.critic);
+                }
                 gw.copy_(&slot.glast_w);
                 gb.copy_(&slot.glast_b);
             } else {
