@@ -407,6 +407,9 @@ pub fn serve(
             source.wait(Duration::from_millis(20))?;
         }
     };
+    // Nothing is taken (or acknowledged to a remote actor) after this, so the report below counts
+    // every episode an actor was told the learner has.
+    source.close();
     let st = source.stats().clone();
     let lost = account_losses(&actors, run_dir, started_ms);
     if let Some(l) = &lost {

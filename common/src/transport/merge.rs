@@ -88,6 +88,11 @@ impl<A: EpisodeSource, B: EpisodeSource> EpisodeSource for MergedSource<A, B> {
         &self.stats
     }
 
+    fn close(&mut self) {
+        self.a.close();
+        self.b.close();
+    }
+
     /// `B`'s extra counters, else `A`'s.
     fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
         self.b.extra_report().or_else(|| self.a.extra_report())

@@ -169,6 +169,12 @@ pub trait EpisodeSource {
     /// Counters since creation.
     fn stats(&self) -> &SourceStats;
 
+    /// Stops taking messages: once it returns, nothing more is taken, counted or acknowledged, so
+    /// the counters a final report reads next are what the senders were told (a transport with
+    /// acknowledgements leaves later messages unacknowledged: their senders keep them). Nothing
+    /// to do by default (no acknowledgements).
+    fn close(&mut self) {}
+
     /// Counters particular to this transport, for the run's `transport.json` (e.g. the Zenoh
     /// side's), as `(key, value)`; none by default.
     fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {

@@ -127,6 +127,8 @@ struct Inbox {
     queue: VecDeque<(EpisodeHeader, Vec<f32>)>,
     gate: Gate,
     stats: RemoteStats,
+    /// Set by [`EpisodeSource::close`]: frames are then ignored (not counted, not acknowledged).
+    closed: bool,
 }
 
 struct Shared {
@@ -161,7 +163,12 @@ impl ZenohEpisodeSource {
             );
         }
         let shared = Arc::new(Shared {
-            inbox: Mutex::new(Inbox { queue: VecDeque::new(), gate: Gate::new(), stats: RemoteStats::default() }),
+            inbox: Mutex::new(Inbox {
+                queue: VecDeque::new(),
+                gate: Gate::new(),
+                stats: RemoteStats::default(),
+                closed: false,
+            }),
             ready: Condvar::new(),
         });
         let acks = session
@@ -183,6 +190,9 @@ impl ZenohEpisodeSource {
                     frame::parse_episode(body, &mut payload)
                 });
                 let mut inbox = lock(&sh.inbox);
+                if inbox.closed {
+                    return;
+                }
                 inbox.stats.frames += 1;
                 let (base, h) = match parsed {
                     Ok(parsed) => parsed,
@@ -282,6 +292,12 @@ impl EpisodeSource for ZenohEpisodeSource {
 
     fn stats(&self) -> &SourceStats {
         self.core.stats()
+    }
+
+    /// Taking and acknowledging happen under the inbox lock, so after this nothing is taken and
+    /// every acknowledgement already sent is for an episode `taken` counts.
+    fn close(&mut self) {
+        lock(&self.shared.inbox).closed = true;
     }
 
     fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {

@@ -82,6 +82,15 @@ fn episodes_arrive_once_in_order_weights_reach_a_late_actor_and_a_wrong_secret_g
     publisher.tick().unwrap();
     assert_eq!(source.recv(64, &mut |_| panic!("nothing may arrive")).unwrap(), 0);
     assert_eq!(source.remote_stats().frames, 20, "not even a frame of the intruder reached the learner");
+
+    // A closed source (the learner stopping) takes and acknowledges nothing more: the actor keeps
+    // the episode, and the counters stay what the actor was told.
+    source.close();
+    sink.send(&sample_episode(TaskId::FetchReach, 50, 20)).unwrap();
+    let r = sink.flush(Duration::from_millis(1500)).unwrap();
+    assert_eq!((r.delivered, r.pending), (0, 1), "no ack after close");
+    let s = source.remote_stats();
+    assert_eq!((s.frames, s.taken, s.queued), (20, 20, 0));
 }
 
 #[test]
