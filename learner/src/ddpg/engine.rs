@@ -431,9 +431,9 @@ impl Workspace {
     /// Whether this workspace serves `precision`, `n` rows, `lanes` lanes and these masters.
     pub fn fits(&self, precision: ResolvedPrecision, n: usize, lanes: usize, m: &Masters<'_>) -> bool {
         let fp32 = precision == ResolvedPrecision::Fp32;
-        let chunked = fp32 && self.cap >= FP32_CHUNK;
+        let rows = if fp32 { chunk_rows(n) } else { n };
         self.precision == precision
-            && (n <= self.cap || chunked)
+            && rows <= self.cap
             && (!fp32 || self.lanes.len() == lanes.max(1))
             && self.master_ptrs == m.ptrs()
     }
@@ -442,9 +442,8 @@ impl Workspace {
     /// `n` rows of normalized inputs `x = [o, g]`, `x2 = [o', g]`, scaled actions `u = a/max_u`
     /// and rewards `r`. Both gradients are taken before either network moves (baselines).
     ///
-    /// In fp32 the rows go through in chunks of at most [`FP32_CHUNK`] (the workspace's
-    /// capacity): the activations of a chunk stay in the core's cache, which large fp32 batches
-    /// otherwise thrash. The lanes take chunks from a shared counter (a lane the actor's process
+    /// In fp32 the rows go through in chunks of [`chunk_rows`] rows: the activations of a chunk
+    /// stay in the core's cache, which large fp32 batches otherwise thrash. The lanes take chunks from a shared counter (a lane the actor's process
     /// preempts just takes fewer), each chunk into its own slot, and the slots are summed in chunk
     /// order, so the result is the same for any number of lanes. bf16 runs the whole batch at
     /// once on one lane (its gradients are summed by the matmul in fp32, not across chunks in
@@ -462,7 +461,9 @@ impl Workspace {
                 dst.copy_(src);
             }
         }
-        let (cap, chunks) = (self.cap, n.div_ceil(self.cap));
+        let cap = if self.precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { n };
+        debug_assert!(cap <= self.cap, "the workspace fits the batch");
+        let chunks = n.div_ceil(cap);
         while self.slots.len() < chunks {
             // In fp32 the first chunk writes the batch's gradient itself: no copy for one chunk.
             let slot = if self.slots.is_empty() && self.precision == ResolvedPrecision::Fp32 {
@@ -637,6 +638,24 @@ impl Lane {
 /// Rows of one fp32 chunk (see [`Workspace::gradients`]), measured on a Xeon with AMX: 512 rows
 /// keep a chunk's activations in the core's L2 cache.
 pub const FP32_CHUNK: usize = 512;
+
+/// The smallest half [`chunk_rows`] splits a batch into.
+const MIN_HALF: usize = 64;
+
+/// Rows per fp32 chunk for a batch of `n`: [`FP32_CHUNK`], and a batch of at most that in two
+/// halves (if each has at least [`MIN_HALF`] rows), so that two lanes share a small batch too.
+/// A function of `n` alone, so the result does not depend on the lanes. Measured on an AMD EPYC
+/// (AVX2), batch 256 (FetchReach's): 2 lanes 41-47k samples/s with two 128-row chunks against
+/// 24-27k with one; 1 lane 22.0k against 24.3k (the price of the smaller matmuls).
+pub fn chunk_rows(n: usize) -> usize {
+    if n > FP32_CHUNK {
+        FP32_CHUNK
+    } else if n >= 2 * MIN_HALF {
+        n.div_ceil(2)
+    } else {
+        n
+    }
+}
 
 /// Loss sums of a chunk, or over the chunks of a batch.
 #[derive(Debug, Default, Clone, Copy)]

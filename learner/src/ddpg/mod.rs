@@ -157,10 +157,10 @@ impl Ddpg {
         let m =
             Masters { actor: &self.actor_p, critic: &self.critic_p, actor_t: &self.actor_t, critic_t: &self.critic_t };
         if !self.ws.as_ref().is_some_and(|ws| ws.fits(pr.precision, n, pr.threads, &m)) {
-            // Grow to the largest batch seen (a masked batch may be smaller than the next one);
-            // fp32 works in chunks of at most `FP32_CHUNK` rows.
-            let cap = self.ws.as_ref().map_or(n, |ws| ws.cap.max(n));
-            let cap = if pr.precision == ResolvedPrecision::Fp32 { cap.min(engine::FP32_CHUNK) } else { cap };
+            // Grow to the largest batch (fp32: chunk) seen (a masked batch may be smaller than
+            // the next one).
+            let rows = if pr.precision == ResolvedPrecision::Fp32 { engine::chunk_rows(n) } else { n };
+            let cap = self.ws.as_ref().map_or(rows, |ws| ws.cap.max(rows));
             self.ws = Some(Workspace::new(pr.precision, cap, pr.threads, &self.actor, &self.critic, od + gd, ad, &m));
         }
         let ws = self.ws.as_mut()?;
@@ -355,32 +355,44 @@ mod tests {
         assert_eq!((d.actor_p.kind(), d.actor_opt.m.kind()), (Kind::Float, Kind::Float));
     }
 
-    /// A batch of several fp32 chunks (512, 512, 276 rows) gives the autograd gradients, and the
-    /// same bits whether one, two or three lanes share its chunks (each chunk has its own slot,
-    /// summed in chunk order).
+    /// A batch of several fp32 chunks (512, 512, 276 rows), and a small one split in two halves
+    /// (150, 150), give the autograd gradients, and the same bits whether one, two or three lanes
+    /// share its chunks (each chunk has its own slot, summed in chunk order).
     #[test]
     fn chunks_match_autograd_and_lanes_do_not_change_a_bit() {
-        let (d0, _, os, gs) = trained(ResolvedPrecision::Fp32, 6);
-        let b = batch(1300, d0.obs_dim, d0.goal_dim, d0.act_dim, &mut ChaCha8Rng::seed_from_u64(60));
-        let (ga, gc, [cl, _, mq]) = autograd_gradients(&d0, &b, &os, &gs);
-        let mut runs = Vec::new();
-        for lanes in [1, 2, 3] {
-            let (mut d, _, _, _) = trained(ResolvedPrecision::Fp32, 6);
-            d.params.threads = lanes;
-            let l = d.gradients(&b, &os, &gs).expect("losses");
-            let ws = d.ws.as_ref().expect("workspace");
-            assert_eq!((ws.lanes(), ws.cap), (lanes, engine::FP32_CHUNK));
-            runs.push((l, to_vec(&ws.actor_g), to_vec(&ws.critic_g)));
+        for (rows, chunk) in [(1300, engine::FP32_CHUNK), (300, 150)] {
+            assert_eq!(engine::chunk_rows(rows), chunk);
+            let (d0, _, os, gs) = trained(ResolvedPrecision::Fp32, 6);
+            let b = batch(rows, d0.obs_dim, d0.goal_dim, d0.act_dim, &mut ChaCha8Rng::seed_from_u64(60));
+            let (ga, gc, [cl, _, mq]) = autograd_gradients(&d0, &b, &os, &gs);
+            let mut runs = Vec::new();
+            for lanes in [1, 2, 3] {
+                let (mut d, _, _, _) = trained(ResolvedPrecision::Fp32, 6);
+                d.params.threads = lanes;
+                let l = d.gradients(&b, &os, &gs).expect("losses");
+                let ws = d.ws.as_ref().expect("workspace");
+                assert_eq!((ws.lanes(), ws.cap), (lanes, chunk));
+                runs.push((l, to_vec(&ws.actor_g), to_vec(&ws.critic_g)));
+            }
+            let (l, a, c) = &runs[0];
+            let (ea, ec) = (rel_err(a, &ga), rel_err(c, &gc));
+            assert!(ea < 1e-5 && ec < 1e-5, "{rows} rows: actor {ea:e}, critic {ec:e}");
+            assert!(
+                (l.critic_loss - cl).abs() <= 1e-5 * cl.abs().max(1.0)
+                    && (l.mean_q - mq).abs() <= 1e-5 * mq.abs().max(1.0)
+            );
+            for (i, r) in runs.iter().enumerate().skip(1) {
+                assert!(r == &runs[0], "{rows} rows: {} lanes differ from one lane", i + 1);
+            }
         }
-        let (l, a, c) = &runs[0];
-        let (ea, ec) = (rel_err(a, &ga), rel_err(c, &gc));
-        assert!(ea < 1e-5 && ec < 1e-5, "actor {ea:e}, critic {ec:e}");
-        assert!(
-            (l.critic_loss - cl).abs() <= 1e-5 * cl.abs().max(1.0) && (l.mean_q - mq).abs() <= 1e-5 * mq.abs().max(1.0)
+    }
+
+    #[test]
+    fn chunks_are_512_rows_and_a_small_batch_is_halved_unless_tiny() {
+        assert_eq!(
+            [4096, 1300, 513, 512, 256, 129, 128, 127, 37].map(engine::chunk_rows),
+            [512, 512, 512, 256, 128, 65, 64, 127, 37]
         );
-        for (i, r) in runs.iter().enumerate().skip(1) {
-            assert!(r == &runs[0], "{} lanes differ from one lane", i + 1);
-        }
     }
 
     #[test]
