@@ -443,11 +443,11 @@ impl Workspace {
     /// and rewards `r`. Both gradients are taken before either network moves (baselines).
     ///
     /// In fp32 the rows go through in chunks of [`chunk_rows`] rows: the activations of a chunk
-    /// stay in the core's cache, which large fp32 batches otherwise thrash. The lanes take chunks from a shared counter (a lane the actor's process
-    /// preempts just takes fewer), each chunk into its own slot, and the slots are summed in chunk
-    /// order, so the result is the same for any number of lanes. bf16 runs the whole batch at
-    /// once on one lane (its gradients are summed by the matmul in fp32, not across chunks in
-    /// bf16), with libtorch's own threads.
+    /// stay in the core's cache, which large fp32 batches otherwise thrash. The lanes take chunks
+    /// from a shared counter (a lane the actor's process preempts just takes fewer), each chunk
+    /// into its own slot, and the slots are summed in chunk order, so the result is the same for
+    /// any number of lanes. bf16 runs the whole batch at once on one lane (its gradients are
+    /// summed by the matmul in fp32, not across chunks in bf16), with libtorch's own threads.
     pub fn gradients(&mut self, m: &Masters<'_>, c: Coefs, x: &[f32], x2: &[f32], u: &[f32], r: &[f32]) -> Losses {
         let n = r.len();
         let (d, a) = (self.lanes[0].d_in, self.lanes[0].act);
@@ -645,8 +645,9 @@ const MIN_HALF: usize = 64;
 /// Rows per fp32 chunk for a batch of `n`: [`FP32_CHUNK`], and a batch of at most that in two
 /// halves (if each has at least [`MIN_HALF`] rows), so that two lanes share a small batch too.
 /// A function of `n` alone, so the result does not depend on the lanes. Measured on an AMD EPYC
-/// (AVX2), batch 256 (FetchReach's): 2 lanes 41-47k samples/s with two 128-row chunks against
-/// 24-27k with one; 1 lane 22.0k against 24.3k (the price of the smaller matmuls).
+/// (AVX2), batch 256 (FetchReach's), alternating the two builds: 2 lanes 39-47k samples/s with
+/// two 128-row chunks against 24-27k with one; 1 lane 22.0-25.9k against 24.0-25.4k (the price
+/// of the smaller matmuls).
 pub fn chunk_rows(n: usize) -> usize {
     if n > FP32_CHUNK {
         FP32_CHUNK
