@@ -431,9 +431,8 @@ impl Workspace {
     /// Whether this workspace serves `precision`, `n` rows, `lanes` lanes and these masters.
     pub fn fits(&self, precision: ResolvedPrecision, n: usize, lanes: usize, m: &Masters<'_>) -> bool {
         let fp32 = precision == ResolvedPrecision::Fp32;
-        let rows = if fp32 { chunk_rows(n) } else { n };
         self.precision == precision
-            && rows <= self.cap
+            && rows_per_chunk(precision, n) <= self.cap
             && (!fp32 || self.lanes.len() == lanes.max(1))
             && self.master_ptrs == m.ptrs()
     }
@@ -461,7 +460,7 @@ impl Workspace {
                 dst.copy_(src);
             }
         }
-        let cap = if self.precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { n };
+        let cap = rows_per_chunk(self.precision, n);
         debug_assert!(cap <= self.cap, "the workspace fits the batch");
         let chunks = n.div_ceil(cap);
         while self.slots.len() < chunks {
@@ -656,6 +655,12 @@ pub fn chunk_rows(n: usize) -> usize {
     } else {
         n
     }
+}
+
+/// Rows per chunk of a batch of `n` in `precision`: [`chunk_rows`] in fp32, the whole batch in
+/// bf16. The workspace's capacity is the largest this has been.
+pub fn rows_per_chunk(precision: ResolvedPrecision, n: usize) -> usize {
+    if precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { n }
 }
 
 /// Loss sums of a chunk, or over the chunks of a batch.

@@ -159,7 +159,7 @@ impl Ddpg {
         if !self.ws.as_ref().is_some_and(|ws| ws.fits(pr.precision, n, pr.threads, &m)) {
             // Grow to the largest batch (fp32: chunk) seen (a masked batch may be smaller than
             // the next one).
-            let rows = if pr.precision == ResolvedPrecision::Fp32 { engine::chunk_rows(n) } else { n };
+            let rows = engine::rows_per_chunk(pr.precision, n);
             let cap = self.ws.as_ref().map_or(rows, |ws| ws.cap.max(rows));
             self.ws = Some(Workspace::new(pr.precision, cap, pr.threads, &self.actor, &self.critic, od + gd, ad, &m));
         }
