@@ -29,6 +29,11 @@ pub struct RaceRow {
     pub steps: Option<u64>,
     pub sustained_secs: Option<f64>,
     pub sustained_steps: Option<u64>,
+    /// Env steps and wall seconds at the run's last complete evaluation, and its best success:
+    /// how far a run that did not reach the target got.
+    pub last_steps: Option<u64>,
+    pub last_secs: Option<f64>,
+    pub best: Option<f64>,
     pub precision: String,
     pub cpu: String,
 }
@@ -68,11 +73,42 @@ fn rows(dirs: &[RunData], target: f64) -> Vec<RaceRow> {
                 steps: first.map(|p| p.env_steps),
                 sustained_secs: sus.map(|p| p.wall_secs),
                 sustained_steps: sus.map(|p| p.env_steps),
+                last_steps: r.points.last().map(|p| p.env_steps),
+                last_secs: r.points.last().map(|p| p.wall_secs),
+                best: r.points.iter().map(|p| p.success).max_by(f64::total_cmp),
                 precision: summary.as_ref().and_then(|s| s.precision.clone()).unwrap_or_else(|| "?".into()),
                 cpu: summary.and_then(|s| s.cpu).unwrap_or_else(|| "?".into()),
             }
         })
         .collect()
+}
+
+/// When a run first reached the target, or how far it got without.
+fn first_cell(r: &RaceRow) -> String {
+    match (r.secs, r.steps, r.last_steps, r.last_secs, r.best) {
+        (Some(t), Some(n), ..) => format!("{t:.0} s, {n} env steps"),
+        (_, _, Some(n), Some(t), Some(b)) => format!("not reached by {n} env steps ({t:.0} s, best eval {b})"),
+        _ => "not reached (no complete evaluation)".to_string(),
+    }
+}
+
+/// The env-steps ratio of run `x` (group `a`) to `y` (group `b`, the same seed), or the bound a
+/// run that did not reach the target still gives: it would have needed more than its last
+/// evaluation's env steps.
+fn ratio_cell(a: &str, b: &str, x: &RaceRow, y: Option<&RaceRow>) -> String {
+    let Some(y) = y else { return format!("– (no {b} run of this seed)") };
+    match (x.steps, y.steps) {
+        (Some(p), Some(q)) => format!("{:.2}", p as f64 / q as f64),
+        (Some(p), None) => match y.last_steps {
+            Some(m) if m > 0 => format!("< {:.2} ({b} did not reach the target by {m} env steps)", p as f64 / m as f64),
+            _ => format!("– ({b} did not reach the target)"),
+        },
+        (None, Some(q)) => match x.last_steps {
+            Some(m) => format!("> {:.2} ({a} did not reach the target by {m} env steps)", m as f64 / q as f64),
+            None => format!("– ({a} did not reach the target)"),
+        },
+        (None, None) => "– (neither reached the target)".to_string(),
+    }
 }
 
 /// The report as text.
@@ -86,16 +122,12 @@ pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
     for g in &groups {
         let rows = rows(&g.runs, args.target);
         let _ = writeln!(out, "{} (target {}):", g.label, args.target);
-        let reach = |secs: Option<f64>, steps: Option<u64>| match (secs, steps) {
-            (Some(t), Some(n)) => format!("{t:.0} s, {n} env steps"),
-            _ => "not reached".to_string(),
-        };
         for r in &rows {
             let _ = writeln!(
                 out,
                 "  seed {:>3}: first {}; sustained {}; {} on {}; {}",
                 cell(r.seed),
-                reach(r.secs, r.steps),
+                first_cell(r),
                 match (r.sustained_secs, r.sustained_steps) {
                     (Some(t), Some(n)) => format!("{t:.0} s, {n} env steps"),
                     _ => "–".to_string(),
@@ -124,12 +156,7 @@ pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
         let _ = writeln!(out, "env steps {a} / {b}, same seeds:");
         for r in ra {
             let other = rb.iter().find(|o| o.seed == r.seed);
-            let ratio = match (r.steps, other.and_then(|o| o.steps)) {
-                (Some(x), Some(y)) => format!("{:.2}", x as f64 / y as f64),
-                (Some(_), None) => format!("{b} did not reach the target"),
-                _ => "–".to_string(),
-            };
-            let _ = writeln!(out, "  seed {}: {ratio}", cell(r.seed));
+            let _ = writeln!(out, "  seed {}: {}", cell(r.seed), ratio_cell(a, b, r, other));
         }
     }
     Ok(out)
@@ -151,5 +178,38 @@ mod tests {
         assert_eq!(median_if_all(&[Some(4.0), Some(1.0)]), Some(2.5));
         assert_eq!(median_if_all(&[Some(4.0), None]), None, "a seed that never got there is not left out");
         assert_eq!(median_if_all::<f64>(&[]), None);
+    }
+
+    fn row(steps: Option<u64>, last: Option<u64>) -> RaceRow {
+        RaceRow {
+            dir: "d".into(),
+            seed: Some(0),
+            secs: steps.map(|s| s as f64 / 100.0),
+            steps,
+            sustained_secs: None,
+            sustained_steps: None,
+            last_steps: last,
+            last_secs: last.map(|s| s as f64 / 100.0),
+            best: last.map(|_| 0.4),
+            precision: "fp32".into(),
+            cpu: "c".into(),
+        }
+    }
+
+    #[test]
+    fn a_run_short_of_the_target_still_bounds_the_ratio() {
+        let (hit, miss) = (row(Some(600), Some(800)), row(None, Some(800)));
+        assert_eq!(ratio_cell("a", "b", &hit, Some(&row(Some(400), Some(400)))), "1.50");
+        assert_eq!(ratio_cell("a", "b", &hit, Some(&miss)), "< 0.75 (b did not reach the target by 800 env steps)");
+        assert_eq!(
+            ratio_cell("a", "b", &miss, Some(&row(Some(400), Some(400)))),
+            "> 2.00 (a did not reach the target by 800 env steps)"
+        );
+        assert_eq!(ratio_cell("a", "b", &miss, Some(&miss)), "– (neither reached the target)");
+        assert_eq!(ratio_cell("a", "b", &hit, None), "– (no b run of this seed)");
+        assert_eq!(ratio_cell("a", "b", &hit, Some(&row(None, None))), "– (b did not reach the target)");
+        assert_eq!(first_cell(&hit), "6 s, 600 env steps");
+        assert_eq!(first_cell(&miss), "not reached by 800 env steps (8 s, best eval 0.4)");
+        assert_eq!(first_cell(&row(None, None)), "not reached (no complete evaluation)");
     }
 }

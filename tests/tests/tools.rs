@@ -213,11 +213,18 @@ fn race_report_gives_hand_computed_times_medians_and_ratios() {
     assert_eq!(lines[3], "  median over 2 seed(s): 3 s, 3000 env steps", "{text}");
     assert_eq!(lines[4], "slow (target 0.9):", "{text}");
     assert!(lines[5].starts_with("  seed   0: first 4 s, 4000 env steps; sustained –;"), "{text}");
-    assert!(lines[6].starts_with("  seed   1: first not reached; sustained –;"), "{text}");
+    assert!(
+        lines[6].starts_with("  seed   1: first not reached by 4000 env steps (4 s, best eval 0.8); sustained –;"),
+        "{text}"
+    );
     assert_eq!(lines[7], "  median over 2 seed(s): – (a seed did not reach the target)", "{text}");
     assert_eq!(
         &lines[8..],
-        ["env steps fast / slow, same seeds:", "  seed 0: 0.50", "  seed 1: slow did not reach the target"],
+        [
+            "env steps fast / slow, same seeds:",
+            "  seed 0: 0.50",
+            "  seed 1: < 1.00 (slow did not reach the target by 4000 env steps)"
+        ],
         "{text}"
     );
     let o = learner(&[os("race-report"), os("--target"), os("1.5"), d("fast-s0").as_os_str()]);
