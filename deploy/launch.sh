@@ -65,6 +65,7 @@ source "${ERHER_DEPS:-.deps}/env.sh"
 if [ -n "$resume" ]; then
   [ -f "$resume/config.toml" ] || { echo "launch: --resume $resume: no config.toml there (not a run folder)" >&2; exit 2; }
   run_dir="$resume"
+  config="$resume/config.toml"  # the task below comes from the run's own config
 elif [ -z "$config" ]; then
   # shellcheck source=task-config.sh
   source deploy/task-config.sh

@@ -277,6 +277,28 @@ fn log_has(path: &Path, needle: &str) -> bool {
     std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
 }
 
+/// `launch.sh --resume RUN` with a larger budget continues the run's curve from its checkpoint
+/// (it used to stop at reading the task from an empty config path).
+#[test]
+fn launch_resumes_a_finished_run_with_a_larger_budget() {
+    let mut h = Harness::new("launch-resume");
+    let run_dir = h.path("run");
+    let dir = run_dir.to_str().unwrap();
+    let common = ["--actors", "1", "--threads", "1", "--no-render"];
+    let (pid, _) = h.spawn_launch(&[&common[..], &["--env-steps", "1000", "--run-dir", dir]].concat());
+    let status = h.wait_exit("launch.sh", pid);
+    assert!(status.success(), "first launch failed ({})\n{}", describe_status(&status), h.logs());
+    assert_eq!(u64_of(&read_json(&run_dir.join("summary.json")), "env_steps"), 1000);
+
+    let (pid, _) = h.spawn_launch(&[&common[..], &["--env-steps", "2000", "--resume", dir]].concat());
+    let status = h.wait_exit("launch.sh", pid);
+    assert!(status.success(), "resumed launch failed ({})\n{}", describe_status(&status), h.logs());
+    let s = read_json(&run_dir.join("summary.json"));
+    assert_eq!(u64_of(&s, "env_steps"), 2000, "{s}");
+    let epochs: Vec<String> = metrics_rows(&run_dir).iter().map(|r| r["epoch"].clone()).collect();
+    assert_eq!(epochs, ["0", "1"], "one curve, each epoch once");
+}
+
 /// The launcher trains FetchReach with one actor to an evaluation success of 0.9, then stops
 /// the actor, removes the run's shared memory and exits 0. Every epoch's row holds exactly the
 /// configured 10 evaluation episodes, all of the version published at that epoch's end, and
