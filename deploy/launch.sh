@@ -57,6 +57,10 @@ if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
   echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
   exit 2
 fi
+if [ -n "$resume" ] && { [ -n "$config" ] || [ -n "$task" ] || [ -n "$run_dir" ]; }; then
+  echo "launch: --resume $resume continues that run with its own config, task and folder; drop --config, --task and --run-dir" >&2
+  exit 2
+fi
 if [ -n "$config" ] && [ ! -f "$config" ]; then echo "launch: --config $config: no such file" >&2; exit 2; fi
 
 bash deploy/setup.sh

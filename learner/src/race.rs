@@ -83,11 +83,18 @@ fn rows(dirs: &[RunData], target: f64) -> Vec<RaceRow> {
         .collect()
 }
 
+/// A point of a run as the report prints it.
+fn at(secs: Option<f64>, steps: Option<u64>) -> Option<String> {
+    Some(format!("{:.0} s, {} env steps", secs?, steps?))
+}
+
 /// When a run first reached the target, or how far it got without.
 fn first_cell(r: &RaceRow) -> String {
-    match (r.secs, r.steps, r.last_steps, r.last_secs, r.best) {
-        (Some(t), Some(n), ..) => format!("{t:.0} s, {n} env steps"),
-        (_, _, Some(n), Some(t), Some(b)) => format!("not reached by {n} env steps ({t:.0} s, best eval {b})"),
+    if let Some(first) = at(r.secs, r.steps) {
+        return first;
+    }
+    match (r.last_steps, r.last_secs, r.best) {
+        (Some(n), Some(t), Some(b)) => format!("not reached by {n} env steps ({t:.0} s, best eval {b})"),
         _ => "not reached (no complete evaluation)".to_string(),
     }
 }
@@ -128,10 +135,7 @@ pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
                 "  seed {:>3}: first {}; sustained {}; {} on {}; {}",
                 cell(r.seed),
                 first_cell(r),
-                match (r.sustained_secs, r.sustained_steps) {
-                    (Some(t), Some(n)) => format!("{t:.0} s, {n} env steps"),
-                    _ => "–".to_string(),
-                },
+                at(r.sustained_secs, r.sustained_steps).unwrap_or_else(|| "–".to_string()),
                 r.precision,
                 r.cpu,
                 r.dir

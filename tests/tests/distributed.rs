@@ -802,6 +802,8 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
         (&["--bogus"][..], "unknown flag --bogus"),
         (&["--actors", "0"][..], "--actors must be 1..16, got 0"),
         (&["--actors", "1", "--run-dir", occupied_s][..], "already holds a run"),
+        (&["--resume", occupied_s, "--task", "fetch-push"][..], "drop --config, --task and --run-dir"),
+        (&["--resume", occupied_s, "--config", "configs/fetch-reach.toml"][..], "drop --config, --task and --run-dir"),
     ] {
         let mut cmd = Command::new("bash");
         cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh").args(args);
