@@ -225,11 +225,13 @@ fn buffer_rates(task: TaskId, mode: HerMode, rule: RankRule, threshold: Option<f
     let insert_rate = (n_insert * steps) as f64 / t0.elapsed().as_secs_f64();
     let mut b = Batch::default();
     let n_sample = (512_000 / batch).max(10);
-    let t0 = Instant::now();
+    let (t0, mut rows) = (Instant::now(), 0);
     for _ in 0..n_sample {
         rb.sample(batch, threshold, &mut rng, &mut b);
+        rows += b.n;
     }
-    let sample_rate = (n_sample * batch) as f64 / t0.elapsed().as_secs_f64();
+    // Rows actually produced: the released-code mask drops some.
+    let sample_rate = rows as f64 / t0.elapsed().as_secs_f64();
     (insert_rate, sample_rate)
 }
 
@@ -309,6 +311,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         ("insert / none", HerMode::Insert, RankRule::None, None),
         ("insert / paper 0.3", HerMode::Insert, RankRule::Paper, Some(0.3)),
         ("sample / none", HerMode::Sample, RankRule::None, None),
+        ("sample / paper 0.2 (redraws)", HerMode::Sample, RankRule::Paper, Some(0.2)),
         ("sample / released-code 0.4", HerMode::Sample, RankRule::ReleasedCode, Some(0.4)),
     ];
     cfg.train.threads = 1;

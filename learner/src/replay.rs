@@ -7,7 +7,8 @@
 //!   in t+1..=T), each kept only if the ranking rule passes. Kept transitions are 8-byte
 //!   [`Entry`]s in a second FIFO ring, evicted together with their episode.
 //! - [`HerMode::Sample`] (baselines, SB3): episodes and steps are drawn uniformly at sample time
-//!   and the goal is relabelled with probability k/(1+k).
+//!   and the goal is relabelled with probability k/(1+k). Under the paper rule a refused goal
+//!   redraws the row, so the batch stays full and holds what insert mode would store.
 //!
 //! The released-code rule is a sample-time mask in either mode: rows with `‖ag_{t+1} − g‖ ≥ thr`
 //! are dropped and the minibatch shrinks. Rewards are recomputed with `erher_common::goal`.
@@ -21,6 +22,8 @@ use crate::ranking::{RankRule, RankStats, keeps};
 
 /// `goal_t` value of an entry that keeps the episode's original goal.
 const ORIGINAL: u8 = u8::MAX;
+/// Draws of one sample-mode row under the paper rule before it takes its original goal.
+const MAX_DRAWS: usize = 1024;
 
 /// One stored transition in insert mode: an index into the episode ring.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -318,23 +321,7 @@ impl ReplayBuffer {
                     (e.slot as usize, e.t as usize, e.goal_t, Some(f32::from(e.reward)))
                 }
                 HerMode::Sample => {
-                    let slot = (oldest_slot + rng.random_range(0..newest)) % self.slots;
-                    let t = rng.random_range(0..self.steps);
-                    let future_p = 1.0 - 1.0 / (1.0 + self.cfg.k as f64);
-                    let goal_t = if rng.random::<f64>() < future_p {
-                        let ft = rng.random_range(t + 1..=self.steps);
-                        if self.cfg.rule == RankRule::Paper && threshold.is_some() {
-                            let d = goal_distance(self.ag_at(slot, ft), self.goal_of(slot));
-                            let keep = keeps(d, threshold);
-                            self.stats.record(d, keep);
-                            if !keep {
-                                continue;
-                            }
-                        }
-                        ft as u8
-                    } else {
-                        ORIGINAL
-                    };
+                    let (slot, t, goal_t) = self.draw_sample_row(oldest_slot, newest, threshold, rng);
                     (slot, t, goal_t, None)
                 }
             };
@@ -356,6 +343,45 @@ impl ReplayBuffer {
             batch.u.extend_from_slice(self.act_at(slot, t));
             batch.r.push(r);
             batch.n += 1;
+        }
+    }
+
+    /// One row in sample mode: an episode among the `newest` from `oldest_slot` and a step, both
+    /// uniform, and with probability k/(1+k) a future goal. Under the paper rule a refused goal
+    /// makes the whole row be drawn again (each proposal counted), so rows are drawn uniformly
+    /// from the transitions insert mode would store and the batch stays full. An original goal is
+    /// always kept (probability ≥ 1/17 per draw with k ≤ 16), so the loop ends; after
+    /// [`MAX_DRAWS`] draws the last one keeps its original goal.
+    fn draw_sample_row<R: Rng>(
+        &mut self,
+        oldest_slot: usize,
+        newest: usize,
+        threshold: Option<f64>,
+        rng: &mut R,
+    ) -> (usize, usize, u8) {
+        let paper = if self.cfg.rule == RankRule::Paper { threshold } else { None };
+        let future_p = 1.0 - 1.0 / (1.0 + self.cfg.k as f64);
+        let mut draws = 0;
+        loop {
+            let slot = (oldest_slot + rng.random_range(0..newest)) % self.slots;
+            let t = rng.random_range(0..self.steps);
+            if rng.random::<f64>() >= future_p {
+                return (slot, t, ORIGINAL);
+            }
+            let ft = rng.random_range(t + 1..=self.steps);
+            if paper.is_none() {
+                return (slot, t, ft as u8);
+            }
+            let d = goal_distance(self.ag_at(slot, ft), self.goal_of(slot));
+            let keep = keeps(d, paper);
+            self.stats.record(d, keep);
+            draws += 1;
+            if keep {
+                return (slot, t, ft as u8);
+            }
+            if draws >= MAX_DRAWS {
+                return (slot, t, ORIGINAL);
+            }
         }
     }
 
@@ -596,6 +622,38 @@ mod tests {
                 assert!(b.g[i * 3] >= (t + 1.0) * 0.1 - 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn sample_mode_paper_rule_redraws_to_a_full_batch_with_insert_modes_mix() {
+        // ag moves along x by 0.1 per step, the original goal sits at x = 0: with threshold 0.25
+        // only the goals at x = 0.1 and 0.2 pass. Per step t the chance that a future goal passes
+        // is 2/5, 1/4, 0, 0, 0, so insert mode stores 4·0.65 relabels per 5 originals and samples
+        // a relabelled row with probability 2.6/7.6 = 0.342; sample mode must match it.
+        let ep = line_episode(&[0.0, 0.1, 0.2, 0.3, 0.4, 0.5], 0.0);
+        let thr = Some(0.25);
+        let share_of = |b: &Batch| (0..b.n).filter(|&i| b.g[i * 3] != 0.0).count() as f64 / b.n as f64;
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut sample = ReplayBuffer::new(cfg(HerMode::Sample, RankRule::Paper, 4), 5).expect("buffer");
+        sample.insert(&ep, thr, &mut rng).expect("insert");
+        let mut b = Batch::default();
+        sample.sample(20_000, thr, &mut rng, &mut b);
+        assert_eq!(b.n, 20_000, "a refused goal redraws its row: the batch stays full");
+        for i in 0..b.n {
+            assert!(b.g[i * 3] < 0.25, "row {i} trains on a refused goal {}", b.g[i * 3]);
+        }
+        let stats = sample.rank_stats();
+        assert!(stats.kept < stats.proposed, "refusals were proposed and counted");
+        let expected = 2.6 / 7.6;
+        assert!((share_of(&b) - expected).abs() < 0.015, "sample mode share {}", share_of(&b));
+
+        let mut insert = ReplayBuffer::new(cfg(HerMode::Insert, RankRule::Paper, 4), 5).expect("buffer");
+        for _ in 0..200 {
+            insert.insert(&ep, thr, &mut rng).expect("insert");
+        }
+        let mut bi = Batch::default();
+        insert.sample(20_000, thr, &mut rng, &mut bi);
+        assert!((share_of(&bi) - share_of(&b)).abs() < 0.02, "insert {} vs sample {}", share_of(&bi), share_of(&b));
     }
 
     #[test]
