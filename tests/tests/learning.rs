@@ -1,7 +1,8 @@
 //! The learning test of the learner core: FetchReach in one process (`erher-learner serial`)
 //! reaches an evaluation success rate of at least 0.9 (10 deterministic episodes) within 10,000
-//! training environment steps, with the paper's threshold 0.3 in fp32 and with plain HER in bf16
-//! (on AMX where the CPU has it; elsewhere bf16 runs slower, but must learn the same).
+//! training environment steps, with the paper's threshold 0.3 in fp32, with plain HER in bf16
+//! (on AMX where the CPU has it; elsewhere bf16 runs slower, but must learn the same), and with
+//! the paper rule at 0.2 in sample mode (refused relabels redraw their rows).
 
 use std::process::Command;
 
@@ -39,6 +40,13 @@ fn fetch_reach_learns_with_paper_threshold_0_3_in_fp32() {
     assert_eq!(s["rule"], "paper");
     assert_eq!(s["threshold"], 0.3);
     assert_eq!(s["precision"], "fp32");
+    assert_learned(&s);
+}
+
+#[test]
+fn fetch_reach_learns_with_the_paper_rule_in_sample_mode() {
+    let s = serial_run(&["--her-mode", "sample", "--threshold", "0.2", "--seed", "0", "--precision", "fp32"]);
+    assert_eq!((&s["mode"], &s["rule"], &s["threshold"]), (&"sample".into(), &"paper".into(), &0.2.into()));
     assert_learned(&s);
 }
 
