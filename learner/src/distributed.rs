@@ -295,6 +295,9 @@ pub fn serve(
     info!(run_id = %opts.run_id, task = %cfg.task, rule = %cfg.effective_rule(), %threshold,
         learner = format!("{learner:016x}"), "learner waiting for actors");
     let mut draining: Option<(StopReason, Instant)> = None;
+    // Time spent waiting for data with no update due: what the learner lost to its actors.
+    let mut idle = Duration::ZERO;
+    let serving = Instant::now();
     let stop_reason = loop {
         // Stopping: a signal at once; a budget or the target once the updates the data allows are
         // done and the open evaluations are in.
@@ -404,9 +407,12 @@ pub fn serve(
             } else if active(&actors) > 0 && broadcast.at.elapsed() > HEARTBEAT {
                 broadcast.resend(&trainer, publisher, who)?;
             }
+            let t0 = Instant::now();
             source.wait(Duration::from_millis(20))?;
+            idle += t0.elapsed();
         }
     };
+    let served = serving.elapsed().as_secs_f64();
     // Nothing is taken (or acknowledged to a remote actor) after this, so the report below counts
     // every episode an actor was told the learner has.
     source.close();
@@ -427,7 +433,8 @@ pub fn serve(
     }
     info!(reason = %stop_reason, received = st.received, accepted = st.accepted, rejected = st.rejected,
         rejected_by_reason = ?st.rejected_by_reason, gaps = st.seq.missing, duplicates = st.duplicates_dropped,
-        eval_refused = session.eval_refused, foreign_evals, refused = ?refusals.by_reason, "learner stopping");
+        eval_refused = session.eval_refused, foreign_evals, refused = ?refusals.by_reason,
+        idle_secs = format!("{:.1}", idle.as_secs_f64()), served_secs = format!("{served:.1}"), "learner stopping");
     let eval_refused = session.eval_refused;
     let summary = session.finish(&trainer, stop_reason, &[])?;
     let mut report = serde_json::json!({
@@ -437,6 +444,7 @@ pub fn serve(
             "refused_by_reason": refusals.by_reason, "incarnations": st.seq.incarnations,
             "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
             "eval_refused": eval_refused, "eval_foreign": foreign_evals,
+            "learner_idle_secs": idle.as_secs_f64(), "learner_served_secs": served,
     });
     if let Some((key, value)) = source.extra_report() {
         report[key] = value;
