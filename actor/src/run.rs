@@ -148,6 +148,8 @@ pub struct ActorSetup {
     pub max_episodes: Option<u64>,
     /// Training episodes per weights version before waiting for newer weights (0 = no limit).
     pub max_episodes_per_version: u32,
+    /// Training episodes it may hold beyond one version's share (see [`grant`]).
+    pub lead_episodes: u32,
     /// The run whose learner (the owner of its run-id lock, see [`erher_common::owner`]) this
     /// actor follows; `None` follows any (tests over the in-process transport).
     pub run_id: Option<String>,
@@ -170,6 +172,7 @@ impl ActorSetup {
             send_timeout: Duration::from_millis(cfg.actors.send_timeout_ms),
             max_episodes,
             max_episodes_per_version: cfg.max_episodes_per_version(),
+            lead_episodes: cfg.actors.lead_episodes,
             run_id: None,
         }
     }
@@ -467,6 +470,17 @@ pub fn per_version_limit(max: u32, quota: u32) -> u32 {
     }
 }
 
+/// The training episodes an actor may make before it waits again, after a weights message that
+/// allows `limit` per version (0 = no limit, then this is unused): each message grants `limit`
+/// more on top of what is left (`credit`), and at most `limit + lead` are held (the first weights
+/// give `limit + lead`). With `lead = 0`
+/// that is the lockstep of one share per message; with `lead > 0` the actor keeps up to `lead`
+/// episodes in hand, so the learner finds one waiting when it publishes, while the number of
+/// episodes per message in the long run stays `limit`.
+pub fn grant(credit: u32, limit: u32, lead: u32) -> u32 {
+    credit.saturating_add(limit).min(limit.saturating_add(lead))
+}
+
 /// Updates the ledger; a ledger that cannot be written is dropped with one warning (the counts are
 /// bookkeeping, not a reason to stop producing).
 fn note_ledger(ledger: &mut Option<LedgerWriter>, produced: u64, delivered: u64) {
@@ -493,7 +507,8 @@ struct WeightsState {
     version: u64,
     learner: u64,
     quota: u32,
-    train_with_version: u32,
+    /// Training episodes still allowed before waiting for newer weights ([`grant`]).
+    credit: u32,
     evals: Vec<EvalRequest>,
     eval_actors: Vec<u32>,
     /// `(learner, epoch, index)` of the evaluation episodes this process made for open requests.
@@ -521,23 +536,26 @@ impl WeightsState {
             version: first.version,
             learner: first.learner,
             quota: first.episode_quota,
-            train_with_version: 0,
+            // The first weights: a share and the lead.
+            credit: per_version_limit(setup.max_episodes_per_version, first.episode_quota)
+                .saturating_add(setup.lead_episodes),
             evals: std::mem::take(&mut first.evals),
             eval_actors: std::mem::take(&mut first.eval_actors),
             ran: Vec::new(),
         })
     }
 
-    /// Takes a newer message (every message releases the per-version wait); returns whether its
-    /// version differs from the one held.
-    fn apply(&mut self, w: &mut WeightsMsg) -> Result<bool, RunError> {
+    /// Takes a newer message (every message grants a share, releasing the per-version wait);
+    /// returns whether its version differs from the one held.
+    fn apply(&mut self, setup: &ActorSetup, w: &mut WeightsMsg) -> Result<bool, RunError> {
         let (o, g) = stats_of(&mut w.policy);
         self.policy.update(&w.policy.params, o, g)?;
         let changed = w.version != self.version || w.learner != self.learner;
         self.version = w.version;
         self.learner = w.learner;
         self.quota = w.episode_quota;
-        self.train_with_version = 0;
+        let limit = per_version_limit(setup.max_episodes_per_version, self.quota);
+        self.credit = grant(self.credit, limit, setup.lead_episodes);
         self.evals = std::mem::take(&mut w.evals);
         self.eval_actors = std::mem::take(&mut w.eval_actors);
         // Forget what was run for requests that are closed.
@@ -604,7 +622,7 @@ pub fn actor_loop(
         }
         note_ledger(ledger, seq, summary.delivered);
         if let Some(mut w) = follow.latest(weights, None)? {
-            summary.weights_versions += u64::from(state.apply(&mut w)?);
+            summary.weights_versions += u64::from(state.apply(setup, &mut w)?);
         }
         let kind = match state.next_eval(setup.actor_id)? {
             Some(job) => {
@@ -617,7 +635,7 @@ pub fn actor_loop(
             }
             None => {
                 let limit = per_version_limit(setup.max_episodes_per_version, state.quota);
-                if limit > 0 && state.train_with_version >= limit {
+                if limit > 0 && state.credit == 0 {
                     // Deliver what is queued (the learner needs it to make new weights), then wait.
                     if !drain(sink, 0, stop, &mut summary)? {
                         break;
@@ -629,7 +647,7 @@ pub fn actor_loop(
                         }
                         // Every message is a new publish (a restarted learner may reuse a version number).
                         if let Some(mut w) = follow.latest(weights, Some(WAIT_SLICE))? {
-                            summary.weights_versions += u64::from(state.apply(&mut w)?);
+                            summary.weights_versions += u64::from(state.apply(setup, &mut w)?);
                             continue 'episodes;
                         }
                         if log.due() {
@@ -643,7 +661,7 @@ pub fn actor_loop(
                 }
                 rollout::run_episode(env, &mut state.policy, Some(setup.explore), &mut rng, &mut scratch, &mut ep)?;
                 ep.meta.policy_version = state.version;
-                state.train_with_version += 1;
+                state.credit = state.credit.saturating_sub(1);
                 EpisodeKind::Train
             }
         };
@@ -845,11 +863,11 @@ mod tests {
         let jobs: Vec<_> = std::iter::from_fn(|| st.next_eval(1).unwrap()).map(|j| j.index).collect();
         assert_eq!(jobs, [0, 1]);
         // The same request again (the learner has not seen the results yet): nothing new.
-        st.apply(&mut msg.clone()).unwrap();
+        st.apply(&setup, &mut msg.clone()).unwrap();
         assert_eq!(st.next_eval(1).unwrap(), None);
         // The request closed, then a new one: its episodes run.
         msg.evals[0].epoch = 1;
-        st.apply(&mut msg.clone()).unwrap();
+        st.apply(&setup, &mut msg.clone()).unwrap();
         assert_eq!(st.next_eval(1).unwrap().map(|j| (j.epoch, j.index)), Some((1, 0)));
         assert_eq!(st.ran.len(), 1, "closed requests are forgotten");
         assert_eq!(st.next_eval(7).unwrap(), None, "actor 7 is not in the share");
@@ -859,23 +877,49 @@ mod tests {
     /// (sleeping) until stopped, and reports the undelivered ones as lost.
     #[test]
     fn without_a_learner_production_pauses_at_the_outbox_bound() {
-        let Some(s) = run_without_learner(0, 0) else { return };
+        let Some(s) = run_without_learner(0, 0, 0) else { return };
         assert_eq!(s.episodes, OUTBOX_BOUND as u64 + 1, "{s:?}");
         assert_eq!((s.delivered, s.pending_lost, s.signalled), (0, s.episodes, true), "{s:?}");
     }
 
     #[test]
     fn without_new_weights_production_pauses_at_the_per_version_limit() {
-        let Some(s) = run_without_learner(2, 0) else { return };
+        let Some(s) = run_without_learner(2, 0, 0) else { return };
         assert_eq!(s.episodes, 2, "{s:?}");
         assert!(s.signalled);
         // The learner's quota (its share for this actor) lowers the limit.
-        let Some(s) = run_without_learner(2, 1) else { return };
+        let Some(s) = run_without_learner(2, 1, 0) else { return };
         assert_eq!(s.episodes, 1, "{s:?}");
+        // The lead adds its episodes once, on top of the share.
+        let Some(s) = run_without_learner(2, 1, 1) else { return };
+        assert_eq!(s.episodes, 2, "{s:?}");
+        let Some(s) = run_without_learner(2, 0, 3) else { return };
+        assert_eq!(s.episodes, 5, "{s:?}");
+    }
+
+    #[test]
+    fn each_message_grants_a_share_and_the_lead_caps_what_is_held() {
+        // Lockstep: every message gives exactly one share, whatever was left.
+        assert_eq!(grant(0, 2, 0), 2);
+        assert_eq!(grant(1, 2, 0), 2);
+        // A lead of 1: one episode in hand at most, however many messages arrive unused.
+        assert_eq!(grant(0, 2, 1), 2);
+        assert_eq!(grant(1, 2, 1), 3);
+        assert_eq!(grant(3, 2, 1), 3);
+        // In the long run one share per message: make 2, get 2, from the first message's 2 + 1.
+        let mut credit = 3;
+        let mut made = 0;
+        for _ in 0..100 {
+            made += credit.min(2);
+            credit -= credit.min(2);
+            credit = grant(credit, 2, 1);
+        }
+        assert_eq!((made, credit), (200, 3));
+        assert_eq!(grant(u32::MAX, u32::MAX, u32::MAX), u32::MAX, "saturates, no overflow");
     }
 
     /// Runs the actor loop for 1.5 s with weights once published and no learner reading.
-    fn run_without_learner(per_version: u32, quota: u32) -> Option<RunSummary> {
+    fn run_without_learner(per_version: u32, quota: u32, lead: u32) -> Option<RunSummary> {
         let Ok(assets) = tasks::find_assets_dir() else {
             println!("note: MuJoCo assets not installed; skipping");
             return None;
@@ -886,6 +930,7 @@ mod tests {
         let mut setup = ActorSetup::from_config(&cfg, 1, 2, Some(50));
         setup.send_timeout = Duration::from_millis(20);
         setup.max_episodes_per_version = per_version;
+        setup.lead_episodes = lead;
         let mut env = tasks::make_env(cfg.task, tasks::load_model(cfg.task, &assets).unwrap()).unwrap();
         let n = setup.shape.n_params();
         let mut icfg = InprocConfig::new(cfg.task);

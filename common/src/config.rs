@@ -201,6 +201,11 @@ pub struct ActorsConfig {
     /// An actor produces at most this many training episodes with one weights version, then
     /// waits for newer weights (bounds policy lag, as Sample Factory's max_policy_lag); 0 = no limit.
     pub max_episodes_per_version: u32,
+    /// Training episodes an actor may make beyond its per-version share while the learner trains
+    /// on the last ones (each weights message grants one share; at most share + lead are held),
+    /// so the learner finds the next episode waiting instead of idling while it is rolled out;
+    /// 0 = lockstep. The update ratio is the learner's and does not change with it.
+    pub lead_episodes: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -269,7 +274,7 @@ impl Default for TrainConfig {
 
 impl Default for ActorsConfig {
     fn default() -> Self {
-        ActorsConfig { weights_every_updates: 40, send_timeout_ms: 2000, max_episodes_per_version: 2 }
+        ActorsConfig { weights_every_updates: 40, send_timeout_ms: 2000, max_episodes_per_version: 2, lead_episodes: 1 }
     }
 }
 
@@ -531,6 +536,12 @@ impl Config {
                 format!("{} is out of range 1..=1e9", self.actors.weights_every_updates),
             ));
         }
+        if self.actors.lead_episodes > 1_000_000 {
+            return Err(invalid(
+                "actors.lead_episodes",
+                format!("{} is out of range 0..=1000000", self.actors.lead_episodes),
+            ));
+        }
         if !(1..=3_600_000).contains(&self.actors.send_timeout_ms) {
             return Err(invalid(
                 "actors.send_timeout_ms",
@@ -633,6 +644,7 @@ mod tests {
         assert_eq!(key_of(&|c| c.ddpg.layers = 9), "ddpg.layers");
         assert_eq!(key_of(&|c| c.budget.wall_secs = Some(f64::INFINITY)), "budget.wall_secs");
         assert_eq!(key_of(&|c| c.actors.send_timeout_ms = u64::MAX), "actors.send_timeout_ms");
+        assert_eq!(key_of(&|c| c.actors.lead_episodes = 1_000_001), "actors.lead_episodes");
         assert_eq!(key_of(&|c| c.train.workers_equivalent = 0), "train.workers_equivalent");
         // Memory: the default buffer fits in 1 GB; a hundred times it does not, and says the sizes.
         let c = Config { task: TaskId::FetchPush, ..Config::default() };
@@ -699,6 +711,7 @@ mod tests {
             "budget.wall_secs",
             "actors.weights_every_updates",
             "actors.send_timeout_ms",
+            "actors.lead_episodes",
             "checkpoint.every_minutes",
             "checkpoint.keep",
         ];
@@ -714,7 +727,7 @@ mod tests {
                 u in proptest::collection::vec(wide_usize(), 12),
                 seed in any::<u64>(),
                 budget in (any::<Option<u64>>(), any::<Option<u64>>()),
-                (send, weights_every, per_version) in (any::<u64>(), any::<u64>(), any::<u32>()),
+                (send, weights_every, per_version, lead) in (any::<u64>(), any::<u64>(), any::<u32>(), any::<u32>()),
             ) {
                 let mut c = Config { task: TaskId::ALL[seed as usize % 5], seed, ..Config::default() };
                 c.her.k = u[0];
@@ -739,6 +752,7 @@ mod tests {
                 c.budget.wall_secs = (seed % 3 == 0).then_some(f[(seed as usize / 3) % 14]);
                 (c.actors.send_timeout_ms, c.actors.weights_every_updates, c.actors.max_episodes_per_version) =
                     (send, weights_every, per_version);
+                c.actors.lead_episodes = lead;
                 // Through TOML, as a file would arrive.
                 let text = c.to_toml();
                 let parsed = Config::from_toml_str(&text, "fuzz.toml");
