@@ -473,10 +473,9 @@ pub fn per_version_limit(max: u32, quota: u32) -> u32 {
 /// The training episodes an actor may make before it waits again, after a weights message that
 /// allows `limit` per version (0 = no limit, then this is unused): each message grants `limit`
 /// more on top of what is left (`credit`), and at most `limit + lead` are held (the first weights
-/// give `limit + lead`). With `lead = 0`
-/// that is the lockstep of one share per message; with `lead > 0` the actor keeps up to `lead`
-/// episodes in hand, so the learner finds one waiting when it publishes, while the number of
-/// episodes per message in the long run stays `limit`.
+/// give `limit + lead`). With `lead = 0` that is the lockstep of one share per message; with
+/// `lead > 0` the actor keeps up to `lead` episodes in hand, so the learner finds one waiting
+/// when it publishes, while the episodes per message in the long run stay `limit`.
 pub fn grant(credit: u32, limit: u32, lead: u32) -> u32 {
     credit.saturating_add(limit).min(limit.saturating_add(lead))
 }
