@@ -528,20 +528,26 @@ impl WeightsState {
             setup.clip,
             setup.max_u,
         )?;
-        Ok(WeightsState {
+        let mut state = WeightsState {
             eval_policy: policy.clone(),
             eval_policy_of: None,
             policy,
             version: first.version,
             learner: first.learner,
             quota: first.episode_quota,
-            // The first weights: a share and the lead.
-            credit: per_version_limit(setup.max_episodes_per_version, first.episode_quota)
-                .saturating_add(setup.lead_episodes),
+            credit: 0,
             evals: std::mem::take(&mut first.evals),
             eval_actors: std::mem::take(&mut first.eval_actors),
             ran: Vec::new(),
-        })
+        };
+        // The first weights: a share and the lead.
+        state.credit = state.limit(setup).saturating_add(setup.lead_episodes);
+        Ok(state)
+    }
+
+    /// Training episodes per version this actor may make under the held quota.
+    fn limit(&self, setup: &ActorSetup) -> u32 {
+        per_version_limit(setup.max_episodes_per_version, self.quota)
     }
 
     /// Takes a newer message (every message grants a share, releasing the per-version wait);
@@ -553,8 +559,7 @@ impl WeightsState {
         self.version = w.version;
         self.learner = w.learner;
         self.quota = w.episode_quota;
-        let limit = per_version_limit(setup.max_episodes_per_version, self.quota);
-        self.credit = grant(self.credit, limit, setup.lead_episodes);
+        self.credit = grant(self.credit, self.limit(setup), setup.lead_episodes);
         self.evals = std::mem::take(&mut w.evals);
         self.eval_actors = std::mem::take(&mut w.eval_actors);
         // Forget what was run for requests that are closed.
@@ -633,7 +638,7 @@ pub fn actor_loop(
                 EpisodeKind::Eval(EvalTag { epoch: job.epoch, index: job.index })
             }
             None => {
-                let limit = per_version_limit(setup.max_episodes_per_version, state.quota);
+                let limit = state.limit(setup);
                 if limit > 0 && state.credit == 0 {
                     // Deliver what is queued (the learner needs it to make new weights), then wait.
                     if !drain(sink, 0, stop, &mut summary)? {
