@@ -140,6 +140,13 @@ fn a_restarted_learner_gets_what_the_old_one_never_acknowledged_without_an_actor
         seqs.len() >= 10
     });
     assert_eq!(seqs, (0..10).collect::<Vec<_>>(), "each episode once, in order, across the restart");
-    assert!(sink.learner_appearances() >= 2);
+    // The outbox can drain on the 1 s resend timer before the new learner's first beacon reaches
+    // the actor (its route may not be in place for the first one; the learner beacons only when
+    // ticked): keep ticking until the actor has seen it.
+    wait_for("the new learner's beacon at the actor", Duration::from_secs(10), || {
+        publisher.tick().unwrap();
+        sink.flush(Duration::from_millis(10)).unwrap();
+        sink.learner_appearances() >= 2
+    });
     assert_eq!(source.stats().seq.missing, 0);
 }
