@@ -23,6 +23,10 @@ pub struct CpuInfo {
     pub avx2_fma: bool,
     /// Current clock of the first processor (`cpu MHz`), if listed.
     pub mhz: Option<f64>,
+    /// `vendor_id`, e.g. `GenuineIntel`, `AuthenticAMD`.
+    pub vendor: String,
+    /// `cpu family` and `model` of the first processor, if listed.
+    pub family_model: Option<(u32, u32)>,
 }
 
 impl CpuInfo {
@@ -30,6 +34,7 @@ impl CpuInfo {
     pub fn parse(text: &str) -> CpuInfo {
         let mut info = CpuInfo::default();
         let mut flags: Option<&str> = None;
+        let (mut family, mut model): (Option<u32>, Option<u32>) = (None, None);
         for line in text.lines() {
             let Some((key, value)) = line.split_once(':') else { continue };
             let (key, value) = (key.trim(), value.trim());
@@ -38,6 +43,9 @@ impl CpuInfo {
                 "model name" if info.model.is_empty() => info.model = value.to_string(),
                 "flags" if flags.is_none() => flags = Some(value),
                 "cpu MHz" if info.mhz.is_none() => info.mhz = value.parse().ok(),
+                "vendor_id" if info.vendor.is_empty() => info.vendor = value.to_string(),
+                "cpu family" if family.is_none() => family = value.parse().ok(),
+                "model" if model.is_none() => model = value.parse().ok(),
                 _ => {}
             }
         }
@@ -46,6 +54,7 @@ impl CpuInfo {
         info.avx512_bf16 = has("avx512_bf16");
         info.avx512f = has("avx512f");
         info.avx2_fma = has("avx2") && has("fma");
+        info.family_model = family.zip(model);
         if info.model.is_empty() {
             info.model = "unknown CPU".to_string();
         }
@@ -79,6 +88,24 @@ impl CpuInfo {
         (self.amx_bf16).then_some(())?;
         self.mhz.map(|mhz| 1024.0 * mhz * 1e6)
     }
+
+    /// Peak fp32 FLOP/s of one core's FMA units at the listed clock, with the unit's name:
+    /// AVX-512 64 FLOP per cycle (two 512-bit FMA units), AVX2 32 (two 256-bit units), or 16 on
+    /// AMD's first Zen cores (family 0x17, model < 0x30), which split a 256-bit FMA over two
+    /// 128-bit halves. The listed clock is the base clock on most virtual machines, so a core
+    /// running at its boost clock can reach more than 100 % of this.
+    pub fn fma_peak_flops_per_core(&self) -> Option<(f64, &'static str)> {
+        let (per_cycle, unit) = if self.avx512f {
+            (64.0, "AVX-512 FMA")
+        } else if self.avx2_fma {
+            let first_zen =
+                self.vendor == "AuthenticAMD" && self.family_model.is_some_and(|(f, m)| f == 0x17 && m < 0x30);
+            (if first_zen { 16.0 } else { 32.0 }, "AVX2 FMA")
+        } else {
+            return None;
+        };
+        self.mhz.map(|mhz| (per_cycle * mhz * 1e6, unit))
+    }
 }
 
 /// Memory the kernel says is available for new allocations (`MemAvailable` of `/proc/meminfo`,
@@ -104,7 +131,8 @@ mod tests {
     const XEON: &str = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R) Processor\n\
 cpu MHz\t\t: 2100.000\nflags\t\t: fpu sse avx2 fma avx512f avx512_bf16 amx_bf16 amx_tile amx_int8\n\n\
 processor\t: 1\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu\n";
-    const EPYC: &str = "processor\t: 0\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu sse avx avx2 fma\n";
+    const EPYC: &str = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\nmodel\t\t: 1\n\
+model name\t: AMD EPYC 7B13\ncpu MHz\t\t: 2445.406\nflags\t\t: fpu sse avx avx2 fma\n";
 
     #[test]
     fn parses_model_features_and_count() {
@@ -119,6 +147,26 @@ processor\t: 1\nmodel name\t: Intel(R) Xeon(R) Processor\nflags\t\t: fpu\n";
         assert!(!e.amx_bf16 && !e.avx512_bf16 && !e.avx512f && e.avx2_fma);
         assert_eq!((e.best_unit(), e.amx_peak_flops_per_core()), ("AVX2", None));
         assert!(e.describe().starts_with("AMD EPYC 7B13 (AVX2, 1 logical"));
+        assert_eq!((e.vendor.as_str(), e.family_model), ("AuthenticAMD", Some((25, 1))));
+    }
+
+    #[test]
+    fn the_fma_peak_follows_the_widest_unit_and_the_first_zen_cores_half_width() {
+        let peak = |text: &str| CpuInfo::parse(text).fma_peak_flops_per_core();
+        let (x, unit) = peak(XEON).unwrap_or_default();
+        assert_eq!(unit, "AVX-512 FMA");
+        assert!((x - 64.0 * 2100e6).abs() < 1.0);
+        let (e, unit) = peak(EPYC).unwrap_or_default();
+        assert_eq!(unit, "AVX2 FMA");
+        assert!((e - 32.0 * 2445.406e6).abs() < 1.0);
+        let naples = EPYC.replace("cpu family\t: 25", "cpu family\t: 23");
+        assert!((peak(&naples).unwrap_or_default().0 - 16.0 * 2445.406e6).abs() < 1.0, "Zen 1: 128-bit halves");
+        let rome = naples.replace("model\t\t: 1\n", "model\t\t: 49\n");
+        assert!((peak(&rome).unwrap_or_default().0 - 32.0 * 2445.406e6).abs() < 1.0, "Zen 2: full width");
+        let intel = naples.replace("AuthenticAMD", "GenuineIntel");
+        assert!((peak(&intel).unwrap_or_default().0 - 32.0 * 2445.406e6).abs() < 1.0, "only AMD's family 0x17");
+        assert_eq!(peak("model name: X\nflags: avx2 fma\n"), None, "no clock, no peak");
+        assert_eq!(peak("model name: X\ncpu MHz: 2000\nflags: avx\n"), None, "no FMA, no peak");
     }
 
     #[test]

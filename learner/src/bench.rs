@@ -3,7 +3,8 @@
 //! - the DDPG update in samples/s (batch × updates/s) for every `--batch` × `--precision` ×
 //!   `--threads`, beside the same update in PyTorch eager from Python (`deploy/bench_ddpg.py`, fp32
 //!   or bf16 autocast, run when a Python that imports torch is found), with the ratio and the
-//!   fraction of the CPU's peak (AMX for bf16, AVX-512 FMA for fp32) the update's FLOPs reach;
+//!   fraction of the CPU's peak (AMX for bf16, the AVX-512 or AVX2 FMA units for fp32) the
+//!   update's FLOPs reach;
 //! - insert throughput (transitions/s through relabelling and ranking) and sample throughput
 //!   (rows/s), and their share of the learner's time at the configured update ratio.
 //!
@@ -98,6 +99,22 @@ pub fn update_flops_per_sample(cfg: &Config) -> f64 {
     let (fa, fa1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim, d.hidden, d.layers, s.act_dim));
     let (fc, fc1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim + s.act_dim, d.hidden, d.layers, 1));
     4.0 * fa - fa1 + 6.0 * fc - fc1
+}
+
+/// The header's peak per core: AMX for bf16 rows, the FMA units for fp32 rows, at the listed
+/// clock (`cpu MHz`, on most virtual machines the base clock, so a boosting core can pass 100 %).
+fn peak_line(amx: Option<f64>, fma: Option<(f64, &str)>, mhz: Option<f64>) -> String {
+    let mut parts = Vec::new();
+    if let Some(a) = amx {
+        parts.push(format!("AMX {:.2} TFLOP/s bf16", a / 1e12));
+    }
+    if let Some((f, unit)) = fma {
+        parts.push(format!("{unit} {:.0} GFLOP/s fp32", f / 1e9));
+    }
+    match mhz {
+        Some(m) if !parts.is_empty() => format!("peak per core at the listed {m:.0} MHz: {}", parts.join(", ")),
+        _ => "peak unknown (no clock or no FMA unit listed)".to_string(),
+    }
 }
 
 /// erher's update, ready to time: learner, batch, normalizer statistics.
@@ -254,16 +271,11 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     );
     let py = find_python(args.python.as_deref());
     let amx_peak = cpu.amx_peak_flops_per_core();
-    // Two 512-bit FMA units: 64 fp32 FLOP per cycle.
-    let avx512_peak = cpu.avx512f.then_some(()).and(cpu.mhz).map(|m| 64.0 * m * 1e6);
+    let fma = cpu.fma_peak_flops_per_core();
     println!(
-        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.1} s, erher and PyTorch interleaved); peak = {} per core",
+        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.1} s, erher and PyTorch interleaved); {}",
         args.seconds,
-        match (amx_peak, avx512_peak) {
-            (Some(a), Some(v)) => format!("AMX {:.2} TFLOP/s bf16, AVX-512 {:.0} GFLOP/s fp32", a / 1e12, v / 1e9),
-            (None, Some(v)) => format!("AVX-512 {:.0} GFLOP/s fp32", v / 1e9),
-            _ => "unknown".to_string(),
-        }
+        peak_line(amx_peak, fma, cpu.mhz)
     );
     println!(
         "{:>6} {:>9} {:>7} {:>13} {:>15} {:>7} {:>10} {:>8}",
@@ -279,7 +291,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
                 let gflops = e * flops / 1e9;
                 let peak = match precision {
                     ResolvedPrecision::Bf16 => amx_peak,
-                    ResolvedPrecision::Fp32 => avx512_peak,
+                    ResolvedPrecision::Fp32 => fma.map(|(p, _)| p),
                 }
                 .map(|p| p * threads as f64);
                 let of_peak = peak.map_or_else(|| "-".to_string(), |p| format!("{:.1}%", 100.0 * gflops * 1e9 / p));
@@ -330,4 +342,18 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         "\n(share = insert + sample time as a fraction of the learner's time at the default ratio, fp32, 1 thread)"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_peak_line_names_each_unit_its_rate_and_the_clock_or_says_it_is_unknown() {
+        let both = peak_line(Some(2.1504e12), Some((134.4e9, "AVX-512 FMA")), Some(2100.0));
+        assert_eq!(both, "peak per core at the listed 2100 MHz: AMX 2.15 TFLOP/s bf16, AVX-512 FMA 134 GFLOP/s fp32");
+        let avx2 = peak_line(None, Some((78.25e9, "AVX2 FMA")), Some(2445.4));
+        assert_eq!(avx2, "peak per core at the listed 2445 MHz: AVX2 FMA 78 GFLOP/s fp32");
+        assert!(peak_line(None, None, Some(2000.0)).starts_with("peak unknown"));
+    }
 }

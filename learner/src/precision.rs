@@ -143,7 +143,7 @@ mod tests {
             avx512_bf16,
             avx512f: true,
             avx2_fma: true,
-            mhz: None,
+            ..CpuInfo::default()
         }
     }
 
