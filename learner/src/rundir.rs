@@ -44,6 +44,9 @@ pub struct Summary {
     pub mode: HerMode,
     pub threshold: Option<f64>,
     pub seed: u64,
+    /// The run's totals when it stopped: training episodes that arrived after the last epoch
+    /// row (e.g. an actor's lead episode while the last evaluation was out) count here, so
+    /// these can be a little past that row; the `_to_` fields below use the rows.
     pub env_steps: u64,
     pub episodes: u64,
     pub updates: u64,
