@@ -45,7 +45,8 @@ pub struct DdpgParams {
     pub clip: NormClip,
     pub precision: ResolvedPrecision,
     /// Threads of an update: in fp32 that many lanes share the batch's chunks, each on one
-    /// libtorch thread; in bf16 libtorch's own threads over the whole batch
+    /// libtorch thread, and with two or more the actor's and the critic's Adam steps run side
+    /// by side; in bf16 libtorch's own threads over the whole batch
     /// ([`Ddpg::intra_op_threads`]).
     pub threads: usize,
 }
@@ -172,8 +173,21 @@ impl Ddpg {
     pub fn update(&mut self, b: &Batch, os: &NormStats, gs: &NormStats) -> Option<UpdateStats> {
         let l = self.gradients(b, os, gs)?;
         let ws = self.ws.as_ref()?;
-        self.critic_opt.step(&mut self.critic_p, &ws.critic_g);
-        self.actor_opt.step(&mut self.actor_p, &ws.actor_g);
+        if self.params.precision == ResolvedPrecision::Fp32 && self.params.threads >= 2 {
+            // The two networks' steps are independent element-wise passes: one per lane, so
+            // the other core does not idle through them (the result is the same either way).
+            let (actor_g, actor_opt, actor_p) = (ws.actor_g.shallow_clone(), &mut self.actor_opt, &mut self.actor_p);
+            std::thread::scope(|s| {
+                s.spawn(move || {
+                    tch::set_num_threads(1);
+                    actor_opt.step(actor_p, &actor_g);
+                });
+                self.critic_opt.step(&mut self.critic_p, &ws.critic_g);
+            });
+        } else {
+            self.critic_opt.step(&mut self.critic_p, &ws.critic_g);
+            self.actor_opt.step(&mut self.actor_p, &ws.actor_g);
+        }
         self.updates += 1;
         Some(UpdateStats { critic_loss: l.critic_loss, actor_loss: l.actor_loss, mean_q: l.mean_q, rows: b.n })
     }
@@ -385,6 +399,35 @@ mod tests {
                 assert!(r == &runs[0], "{rows} rows: {} lanes differ from one lane", i + 1);
             }
         }
+    }
+
+    #[test]
+    fn whole_updates_are_bit_identical_whether_adam_runs_on_one_lane_or_two() {
+        let mut runs = Vec::new();
+        for lanes in [1, 2] {
+            let (mut d, _, os, gs) = trained(ResolvedPrecision::Fp32, 9);
+            d.params.threads = lanes;
+            let mut rng = ChaCha8Rng::seed_from_u64(90);
+            for _ in 0..3 {
+                let b = batch(256, d.obs_dim, d.goal_dim, d.act_dim, &mut rng);
+                d.update(&b, &os, &gs).expect("an update");
+            }
+            d.update_targets();
+            let state = [
+                &d.actor_p,
+                &d.critic_p,
+                &d.actor_t,
+                &d.critic_t,
+                &d.actor_opt.m,
+                &d.actor_opt.v,
+                &d.critic_opt.m,
+                &d.critic_opt.v,
+            ]
+            .map(to_vec);
+            runs.push((state, d.actor_opt.t, d.critic_opt.t));
+        }
+        assert_eq!((runs[1].1, runs[1].2), (33, 33), "30 warm-up steps and 3 more, both networks");
+        assert!(runs[0] == runs[1], "two lanes (each network's Adam step on its own) differ from one");
     }
 
     #[test]
