@@ -423,7 +423,6 @@ impl Workspace {
     }
 
     /// How many lanes share a batch's chunks.
-    #[cfg(test)]
     pub fn lanes(&self) -> usize {
         self.lanes.len()
     }

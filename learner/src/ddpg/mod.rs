@@ -173,9 +173,9 @@ impl Ddpg {
     pub fn update(&mut self, b: &Batch, os: &NormStats, gs: &NormStats) -> Option<UpdateStats> {
         let l = self.gradients(b, os, gs)?;
         let ws = self.ws.as_ref()?;
-        if self.params.precision == ResolvedPrecision::Fp32 && self.params.threads >= 2 {
-            // The two networks' steps are independent element-wise passes: one per lane, so
-            // the other core does not idle through them (the result is the same either way).
+        if ws.lanes() >= 2 {
+            // The two networks' steps are independent element-wise passes: one per lane (fp32
+            // with 2+ threads), so the other core does not idle through them (same bits).
             let (actor_g, actor_opt, actor_p) = (ws.actor_g.shallow_clone(), &mut self.actor_opt, &mut self.actor_p);
             std::thread::scope(|s| {
                 s.spawn(move || {
