@@ -5,7 +5,7 @@
 #                    [--env-steps N] [--episodes N] [--wall-secs S] [--run-dir DIR]
 #                    [--target-success X] [--threads N] [--precision auto|fp32|bf16]
 #                    [--workers-equivalent N] [--rule R] [--her-mode M] [--debug]
-#                    [--resume RUN_DIR] [--no-render] [--listen tcp/ADDR:PORT]
+#                    [--resume RUN_DIR] [--no-render] [--listen tcp/ADDR:PORT] [--set KEY=VALUE]...
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. With --config FILE the task is the file's (a --task that contradicts it is an error).
@@ -19,6 +19,7 @@
 # actor host, which runs deploy/actors.sh --connect tcp/ADDR:PORT --join DIR --actors N.
 # With --listen, --actors 0 (only remote actors) is allowed, and --resume keeps the run id and
 # secret, so remote actors carry on without a restart.
+# --set KEY=VALUE overrides one config key (repeatable; see `erher-learner train --help`).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -26,12 +27,12 @@ cd "$repo"
 task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1; listen=""
 learner_args=()
 value_flags="--task --actors --config --run-dir --resume --threshold --seed --env-steps --episodes --wall-secs \
---target-success --threads --rule --her-mode --precision --workers-equivalent --listen"
+--target-success --threads --rule --her-mode --precision --workers-equivalent --listen --set"
 while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
     --no-render) render=0; shift; continue ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
   esac
   [[ " $value_flags " == *" $1 "* ]] || { echo "launch: unknown flag $1 (see --help)" >&2; exit 2; }
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }

@@ -10,6 +10,7 @@
 //! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
 //! - [`atomic`]: the one way run files are written (temp file, fsync, rename, fsync folder);
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
+//! - [`config_set`]: `--set KEY=VALUE` overrides of one config key by its TOML path;
 //! - [`cpu`]: the CPU model and its bf16/AMX features, read from /proc/cpuinfo;
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
 //! - [`owner`]: one owner per run folder, run id and actor id (file locks);
@@ -19,6 +20,7 @@
 
 pub mod atomic;
 pub mod config;
+pub mod config_set;
 pub mod cpu;
 pub mod episode;
 pub mod eval;

@@ -79,7 +79,19 @@ pub struct TrainArgs {
     /// Live progress line on the terminal: auto (when stderr is a terminal) or never.
     #[arg(long, value_enum, default_value_t = ProgressMode::Auto)]
     pub progress: ProgressMode,
+    /// Override one config key by its TOML path, after the file and before the flags above
+    /// (repeatable): `--set train.updates_per_cycle=20 --set her.schedule.kind=linear`. A
+    /// resumed run takes only `checkpoint.*` and `budget.*` keys.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_set)]
+    pub sets: Vec<(String, String)>,
 }
+
+fn parse_set(s: &str) -> Result<(String, String), String> {
+    erher_common::config_set::parse_assignment(s)
+}
+
+/// Keys a resumed run may change with `--set` (how it is saved and when it stops, not what it learns).
+const RESUMABLE_SET_PREFIXES: [&str; 2] = ["checkpoint.", "budget."];
 
 fn parse_rule(s: &str) -> Result<RankRule, String> {
     match s {
@@ -122,6 +134,7 @@ impl TrainArgs {
         } else if self.config.is_none() {
             cfg.train.cycles_per_epoch = 10; // baselines' n_cycles for the default FetchReach
         }
+        cfg = erher_common::config_set::apply_all(&cfg, &self.sets)?;
         match self.threshold {
             Some(ThresholdArg::None) => {
                 cfg.her.threshold = None;
@@ -193,8 +206,14 @@ impl TrainArgs {
         if let Some((flag, _)) = changing.iter().find(|(_, set)| *set) {
             bail!("{flag} cannot change a resumed run (its config is in {}/config.toml)", dir.display());
         }
+        if let Some((k, v)) = self.sets.iter().find(|(k, _)| !RESUMABLE_SET_PREFIXES.iter().any(|p| k.starts_with(p))) {
+            bail!(
+                "--set {k}={v} cannot change a resumed run (only checkpoint.* and budget.* keys can; its config is in {}/config.toml)",
+                dir.display()
+            );
+        }
         let ck = crate::checkpoint::load_latest(dir)?;
-        let mut cfg = ck.config()?;
+        let mut cfg = erher_common::config_set::apply_all(&ck.config()?, &self.sets)?;
         self.apply_budget(&mut cfg);
         cfg.validate().context("invalid configuration")?;
         Ok((cfg, ck))
@@ -261,5 +280,33 @@ mod tests {
         let c = parse(&["--workers-equivalent", "8"]).expect("parse").resolve().expect("resolve");
         assert_eq!((c.batch_size(), c.episodes_per_cycle(), c.max_episodes_per_version()), (2048, 16, 16));
         assert!(parse(&["--task", "fetch-pusj"]).is_err());
+    }
+
+    #[test]
+    fn set_overrides_the_file_and_flags_override_set() {
+        let c = parse(&["--task", "fetch-push", "--set", "train.updates_per_cycle=20", "--set", "her.rule=released-code", "--threshold", "0.4"])
+            .expect("parse")
+            .resolve()
+            .expect("resolve");
+        assert_eq!((c.train.updates_per_cycle, c.effective_rule(), c.threshold_at(0)), (20, RankRule::ReleasedCode, Some(0.4)));
+        // The defaults' FetchReach cycles are set before --set, so --set can change them.
+        let c = parse(&["--set", "train.cycles_per_epoch=3"]).expect("parse").resolve().expect("resolve");
+        assert_eq!(c.train.cycles_per_epoch, 3);
+        // Values are validated after the overrides.
+        let e = parse(&["--set", "ddpg.polyak=1.5"]).expect("parse").resolve().expect_err("invalid");
+        assert!(format!("{e:#}").contains("ddpg.polyak"), "{e:#}");
+        let e = parse(&["--set", "train.nope=1"]).expect("parse").resolve().expect_err("unknown");
+        assert!(format!("{e:#}").contains("--set train.nope=1"), "{e:#}");
+        assert!(parse(&["--set", "no-equals-sign"]).is_err());
+    }
+
+    #[test]
+    fn a_resumed_run_takes_only_checkpoint_and_budget_sets() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let e = parse(&["--resume", "x", "--set", "ddpg.polyak=0.9"]).expect("parse").resolve_resume(dir.path()).expect_err("refused");
+        assert!(format!("{e:#}").contains("--set ddpg.polyak=0.9 cannot change a resumed run"), "{e:#}");
+        // An allowed key goes on to the checkpoint (none here): the error is the missing checkpoint.
+        let e = parse(&["--resume", "x", "--set", "checkpoint.every_minutes=1"]).expect("parse").resolve_resume(dir.path()).expect_err("no checkpoint");
+        assert!(format!("{e:#}").contains("no checkpoint"), "{e:#}");
     }
 }
