@@ -739,11 +739,18 @@ impl EpisodeSource for IpcEpisodeSource {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => true,
                 Err(e) => return Err(TransportError::ipc("listener try_wait", e)),
             }
-        } else {
-            match self.listener.timed_wait(|_| {}, timeout.min(super::MAX_WAIT)) {
+        } else if let Some(t) = listener_timeout(timeout) {
+            match self.listener.timed_wait(|_| {}, t) {
                 Ok(n) => n > 0,
                 Err(ListenerWaitError::InterruptSignal) => false,
                 Err(e) => return Err(TransportError::ipc("listener timed_wait", e)),
+            }
+        } else {
+            let mut events = 0usize;
+            match self.listener.try_wait(|_| events += 1) {
+                Ok(_) => events > 0,
+                Err(ListenerWaitError::InterruptSignal) => false,
+                Err(e) => return Err(TransportError::ipc("listener try_wait", e)),
             }
         };
         // Complete connections of actors that appeared (their first sends may have reached
@@ -757,6 +764,19 @@ impl EpisodeSource for IpcEpisodeSource {
     fn stats(&self) -> &SourceStats {
         self.core.stats()
     }
+}
+
+/// The listener timeout of a wait of `timeout`: `None` (poll without blocking) for zero, else the
+/// wait rounded *up* to a whole microsecond (and clamped to a day). iceoryx2 turns the duration
+/// into the socket's `SO_RCVTIMEO` by truncating it to microseconds, and a `timeval` of `{0, 0}`
+/// means *no timeout* on Linux: a remaining wait under 1 µs (the merged source's last slice before
+/// its deadline) blocked the learner forever, deaf to its budget and to SIGTERM.
+pub(crate) fn listener_timeout(timeout: Duration) -> Option<Duration> {
+    if timeout.is_zero() {
+        return None;
+    }
+    let micros = timeout.min(super::MAX_WAIT).as_nanos().div_ceil(1000);
+    Some(Duration::from_micros(u64::try_from(micros).unwrap_or(u64::MAX)))
 }
 
 /// Learner end of the weights flow over iceoryx2. `!Send`.

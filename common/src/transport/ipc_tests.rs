@@ -518,3 +518,58 @@ fn killed_learner_with_a_full_queue_releases_the_actor_after_the_timeout() {
     assert_eq!(seqs, [seq]);
     eprintln!("killed learner: send released after {first:?} ({:?}), then 'no learner' within {second:?}", r0.stall);
 }
+
+#[test]
+fn listener_timeouts_never_truncate_to_zero() {
+    assert_eq!(listener_timeout(Duration::ZERO), None);
+    for ns in [1, 500, 999, 1000, 1001, 1_999] {
+        let t = listener_timeout(Duration::from_nanos(ns)).expect("a real wait");
+        assert!(t.as_micros() >= 1 && t >= Duration::from_nanos(ns), "{ns} ns -> {t:?}");
+        assert_eq!(t.subsec_nanos() % 1000, 0, "{ns} ns -> {t:?}: whole microseconds");
+    }
+    assert_eq!(listener_timeout(Duration::from_nanos(1_000_001)), Some(Duration::from_micros(1001)));
+    assert_eq!(listener_timeout(Duration::MAX), Some(crate::transport::MAX_WAIT));
+}
+
+/// Waits of every length under a microsecond (and zero), on the real iceoryx2 source and on the
+/// merged source over it, return at once instead of blocking forever. A watchdog aborts the test
+/// process if one hangs (the old code did: `SO_RCVTIMEO = {0, 0}` is "no timeout").
+#[test]
+fn sub_microsecond_waits_return() {
+    let run = Run::new();
+    let cfg = run.cfg(TaskId::FetchReach, 10);
+    let node = IpcNode::new(&cfg, "learner").expect("node");
+    let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let watchdog = {
+        let done = done.clone();
+        thread::spawn(move || {
+            let start = Instant::now();
+            while !done.load(Ordering::Relaxed) {
+                if start.elapsed() > Duration::from_secs(20) {
+                    eprintln!("sub_microsecond_waits_return: a wait blocked for 20 s");
+                    std::process::abort();
+                }
+                thread::sleep(Duration::from_millis(10));
+            }
+        })
+    };
+    let mut source = node.episode_source().expect("source");
+    let t0 = Instant::now();
+    for ns in [0, 1, 10, 100, 500, 999] {
+        for _ in 0..200 {
+            assert!(!source.wait(Duration::from_nanos(ns)).expect("wait"), "{ns} ns: nothing was sent");
+        }
+    }
+    // The merged source (the learner with --listen) slices its wait and hands the iceoryx2
+    // source every remainder down to nanoseconds before its deadline.
+    let (_sink, other) = crate::transport::inproc::episode_channel(crate::transport::inproc::InprocConfig::new(TaskId::FetchReach));
+    let mut merged = crate::transport::merge::MergedSource::new(source, other);
+    for us in [1, 2, 3, 5, 7] {
+        for _ in 0..100 {
+            assert!(!merged.wait(Duration::from_micros(us)).expect("merged wait"));
+        }
+    }
+    assert!(t0.elapsed() < Duration::from_secs(10), "waits of under 7 us took {:?}", t0.elapsed());
+    done.store(true, Ordering::Relaxed);
+    watchdog.join().expect("watchdog");
+}
