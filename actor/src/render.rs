@@ -151,6 +151,8 @@ fn check(args: &RenderArgs) -> Result<(), RenderError> {
     if !(1..=50).contains(&args.fps) {
         return bad(format!("--fps {}: expected 1..=50", args.fps));
     }
+    // Before rendering for seconds: --out must be a regular file or a new path.
+    erher_common::atomic::check_replaceable(&args.out).map_err(|e| RenderError::Input(format!("--out {e}")))?;
     Ok(())
 }
 

@@ -320,6 +320,10 @@ pub fn run(reference: &Path, out: &Path, assets: &Path) -> Result<ReplayOutput, 
 
 /// Entry point of the subcommand: resolves the assets directory and runs [`run`].
 pub fn cli(args: &ReplayArgs) -> Result<(), ReplayError> {
+    if let Some(kind) = erher_common::atomic::non_regular_kind(&args.out) {
+        let msg = format!("--out is {kind}; only a regular file is replaced (give the path of a file to write)");
+        return Err(ReplayError::Input { file: args.out.clone(), msg });
+    }
     let assets = match &args.assets {
         Some(a) => tasks::assets_dir_from(Some(a.clone())),
         None => tasks::find_assets_dir(),

@@ -116,3 +116,34 @@ fn summarize_refuses_a_folder_given_twice() {
         .unwrap();
     assert!(refused(&o).contains("given more than once"));
 }
+
+/// `--out` naming a FIFO, a folder or (through a symlink) a character device is refused with exit
+/// 2 by every command that writes a file, and the thing it names is left as it was (issue 25: as
+/// root the atomic writer used to rename a GIF over `/dev/full`).
+#[test]
+fn out_paths_that_are_not_regular_files_are_refused_and_left_alone() {
+    use std::os::unix::fs::FileTypeExt as _;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let folder = dir.path().join("folder");
+    std::fs::create_dir(&folder).unwrap();
+    let dev = dir.path().join("dev-null-link");
+    std::os::unix::fs::symlink("/dev/null", &dev).unwrap();
+    let golden = reference_dir().join("mujoco-2.2.2").join("FetchReach-v4.json");
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("metrics.csv"), "epoch,env_steps,eval_success\n0,100,0.5\n1,200,0.9\n").unwrap();
+    for (out, kind) in [(&fifo, "a FIFO"), (&folder, "a folder"), (&dev, "a character device")] {
+        let replay = actor().args(["replay", "--reference"]).arg(&golden).arg("--out").arg(out).output().unwrap();
+        let render = actor().args(["render", "--task", "fetch-reach", "--episodes", "1", "--out"]).arg(out).output().unwrap();
+        let plot = learner().args(["plot", "--out"]).arg(out).arg(&run).output().unwrap();
+        for (what, o) in [("replay", replay), ("render", render), ("plot", plot)] {
+            let line = refused(&o);
+            assert!(line.contains(&out.display().to_string()) && line.contains(kind), "{what}: {line}");
+        }
+    }
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+    assert!(folder.is_dir() && std::fs::read_dir(&folder).unwrap().next().is_none());
+    assert_eq!(std::fs::read_link(&dev).unwrap(), Path::new("/dev/null"));
+}
