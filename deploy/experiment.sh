@@ -1,165 +1,332 @@
 #!/usr/bin/env bash
-# The reproduction grid: every (threshold, seed) of a task, one run after another, then the
-# summary table and the comparison plot (the paper's Fig. 3 for one task).
+# The reproduction grid: every (cell, seed) of a task, resumable, packed onto the machine, then
+# the summary table and the comparison plot (the paper's Fig. 3 for one task).
 #
-#   deploy/experiment.sh --task T --seeds S --thresholds none,0.1,0.2,0.3 [--rule paper|released-code]
-#                        [--budget ENV_STEPS] [--mode distributed|serial] [--actors N] [--out DIR]
-#                        [--first-seed K] [--debug]
+#   deploy/experiment.sh --task T --seeds S --cells CELLS [--first-seed K] [--budget ENV_STEPS]
+#                        [--config FILE] [--mode serial|distributed] [--jobs N] [--actors N]
+#                        [--out DIR] [--results DIR] [--commit] [--checkpoint-minutes M]
+#                        [--set KEY=VALUE]... [--no-render] [--debug]
+#   (--thresholds none,0.1,0.3 [--rule paper|released-code] is the older spelling of --cells)
 #
-# --seeds S runs seeds K..K+S-1 (K = --first-seed, default 0); thresholds are distances (the
-# paper's -0.3 is 0.3), `none` is plain HER. Runs go to DIR/<label>-s<seed>/ (labels HER,
-# ER_HER_0.3, ...), each run's console output to DIR/<label>-s<seed>.out; a run that already has
-# summary.json is kept, an unfinished one is moved aside and redone. Then `erher-learner summarize`
-# writes DIR/summary.md, summary.csv and comparison.png, and the best run of each group is
-# rendered to DIR/<label>-best.gif. Default DIR: runs/grid-<task>-<time>.
-# --mode distributed (default) uses deploy/launch.sh; serial uses `erher-learner serial`.
+# CELLS is a comma list; each cell is one of (folder label in brackets):
+#   HER (or none)                       plain HER                            [HER]
+#   paper:X                             the paper's rule, d(g', g) < X      [ER_paper_X]
+#   code:X (or released-code:X)         the released code's sample mask     [ER_code_X]
+#   paper:sched:KIND:START:END          a decaying threshold (KIND linear or exponential) over the
+#                                       budget                               [ER_paper_sched]
+# and may end in @N to run only the first N seeds of it (e.g. paper:0.3@3). Thresholds are
+# distances (the paper's -0.3 is 0.3). Runs go to DIR/<label>-s<seed>/ with console output in
+# DIR/<label>-s<seed>.out; seeds are the outer loop, so the cells of a seed finish together.
+#
+# Run it again and it continues: a finished run (summary.json with a budget stop) is kept, an
+# unfinished one is resumed from its newest checkpoint (the grid checkpoints with the replay
+# buffer every M minutes, default 3, at an epoch's end, so a kill loses at most that much), and
+# only a run that never checkpointed starts again (its folder is moved to DIR/.aside/).
+# --jobs N runs N runs at once (serial mode: default 2 on 2+ cores, each with
+# max(1, cores / N) update lanes; distributed mode: 1). --results DIR copies each finished run's
+# config.toml, metrics.csv and summary.json to DIR/<label>-s<seed>/ and keeps DIR/summary.md,
+# summary.csv and comparison.png up to date; --commit also commits DIR to git after each run.
+# --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
+# kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>.
 # Exits 2 on bad flags, 1 if any run failed (after summarizing the runs that finished).
 set -euo pipefail
+# The whole script is one brace group, read before it runs: editing this file while a grid runs
+# (for hours) cannot change the running grid.
+{
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
 die() { echo "experiment: $*" >&2; exit 2; }
-task=""; seeds=""; first_seed=0; thresholds=""; rule=paper; budget=""; mode=distributed; actors=""
-out=""; profile=release
+say() { echo "experiment: $*" >&2; }
+task=""; seeds=""; first_seed=0; cells=""; thresholds=""; rule=paper; budget=""; mode=serial
+actors=""; out=""; results=""; commit=0; jobs=""; ckpt_minutes=3; config=""; render=1
+profile=release; sets=()
 while (($#)); do
   case "$1" in
-    --task|--seeds|--first-seed|--thresholds|--rule|--budget|--mode|--actors|--out)
-      [ $# -ge 2 ] || die "$1 needs a value"
+    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set)
+      [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value"
       case "$1" in
         --task) task="$2" ;; --seeds) seeds="$2" ;; --first-seed) first_seed="$2" ;;
-        --thresholds) thresholds="$2" ;; --rule) rule="$2" ;; --budget) budget="$2" ;;
-        --mode) mode="$2" ;; --actors) actors="$2" ;; --out) out="$2" ;;
+        --cells) cells="$2" ;; --thresholds) thresholds="$2" ;; --rule) rule="$2" ;;
+        --budget) budget="$2" ;; --mode) mode="$2" ;; --actors) actors="$2" ;; --out) out="$2" ;;
+        --results) results="$2" ;; --jobs) jobs="$2" ;; --checkpoint-minutes) ckpt_minutes="$2" ;;
+        --config) config="$2" ;; --set) sets+=(--set "$2") ;;
       esac
       shift 2 ;;
+    --commit) commit=1; shift ;;
+    --no-render) render=0; shift ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,33p' "$0"; exit 0 ;;
     *) die "unknown flag $1 (see --help)" ;;
   esac
 done
 
-[ -n "$task" ] || die "--task is required (e.g. --task fetch-reach)"
-# shellcheck source=task-config.sh
-source deploy/task-config.sh
-config=$(task_config "$task") || exit 2
-task=$(basename "$config" .toml)
+# Counts are decimal (a leading zero would be octal to bash arithmetic).
+count() { [[ "$2" =~ ^[0-9]{1,9}$ ]] || die "$1 must be a whole number, got $2"; echo $((10#$2)); }
+[ -n "$config" ] || [ -n "$task" ] || die "--task is required (e.g. --task fetch-reach)"
+if [ -n "$config" ]; then
+  [ -f "$config" ] || die "--config $config: no such file"
+  ftask=$(sed -n 's/^task *= *"\([a-z-]*\)".*/\1/p' "$config" | head -n1)
+  [ -n "$ftask" ] || die "--config $config: no task = \"...\" line"
+  if [ -n "$task" ]; then
+    # shellcheck source=task-config.sh
+    source deploy/task-config.sh
+    t=$(basename "$(task_config "$task")" .toml) || exit 2
+    [ "$t" = "$ftask" ] || die "--task $task contradicts --config $config, which trains $ftask"
+  fi
+  task=$ftask
+else
+  # shellcheck source=task-config.sh
+  source deploy/task-config.sh
+  config=$(task_config "$task") || exit 2
+  task=$(basename "$config" .toml)
+fi
 [ -n "$seeds" ] || die "--seeds is required (the number of seeds, e.g. --seeds 5)"
-[[ "$seeds" =~ ^[0-9]+$ ]] && ((seeds >= 1 && seeds <= 100)) || die "--seeds must be a count 1..100, got $seeds"
-[[ "$first_seed" =~ ^[0-9]+$ ]] || die "--first-seed must be a non-negative integer, got $first_seed"
-[ -n "$thresholds" ] || die "--thresholds is required (e.g. --thresholds none,0.1,0.2,0.3)"
-case "$rule" in paper|released-code) ;; *) die "--rule must be paper or released-code, got $rule" ;; esac
+seeds=$(count --seeds "$seeds"); ((seeds >= 1 && seeds <= 100)) || die "--seeds must be a count 1..100, got $seeds"
+first_seed=$(count --first-seed "$first_seed")
 case "$mode" in serial|distributed) ;; *) die "--mode must be serial or distributed, got $mode" ;; esac
 if [ -n "$budget" ]; then
-  [[ "$budget" =~ ^[0-9]+$ ]] && ((budget >= 1)) || die "--budget must be a positive number of env steps, got $budget"
+  budget=$(count --budget "$budget"); ((budget >= 1)) || die "--budget must be a positive number of env steps, got $budget"
 fi
 if [ -n "$actors" ]; then
-  [[ "$actors" =~ ^[0-9]+$ ]] && ((actors >= 1 && actors <= 16)) || die "--actors must be 1..16, got $actors"
-  [ "$mode" = distributed ] || echo "experiment: note: --actors is ignored in --mode serial" >&2
+  actors=$(count --actors "$actors"); ((actors >= 1 && actors <= 16)) || die "--actors must be 1..16, got $actors"
+  [ "$mode" = distributed ] || say "note: --actors is ignored in --mode serial"
 fi
-IFS=',' read -r -a thr_list <<< "$thresholds"
-((${#thr_list[@]})) || die "--thresholds is empty"
-declare -A seen=()
-for t in "${thr_list[@]}"; do
-  if [ "$t" != none ]; then
-    [[ "$t" =~ ^[0-9]*\.?[0-9]+$ ]] || die "--thresholds: \`$t\` is not a positive distance or none (the paper's -0.3 is 0.3)"
-    awk -v t="$t" 'BEGIN { exit !(t > 0) }' || die "--thresholds: $t must be above 0"
+cores=$(nproc)
+if [ -z "$jobs" ]; then
+  if [ "$mode" = serial ] && ((cores >= 2)); then jobs=2; else jobs=1; fi
+fi
+jobs=$(count --jobs "$jobs"); ((jobs >= 1 && jobs <= 64)) || die "--jobs must be 1..64, got $jobs"
+[[ "$ckpt_minutes" =~ ^[0-9]*\.?[0-9]+$ ]] && awk -v m="$ckpt_minutes" 'BEGIN { exit !(m >= 0.01) }' \
+  || die "--checkpoint-minutes must be a number of minutes >= 0.01, got $ckpt_minutes"
+threads=$(( cores / jobs )); ((threads >= 1)) || threads=1
+
+if [ -n "$thresholds" ]; then
+  [ -z "$cells" ] || die "give --cells or --thresholds, not both"
+  case "$rule" in paper|released-code) ;; *) die "--rule must be paper or released-code, got $rule" ;; esac
+  IFS=',' read -r -a tl <<< "$thresholds"
+  for t in "${tl[@]}"; do
+    if [ "$t" = none ]; then cells+="${cells:+,}HER"; else cells+="${cells:+,}$rule:$t"; fi
+  done
+fi
+[ -n "$cells" ] || die "--cells is required (e.g. --cells HER,paper:0.2,code:0.2)"
+
+# Parse the cells: label, the learner flags of the cell, and how many seeds it runs.
+is_dist() { [[ "$1" =~ ^[0-9]*\.?[0-9]+$ ]] && awk -v t="$1" 'BEGIN { exit !(t > 0) }'; }
+labels=(); declare -A cell_args=() cell_seeds=()
+IFS=',' read -r -a cell_list <<< "$cells"
+((${#cell_list[@]})) || die "--cells is empty"
+for c in "${cell_list[@]}"; do
+  n=$seeds
+  if [[ "$c" == *@* ]]; then
+    n=$(count "--cells $c (after @)" "${c##*@}"); c=${c%@*}
+    ((n >= 1 && n <= seeds)) || die "--cells: $c@$n must run 1..$seeds seeds"
   fi
-  [ -z "${seen[$t]:-}" ] || die "--thresholds: $t is listed twice"
-  seen[$t]=1
+  case "$c" in
+    HER|none) label=HER; a=(--threshold none) ;;
+    paper:sched:*|code:sched:*|released-code:sched:*)
+      r=${c%%:*}; [ "$r" = paper ] || r=released-code
+      IFS=: read -r _ _ kind start end extra <<< "$c"
+      [ -z "${extra:-}" ] || die "--cells: \`$c\`: expected RULE:sched:KIND:START:END"
+      case "$kind" in linear|exponential) ;; *) die "--cells: \`$c\`: KIND must be linear or exponential" ;; esac
+      is_dist "$start" && is_dist "$end" || die "--cells: \`$c\`: START and END must be positive distances"
+      label=ER_${r/released-/}_sched
+      a=(--rule "$r" --set "her.schedule.kind=$kind" --set "her.schedule.start=$start" --set "her.schedule.end=$end"
+         --set "her.schedule.env_steps=${budget:-SCHEDULE_BUDGET}")
+      ;;
+    paper:*|code:*|released-code:*)
+      r=${c%%:*}; x=${c#*:}; [ "$r" = paper ] || r=released-code
+      is_dist "$x" || die "--cells: \`$c\`: \`$x\` is not a positive distance (the paper's -0.3 is 0.3)"
+      label=ER_${r/released-/}_$x; a=(--rule "$r" --threshold "$x") ;;
+    *) die "--cells: \`$c\` is not HER, paper:X, code:X or paper:sched:KIND:START:END" ;;
+  esac
+  [ -z "${cell_args[$label]:-}" ] || die "--cells: $label is listed twice"
+  if [[ "${a[*]}" == *SCHEDULE_BUDGET* ]]; then
+    # Without --budget the schedule spans the config's env-steps budget.
+    b=$(sed -n 's/^env_steps *= *\([0-9_]*\).*/\1/p' "$config" | tr -d _ | tail -n1)
+    [ -n "$b" ] || die "--cells: $c needs --budget (the config has no budget.env_steps)"
+    a=("${a[@]/SCHEDULE_BUDGET/$b}")
+  fi
+  labels+=("$label"); cell_args[$label]="${a[*]}"; cell_seeds[$label]=$n
 done
 [ -n "$out" ] || out="runs/grid-$task-$(date +%Y%m%d-%H%M%S)"
-[[ "$out" != *,* ]] || die "--out must not contain a comma: $out"
+[[ "$out" != *,* && "$out" != *=* ]] || die "--out must not contain a comma or =: $out"
+[[ -z "$results" || ( "$results" != *,* && "$results" != *=* ) ]] || die "--results must not contain a comma or =: $results"
+if ((commit)); then
+  [ -n "$results" ] || die "--commit needs --results DIR (what to commit)"
+  git rev-parse --git-dir >/dev/null 2>&1 || die "--commit: $repo is not a git checkout"
+fi
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-cargo build "${cargo_flags[@]}" -p erher-learner --bins
-bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"
-mkdir -p "$out"
+cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+mkdir -p "$out/.bin"
+# The grid runs its own copy of the binaries: a rebuild while it runs changes no run of it.
+for b in erher-learner erher-actor; do
+  cp "${CARGO_TARGET_DIR:-$repo/target}/$profile/$b" "$out/.bin/$b.tmp" && mv "$out/.bin/$b.tmp" "$out/.bin/$b"
+done
+bin="$(cd "$out/.bin" && pwd)"
 
-child=""
-trap 'echo "experiment: stopping (signal)" >&2; [ -n "$child" ] && kill -TERM "$child" 2>/dev/null; exit 130' INT TERM
+# A run is done when its summary says it stopped at a budget (not a signal or a wall cap).
+finished() {
+  [ -f "$1/summary.json" ] && grep -Eq '"stop_reason": *"(env-steps-budget|episodes-budget|target-success)"' "$1/summary.json"
+}
+has_checkpoint() { compgen -G "$1/checkpoint/ckpt-*.erher" >/dev/null; }
 
-label_of() { if [ "$1" = none ]; then echo HER; else echo "ER_HER $1${2:+ ($2)}"; fi; }
-dir_of() { if [ "$1" = none ]; then echo HER; else echo "ER_HER_$1"; fi; }
+# Copies a finished run's results and refreshes (and with --commit, commits) the task summary.
+publish() {
+  local name=$1 dir=$2
+  [ -n "$results" ] || return 0
+  mkdir -p "$results/$name"
+  cp "$dir/config.toml" "$dir/metrics.csv" "$dir/summary.json" "$results/$name/"
+  summarize_into "$results" "$results" || say "summarizing $results failed (the run's files are kept)"
+  ((commit)) || return 0
+  local i
+  for i in 1 2 3 4 5 6 7 8 9 10; do
+    if git add -- "$results" && git commit -q -m "grid: $task $name ($(sed -n 's/.*"env_steps": *\([0-9]*\).*/\1/p' "$dir/summary.json" | head -n1) env steps, final eval $(sed -n 's/.*"final_eval_success": *\([^,]*\),*/\1/p' "$dir/summary.json"))" -- "$results" >/dev/null 2>&1; then
+      say "committed $results/$name"; return 0
+    fi
+    git diff --cached --quiet -- "$results" && git diff --quiet -- "$results" && return 0  # nothing new
+    sleep 3  # another git command holds the index
+  done
+  say "could not commit $results/$name (the files are in place; commit them by hand)"
+}
 
-total=$(( ${#thr_list[@]} * seeds )); n=0; failed=0
-declare -A group_dirs=()
-for t in "${thr_list[@]}"; do
-  for ((s = first_seed; s < first_seed + seeds; s++)); do
-    n=$((n + 1))
-    name="$(dir_of "$t")-s$s"; dir="$out/$name"; log="$out/$name.out"
-    if [ -f "$dir/summary.json" ]; then
-      echo "experiment: [$n/$total] $name: already done, kept" >&2
-      group_dirs[$t]="${group_dirs[$t]:+${group_dirs[$t]},}$dir"
+# summary.md, summary.csv and comparison.png of every finished run under $1, written into $2.
+summarize_into() {
+  local from=$1 to=$2 l s d args=()
+  for l in "${labels[@]}"; do
+    local dirs=""
+    for ((s = first_seed; s < first_seed + ${cell_seeds[$l]}; s++)); do
+      d="$from/$l-s$s"
+      [ -f "$d/summary.json" ] && [ -f "$d/metrics.csv" ] && finished "$d" && dirs+="${dirs:+,}$d"
+    done
+    [ -n "$dirs" ] && args+=(--label "$l=$dirs")
+  done
+  ((${#args[@]})) || return 0
+  "$bin/erher-learner" summarize --out "$to" --baseline HER "${args[@]}" >/dev/null
+}
+
+declare -A running=()   # pid -> run name
+stopping=0
+on_signal() {
+  stopping=1
+  say "stopping (signal): the running runs write a final checkpoint; run the same command to continue"
+  for p in "${!running[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
+}
+trap on_signal INT TERM
+
+# One run, in the background: fresh, or resumed from its newest checkpoint.
+start_run() {
+  local label=$1 s=$2 name="$1-s$2" dir="$out/$1-s$2" log="$out/$1-s$2.out"
+  local -a a
+  read -r -a a <<< "${cell_args[$label]}"
+  local ck=(--set checkpoint.include_replay=true --set "checkpoint.every_minutes=$ckpt_minutes")
+  local bud=(); [ -n "$budget" ] && bud=(--env-steps "$budget")
+  if [ -e "$dir" ] && ! has_checkpoint "$dir"; then
+    mkdir -p "$out/.aside"
+    say "$name: no checkpoint to resume from; moved to $out/.aside/ and started again"
+    mv "$dir" "$out/.aside/$name-$(date +%s)"
+  fi
+  if [ "$mode" = serial ]; then
+    if [ -e "$dir" ]; then
+      say "$name: resuming from its newest checkpoint"
+      "$bin/erher-learner" serial --resume "$dir" --progress never --threads "$threads" "${bud[@]}" "${ck[@]}" >>"$log" 2>&1 &
+    else
+      say "$name: starting (serial, $threads lane(s))"
+      "$bin/erher-learner" serial --config "$config" --run-dir "$dir" --seed "$s" --progress never \
+        --threads "$threads" "${a[@]}" "${sets[@]}" "${bud[@]}" "${ck[@]}" >"$log" 2>&1 &
+    fi
+  else
+    local la=(--no-render "${bud[@]}" "${ck[@]}")
+    [ -n "$actors" ] && la+=(--actors "$actors")
+    [ "$profile" = debug ] && la+=(--debug)
+    if [ -e "$dir" ]; then
+      say "$name: resuming from its newest checkpoint (distributed)"
+      bash deploy/launch.sh --resume "$dir" "${la[@]}" >>"$log" 2>&1 &
+    else
+      say "$name: starting (distributed)"
+      bash deploy/launch.sh --config "$config" --run-dir "$dir" --seed "$s" "${a[@]}" "${sets[@]}" "${la[@]}" >"$log" 2>&1 &
+    fi
+  fi
+  running[$!]=$name
+}
+
+# The queue, seed-major: every cell's seed K before any cell's seed K+1.
+queue=(); total=0; failed=0; done_now=0
+for ((s = first_seed; s < first_seed + seeds; s++)); do
+  for l in "${labels[@]}"; do
+    ((s < first_seed + ${cell_seeds[$l]})) || continue
+    total=$((total + 1))
+    if finished "$out/$l-s$s"; then
+      if [ -n "$results" ] && [ ! -f "$results/$l-s$s/summary.json" ]; then publish "$l-s$s" "$out/$l-s$s"; fi
       continue
     fi
-    if [ -e "$dir" ]; then
-      aside="$dir.incomplete-$(date +%s)"
-      echo "experiment: [$n/$total] $name: unfinished run moved to $aside" >&2
-      mv "$dir" "$aside"
-    fi
-    args=(--seed "$s" --threshold "$t")
-    [ "$t" != none ] && args+=(--rule "$rule")
-    [ -n "$budget" ] && args+=(--env-steps "$budget")
-    echo "experiment: [$n/$total] $name: running ($mode)" >&2
-    start=$(date +%s); rc=0
-    if [ "$mode" = serial ]; then
-      "$bin/erher-learner" serial --config "$config" --task "$task" --run-dir "$dir" "${args[@]}" >"$log" 2>&1 &
-    else
-      launch=(--task "$task" --run-dir "$dir" --no-render "${args[@]}")
-      [ -n "$actors" ] && launch+=(--actors "$actors")
-      [ "$profile" = debug ] && launch+=(--debug)
-      bash deploy/launch.sh "${launch[@]}" >"$log" 2>&1 &
-    fi
-    child=$!
-    wait "$child" || rc=$?
-    child=""
-    if ((rc == 0)) && [ -f "$dir/summary.json" ]; then
-      final=$(sed -n 's/.*"final_eval_success": *\([^,]*\),*/\1/p' "$dir/summary.json")
-      echo "experiment: [$n/$total] $name: done in $(( $(date +%s) - start )) s, final eval success $final" >&2
-      group_dirs[$t]="${group_dirs[$t]:+${group_dirs[$t]},}$dir"
-    else
-      failed=$((failed + 1))
-      echo "experiment: [$n/$total] $name: FAILED (exit $rc); last lines of $log:" >&2
-      tail -n 5 "$log" | sed 's/^/    /' >&2
-    fi
+    queue+=("$l $s")
   done
 done
+say "$task: $total runs, $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)"
 
-labels=()
-for t in "${thr_list[@]}"; do
-  [ -n "${group_dirs[$t]:-}" ] || continue
-  r=""; [ "$rule" = released-code ] && r=released-code
-  labels+=(--label "$(label_of "$t" "$r")=${group_dirs[$t]}")
-done
-if ((${#labels[@]} == 0)); then
-  echo "experiment: no run finished; nothing to summarize" >&2
-  exit 1
-fi
-"$bin/erher-learner" summarize --out "$out" "${labels[@]}"
-echo "experiment: table: $out/summary.md"
-echo "experiment: plot:  $out/comparison.png"
-# The best run of each group (highest final eval success, the first on ties) as an animated GIF.
-for t in "${thr_list[@]}"; do
-  [ -n "${group_dirs[$t]:-}" ] || continue
-  best=""; best_final=-1
-  IFS=, read -r -a dirs <<<"${group_dirs[$t]}"
-  for d in "${dirs[@]}"; do
-    f=$(sed -n 's/.*"final_eval_success": *\([0-9.eE+-]*\).*/\1/p' "$d/summary.json" | head -n1)
-    [ -n "$f" ] || continue
-    if awk -v a="$f" -v b="$best_final" 'BEGIN { exit !(a > b) }'; then best=$d; best_final=$f; fi
+next=0
+while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; do
+  while ((stopping == 0 && next < ${#queue[@]} && ${#running[@]} < jobs)); do
+    read -r l s <<< "${queue[$next]}"; next=$((next + 1))
+    start_run "$l" "$s"
   done
-  [ -n "$best" ] && [ -f "$best/policy/policy.json" ] || continue
-  gif="$out/$(dir_of "$t")-best.gif"
-  if "$bin/erher-actor" render --checkpoint "$best" --episodes 3 --out "$gif" >/dev/null 2>"$gif.log"; then
-    echo "experiment: best run of $(dir_of "$t") ($best, final $best_final): $gif"
-    rm -f "$gif.log"
+  pid=""; rc=0
+  wait -n -p pid "${!running[@]}" || rc=$?
+  [ -n "$pid" ] || continue   # a signal interrupted the wait
+  name=${running[$pid]}; unset "running[$pid]"
+  if finished "$out/$name"; then
+    done_now=$((done_now + 1))
+    final=$(sed -n 's/.*"final_eval_success": *\([^,]*\),*/\1/p' "$out/$name/summary.json")
+    say "$name: done, final eval success $final ($((total - ${#queue[@]} + done_now))/$total)"
+    publish "$name" "$out/$name"
+  elif ((stopping)); then
+    say "$name: stopped; its newest checkpoint is kept for the next run of this command"
   else
-    echo "experiment: rendering $best failed (see $gif.log)" >&2
+    failed=$((failed + 1))
+    say "$name: FAILED (exit $rc); last lines of $out/$name.out:"
+    tail -n 5 "$out/$name.out" | sed 's/^/    /' >&2
   fi
 done
+if ((stopping)); then
+  for p in "${!running[@]}"; do wait "$p" 2>/dev/null || true; done
+  exit 130
+fi
+
+summarize_into "$out" "$out" || { say "summarize failed"; exit 1; }
+if [ -f "$out/summary.md" ]; then
+  say "table: $out/summary.md"
+  say "plot:  $out/comparison.png"
+  echo "experiment: table: $out/summary.md"
+  echo "experiment: plot:  $out/comparison.png"
+fi
+# The best run of each cell (highest final eval success, the first on ties) as an animated GIF.
+if ((render)); then
+  for l in "${labels[@]}"; do
+    best=""; best_final=-1
+    for ((s = first_seed; s < first_seed + ${cell_seeds[$l]}; s++)); do
+      d="$out/$l-s$s"; finished "$d" || continue
+      f=$(sed -n 's/.*"final_eval_success": *\([0-9.eE+-]*\).*/\1/p' "$d/summary.json" | head -n1)
+      [ -n "$f" ] || continue
+      if awk -v a="$f" -v b="$best_final" 'BEGIN { exit !(a > b) }'; then best=$d; best_final=$f; fi
+    done
+    [ -n "$best" ] && [ -f "$best/policy/policy.json" ] || continue
+    gif="$out/$l-best.gif"
+    if "$bin/erher-actor" render --checkpoint "$best" --episodes 3 --out "$gif" >/dev/null 2>"$gif.log"; then
+      echo "experiment: best run of $l ($best, final $best_final): $gif"
+      rm -f "$gif.log"
+    else
+      say "rendering $best failed (see $gif.log)"
+    fi
+  done
+fi
 if ((failed)); then
-  echo "experiment: $failed of $total runs failed (see the .out files in $out)" >&2
+  say "$failed of $total runs failed (see the .out files in $out)"
   exit 1
 fi
+exit 0
+}

@@ -8,7 +8,7 @@ task_config() {
     HandReach-v3) t=hand-reach ;;
   esac
   if [ ! -f "configs/$t.toml" ]; then
-    echo "unknown task $1: no configs/$t.toml (tasks: $(ls configs | sed 's/\.toml//' | tr '\n' ' '))" >&2
+    echo "unknown task $1: no configs/$t.toml (tasks: $(cd configs && ls -- *.toml | sed "s/\.toml//" | tr "\n" " "))" >&2
     return 1
   fi
   echo "configs/$t.toml"

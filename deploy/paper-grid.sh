@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The paper's experiment (issue 24): ranked HER against plain HER over seeds, both rules, from the
+# paper's Table I configs (configs/paper/), one task after another, resumable.
+#
+#   deploy/paper-grid.sh [--tasks fetch-reach,fetch-push,...] [--no-commit] [--jobs N]
+#
+# Runs go to runs/paper-grid/<task>/ (checkpoints, never committed); each finished run's
+# config.toml, metrics.csv and summary.json go to deploy/results/paper-grid/<task>/<label>-s<seed>/
+# with the task's summary.md, summary.csv and comparison.png, committed to git at once (unless
+# --no-commit). Run it again after any interruption: finished runs are kept, unfinished ones resume
+# from their newest checkpoint. The cells and budgets are the issue's, in its order:
+#   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
+#   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
+#                         code 0.4, paper linear 0.35 -> 0.1 over the budget (3 seeds)
+#   hand-reach            HER, paper 0.05 0.1, code 0.05 (5 seeds), budget HAND_REACH_BUDGET (env)
+#   fetch-pick-and-place 2,000,000 env steps, 3 seeds: HER, paper 0.3
+set -euo pipefail
+{
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+tasks="fetch-reach,fetch-push"; commit=(--commit); extra=()
+while (($#)); do
+  case "$1" in
+    --tasks) [ $# -ge 2 ] || { echo "paper-grid: --tasks needs a value" >&2; exit 2; }; tasks="$2"; shift 2 ;;
+    --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
+    --no-commit) commit=(); shift ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+IFS=',' read -r -a task_list <<< "$tasks"
+for t in "${task_list[@]}"; do
+  case "$t" in
+    fetch-reach) a=(--budget 20000 --seeds 5 --cells HER,paper:0.1,paper:0.2,paper:0.3,code:0.1,code:0.2,code:0.3,code:0.4) ;;
+    fetch-push) a=(--budget 800000 --seeds 5 --cells HER,paper:0.2,code:0.2,paper:0.3@3,code:0.4@3,paper:sched:linear:0.35:0.1@3) ;;
+    hand-reach)
+      [ -n "${HAND_REACH_BUDGET:-}" ] || { echo "paper-grid: hand-reach needs HAND_REACH_BUDGET (env steps; chosen from one HER seed's plateau)" >&2; exit 2; }
+      a=(--budget "$HAND_REACH_BUDGET" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
+    fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
+    *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
+  esac
+  bash deploy/experiment.sh --config "configs/paper/$t.toml" --mode serial --no-render "${a[@]}" "${extra[@]}" \
+    --out "runs/paper-grid/$t" --results "deploy/results/paper-grid/$t" "${commit[@]}"
+done
+exit 0
+}
