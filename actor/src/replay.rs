@@ -165,7 +165,7 @@ impl Reader<'_> {
 /// Reads and validates a reference file.
 pub fn parse_reference(file: &Path) -> Result<Reference, ReplayError> {
     let r = Reader { file };
-    let text = std::fs::read_to_string(file).map_err(|e| r.err("", format!("cannot read: {e}")))?;
+    let text = erher_common::input::read_to_string(file).map_err(|e| r.err("", format!("cannot read: {e}")))?;
     let root: Value = serde_json::from_str(&text).map_err(|e| r.err("", format!("invalid JSON: {e}")))?;
     let top =
         root.as_object().ok_or_else(|| r.err("", format!("expected a JSON object, got {}", Reader::kind(&root))))?;

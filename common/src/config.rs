@@ -189,6 +189,19 @@ pub struct BudgetConfig {
     pub env_steps: Option<u64>,
     pub episodes: Option<u64>,
     pub wall_secs: Option<f64>,
+    /// Stop once the task is solved: `epochs` complete evaluations in a row at or above
+    /// `success` (the other budgets stay caps). `None`: train to the budget.
+    pub solved: Option<SolvedConfig>,
+}
+
+/// When a run counts as solved (see [`BudgetConfig::solved`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolvedConfig {
+    /// Evaluation success rate, in (0, 1].
+    pub success: f64,
+    /// Consecutive epochs at or above it, 1..=1000.
+    pub epochs: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -332,7 +345,7 @@ impl Config {
     }
 
     pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let text = crate::input::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -442,11 +455,15 @@ impl Config {
             return Err(invalid("ddpg.layers", format!("{} is above {}", d.layers, crate::export::MAX_LAYERS)));
         }
         for (key, v, max) in
-            [("ddpg.actor_lr", d.actor_lr, 10.0), ("ddpg.critic_lr", d.critic_lr, 10.0), ("ddpg.max_u", d.max_u, 1e6)]
+            [("ddpg.actor_lr", d.actor_lr, 10.0), ("ddpg.critic_lr", d.critic_lr, 10.0)]
         {
             if !(v > 0.0 && v <= max) {
                 return Err(invalid(key, format!("{v} must be a number in (0, {max}]")));
             }
+        }
+        // Exported and sent as f32: a value that rounds to 0 there would make every export fail.
+        if !(d.max_u >= 1e-6 && d.max_u <= 1e6) {
+            return Err(invalid("ddpg.max_u", format!("{} must be a number in [1e-6, 1e6]", d.max_u)));
         }
         if let Some(g) = d.gamma
             && !(g > 0.0 && g < 1.0)
@@ -461,8 +478,8 @@ impl Config {
         }
         for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)]
         {
-            if !(v > 0.0 && v <= 1e9) {
-                return Err(invalid(key, format!("{v} must be a number in (0, 1e9]")));
+            if !(v >= 1e-6 && v <= 1e9) {
+                return Err(invalid(key, format!("{v} must be a number in [1e-6, 1e9]")));
             }
         }
         let steps = self.task.spec().max_episode_steps;
@@ -520,6 +537,20 @@ impl Config {
         for (key, v) in [("train.random_eps", t.random_eps), ("train.noise_eps", t.noise_eps)] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(invalid(key, format!("{v} must be in [0, 1]")));
+            }
+        }
+        if self.budget.env_steps == Some(0) {
+            return Err(invalid("budget.env_steps", "must be at least 1 (leave it out for no env-steps budget)"));
+        }
+        if self.budget.episodes == Some(0) {
+            return Err(invalid("budget.episodes", "must be at least 1 (leave it out for no episodes budget)"));
+        }
+        if let Some(sv) = self.budget.solved {
+            if !(sv.success > 0.0 && sv.success <= 1.0) {
+                return Err(invalid("budget.solved.success", format!("{} must be a success rate in (0, 1]", sv.success)));
+            }
+            if !(1..=1000).contains(&sv.epochs) {
+                return Err(invalid("budget.solved.epochs", format!("{} is out of range 1..=1000", sv.epochs)));
             }
         }
         if let Some(w) = self.budget.wall_secs
@@ -709,6 +740,10 @@ mod tests {
             "train.random_eps",
             "train.noise_eps",
             "budget.wall_secs",
+            "budget.env_steps",
+            "budget.episodes",
+            "budget.solved.success",
+            "budget.solved.epochs",
             "actors.weights_every_updates",
             "actors.send_timeout_ms",
             "actors.lead_episodes",
@@ -764,6 +799,11 @@ mod tests {
                         prop_assert!(parsed.batch_size() >= 1 && parsed.episodes_per_cycle() >= 1);
                         prop_assert!(std::time::Duration::try_from_secs_f64(parsed.checkpoint.every_minutes * 60.0).is_ok());
                         let _ = parsed.check_replay_memory(u64::MAX);
+                        // What a valid config implies downstream holds: the f32 values of the
+                        // export and the wire are positive and finite.
+                        for v in [parsed.ddpg.max_u, parsed.ddpg.clip_obs, parsed.ddpg.norm_clip, parsed.ddpg.norm_eps] {
+                            prop_assert!((v as f32) > 0.0 && (v as f32).is_finite(), "{v}");
+                        }
                     }
                     Err(ConfigError::Invalid { key, message }) => {
                         prop_assert!(KEYS.contains(&key), "unknown key {key}: {message}");

@@ -402,7 +402,7 @@ pub fn find_policy_dir(path: &Path) -> Result<PathBuf, ExportError> {
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>, ExportError> {
-    std::fs::read(path).map_err(|source| ExportError::Io { path: path.to_path_buf(), op: "cannot read", source })
+    crate::input::read(path).map_err(|source| ExportError::Io { path: path.to_path_buf(), op: "cannot read", source })
 }
 
 /// Reads and validates the export in `dir` (exactly that directory; see [`find_policy_dir`]).

@@ -8,6 +8,7 @@
 //! - [`wire`]: the versioned episode and weights wire format;
 //! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
 //! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
+//! - [`input`]: reading a file the user named, regular files only (a FIFO is refused, not waited on);
 //! - [`atomic`]: the one way run files are written (temp file, fsync, rename, fsync folder);
 //! - [`config`]: run configuration, TOML with unknown keys rejected;
 //! - [`config_set`]: `--set KEY=VALUE` overrides of one config key by its TOML path;
@@ -26,6 +27,7 @@ pub mod episode;
 pub mod eval;
 pub mod export;
 pub mod goal;
+pub mod input;
 pub mod ledger;
 pub mod normalizer;
 pub mod owner;

@@ -33,16 +33,16 @@ pub struct BenchArgs {
     #[arg(long, default_value = "fetch-push")]
     pub task: TaskId,
     /// Batch sizes (comma-separated).
-    #[arg(long, value_delimiter = ',', default_value = "256,1024,4096")]
+    #[arg(long, value_delimiter = ',', default_value = "256,1024,4096", value_parser = |s: &str| crate::cli::count_in(s, 1, 65_536))]
     pub batch: Vec<usize>,
     /// Precisions (comma-separated): fp32, bf16.
     #[arg(long, value_delimiter = ',', default_value = "fp32,bf16", value_parser = parse_precision)]
     pub precision: Vec<ResolvedPrecision>,
     /// Update threads (comma-separated): fp32 lanes over the batch's chunks, bf16 libtorch threads.
-    #[arg(long, value_delimiter = ',', default_value = "1")]
+    #[arg(long, value_delimiter = ',', default_value = "1", value_parser = |s: &str| crate::cli::count_in(s, 1, 256))]
     pub threads: Vec<usize>,
     /// Seconds per timing repeat (3 repeats per row and side, the median is shown).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = |s: &str| crate::cli::seconds_in(s, 0.01, 600.0))]
     pub seconds: f64,
     /// Python interpreter for the PyTorch baseline (default: .deps/pytorch-venv/bin/python, then python3).
     #[arg(long)]

@@ -45,13 +45,13 @@ pub struct CalibrateArgs {
     #[arg(long)]
     pub task: TaskId,
     /// Episodes of the initial policy to run.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = |s: &str| crate::cli::count_in(s, 1, 1_000_000))]
     pub episodes: usize,
     /// Seed of the initial actor, the env resets and the goal proposals.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Future goals proposed per time step (HER's k).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = |s: &str| crate::cli::count_in(s, 1, 16))]
     pub k: usize,
     /// TOML config for the exploration noise and network (default: the built-in defaults).
     #[arg(long)]

@@ -89,6 +89,10 @@ pub struct Meta {
     pub o_count: f64,
     pub g_count: f64,
     pub epoch: u64,
+    /// Cycles of `epoch` already done (a serial run stopped by a signal mid-epoch); 0 at an
+    /// epoch's start.
+    #[serde(default)]
+    pub cycle: u32,
     pub summary: Summary,
     pub replay: Option<ReplayMeta>,
     /// The current epoch's training figures so far, and the ranker's counts.
@@ -111,6 +115,9 @@ pub struct LoopState {
     /// Epochs whose metrics rows are written: the next row's epoch. A resumed run continues
     /// from it, and drops rows at or past it (written after this checkpoint, before a crash).
     pub epoch: u64,
+    /// Cycles of `epoch` already done: 0 at an epoch's start; more when a serial run stopped by
+    /// a signal mid-epoch (it resumes in the same epoch, so the curve is the uninterrupted one).
+    pub cycle: u32,
     pub summary: Summary,
     pub extra_rngs: Vec<RngState>,
 }
@@ -166,6 +173,7 @@ pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u
         o_count: o_n,
         g_count: g_n,
         epoch: ls.epoch,
+        cycle: ls.cycle,
         summary: ls.summary.clone(),
         replay,
         window: t.window.clone(),
@@ -297,6 +305,7 @@ impl Checkpoint {
         }
         Ok(LoopState {
             epoch: self.meta.epoch,
+            cycle: self.meta.cycle,
             summary: self.meta.summary.clone(),
             extra_rngs: self.meta.extra_rngs.clone(),
         })
@@ -396,7 +405,7 @@ pub fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError> {
         None => "no older checkpoint to fall back to".to_string(),
     };
     let bytes =
-        std::fs::read(newest).map_err(|source| CheckpointError::Io { path: newest.clone(), op: "read", source })?;
+        erher_common::input::read(newest).map_err(|source| CheckpointError::Io { path: newest.clone(), op: "read", source })?;
     decode(newest, &bytes, &hint)
 }
 
@@ -436,6 +445,7 @@ mod tests {
     fn loop_state(t: &Trainer) -> LoopState {
         LoopState {
             epoch: 3,
+            cycle: 0,
             summary: Summary::new(&t.cfg),
             extra_rngs: vec![RngState::of(&ChaCha8Rng::seed_from_u64(5))],
         }

@@ -93,6 +93,24 @@ fn parse_set(s: &str) -> Result<(String, String), String> {
 /// Keys a resumed run may change with `--set` (how it is saved and when it stops, not what it learns).
 const RESUMABLE_SET_PREFIXES: [&str; 2] = ["checkpoint.", "budget."];
 
+/// A whole number in `lo..=hi` for a flag (clap names the flag in its error).
+pub fn count_in(s: &str, lo: usize, hi: usize) -> Result<usize, String> {
+    let v: usize = s.trim().parse().map_err(|_| format!("`{s}` is not a whole number"))?;
+    if !(lo..=hi).contains(&v) {
+        return Err(format!("{v} is out of range {lo}..={hi}"));
+    }
+    Ok(v)
+}
+
+/// A finite number of seconds in `lo..=hi`.
+pub fn seconds_in(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(v >= lo && v <= hi) {
+        return Err(format!("{v} must be a number of seconds in [{lo}, {hi}]"));
+    }
+    Ok(v)
+}
+
 fn parse_rule(s: &str) -> Result<RankRule, String> {
     match s {
         "paper" => Ok(RankRule::Paper),

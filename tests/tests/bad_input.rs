@@ -147,3 +147,47 @@ fn out_paths_that_are_not_regular_files_are_refused_and_left_alone() {
     assert!(folder.is_dir() && std::fs::read_dir(&folder).unwrap().next().is_none());
     assert_eq!(std::fs::read_link(&dev).unwrap(), Path::new("/dev/null"));
 }
+
+/// A FIFO given as an input file (a config, a golden file) is refused at once with exit 2 naming
+/// it, instead of a read that blocks forever (issue 25).
+#[test]
+fn a_fifo_as_an_input_file_is_refused_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("input.fifo");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let t = std::time::Instant::now();
+    let o = learner().args(["serial", "--progress", "never", "--config"]).arg(&fifo).output().unwrap();
+    let line = refused(&o);
+    assert!(line.contains(&fifo.display().to_string()) && line.contains("a FIFO"), "{line}");
+    let o = actor().args(["replay", "--reference"]).arg(&fifo).arg("--out").arg(dir.path().join("o.json")).output().unwrap();
+    let line = refused(&o);
+    assert!(line.contains("a FIFO"), "{line}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(60), "took {:?}", t.elapsed());
+}
+
+/// Numeric flags of the offline commands are bounded: zero, NaN, infinite and huge counts are
+/// refused naming the flag (exit 2) instead of nonsense rows, endless runs or allocation aborts.
+#[test]
+fn bench_and_calibrate_bound_their_numbers() {
+    for args in [
+        &["bench", "--batch", "0"][..],
+        &["bench", "--batch", "99999999999"],
+        &["bench", "--threads", "0"],
+        &["bench", "--seconds", "NaN"],
+        &["bench", "--seconds", "inf"],
+        &["bench", "--seconds", "0"],
+        &["calibrate", "--task", "fetch-reach", "--episodes", "0"],
+        &["calibrate", "--task", "fetch-reach", "--episodes", "1e9"],
+        &["calibrate", "--task", "fetch-reach", "--k", "17"],
+    ] {
+        let o = learner().args(args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(args[args.len() - 2]), "{args:?}: {err}");
+    }
+    // A zero budget is refused, not run for a cycle.
+    let dir = tempfile::tempdir().unwrap();
+    let line = refused(&serial("", dir.path(), &["--env-steps", "0"]));
+    assert!(line.contains("budget.env_steps"), "{line}");
+    assert!(!dir.path().join("run").exists());
+}

@@ -104,7 +104,7 @@ impl Secret {
                 ),
             ));
         }
-        let text = std::fs::read_to_string(path).map_err(|e| err(path, format!("cannot read the secret: {e}")))?;
+        let text = crate::input::read_to_string(path).map_err(|e| err(path, format!("cannot read the secret: {e}")))?;
         let s = Secret::parse(&text, path)?;
         if s.run_id != run_id {
             return Err(err(path, format!("the secret is for run `{}`, not `{run_id}`", s.run_id)));
