@@ -436,7 +436,7 @@ pub fn serve(
         eval_refused = session.eval_refused, foreign_evals, refused = ?refusals.by_reason,
         idle_secs = format!("{:.1}", idle.as_secs_f64()), served_secs = format!("{served:.1}"), "learner stopping");
     let eval_refused = session.eval_refused;
-    let summary = session.finish(&trainer, stop_reason, &[])?;
+    let finished = session.finish(&trainer, stop_reason, &[])?;
     let mut report = serde_json::json!({
             "received": st.received, "accepted": st.accepted, "rejected": st.rejected,
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
@@ -450,7 +450,7 @@ pub fn serve(
         report[key] = value;
     }
     crate::rundir::write_atomic(&run_dir.join("transport.json"), serde_json::to_string_pretty(&report)?.as_bytes())?;
-    Ok(summary)
+    finished.into_result(run_dir)
 }
 
 /// Logs what the replaced incarnation of a restarted actor produced, and how much of it is lost.

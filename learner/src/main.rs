@@ -194,6 +194,9 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
         (Some(n), None) => format!("at {n} env steps"),
         _ => "not reached".to_string(),
     };
+    if s.stop_reason == "solved" {
+        println!("solved: the evaluation held budget.solved's level (config.toml), so the run stopped before its budget");
+    }
     println!(
         "run folder: {}\nfinal eval success {}, best {}; 0.9 first {}, sustained {} ({}, {} env steps, {:.0} s)",
         dir.display(),

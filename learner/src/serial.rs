@@ -6,6 +6,11 @@
 //! sync], followed by the evaluation of the weights at the epoch's end: `train.eval_episodes`
 //! deterministic episodes with the same reset seeds the distributed mode uses
 //! ([`erher_common::eval::eval_seed`]).
+//!
+//! A signal stops the run at the end of the current update (SIGTERM is honoured within one
+//! update, whatever `updates_per_cycle` is); mid-epoch, no partial epoch is evaluated: the final
+//! checkpoint records the cycle, and `--resume` finishes the same epoch, so an interrupted and
+//! resumed run writes the same metrics as an uninterrupted one (outside the time columns).
 
 use std::path::Path;
 
@@ -21,7 +26,7 @@ use tracing::info;
 
 use crate::checkpoint::{self, Checkpoint, RngState};
 use crate::rundir::Summary;
-use crate::session::{Session, SessionOptions};
+use crate::session::{Session, SessionOptions, StopReason};
 
 /// Options of a serial run beyond the config.
 #[derive(Debug, Clone, Copy, Default)]
@@ -55,9 +60,18 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     let mut session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
     let threshold = cfg.threshold_at(0).map_or_else(|| "none".to_string(), |t| t.to_string());
     info!(task = %cfg.task, rule = %cfg.effective_rule(), %threshold, mode = %cfg.her.mode, "serial training");
-    let stop = loop {
+    // A run stopped by a signal mid-epoch resumes in that epoch, after its last whole cycle,
+    // first finishing the updates the signal cut short.
+    let mut from_cycle = resumed.as_ref().map_or(0, |l| l.cycle);
+    if trainer.updates_due() > 0 {
+        while trainer.updates_due() > 0 {
+            trainer.train_step();
+        }
+        trainer.sync_policy(&mut policy)?;
+    }
+    let stop = 'run: loop {
         let mut stop = None;
-        for _ in 0..cfg.train.cycles_per_epoch {
+        for cycle in from_cycle..cfg.train.cycles_per_epoch as u32 {
             for ep in &mut eps {
                 run_episode(env.as_mut(), &mut policy, Some(explore), &mut env_rng, &mut scratch, ep)?;
                 ep.meta.kind = EpisodeKind::Train;
@@ -65,15 +79,25 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
             }
             trainer.ingest(&eps)?;
             session.tick(trainer.counters.env_steps);
-            while trainer.updates_due() > 0 {
+            while trainer.updates_due() > 0 && !session.stop_requested() {
                 trainer.train_step();
             }
-            trainer.sync_policy(&mut policy)?;
+            if trainer.updates_due() == 0 {
+                trainer.sync_policy(&mut policy)?;
+            }
             stop = session.stop_reason(&trainer);
+            let cut_short = trainer.updates_due() > 0;
+            if stop == Some(StopReason::Signal) && (cycle + 1 < cfg.train.cycles_per_epoch as u32 || cut_short) {
+                // Mid-epoch (or mid-updates): no partial evaluation; the final checkpoint holds
+                // the position, and the resumed run first does the updates left.
+                session.pause_mid_epoch(cycle + 1);
+                break 'run StopReason::Signal;
+            }
             if stop.is_some() {
-                break; // a stop mid-epoch still evaluates (and writes) the partial epoch
+                break; // a budget stop mid-epoch still evaluates (and writes) the partial epoch
             }
         }
+        from_cycle = 0;
         // The epoch's evaluation, of the policy just synced (the epoch's final weights).
         let epoch = session.epoch;
         let version = trainer.counters.policy_version;
@@ -92,5 +116,5 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
             break r;
         }
     };
-    session.finish(&trainer, stop, &[RngState::of(&env_rng)])
+    session.finish(&trainer, stop, &[RngState::of(&env_rng)])?.into_result(run_dir)
 }

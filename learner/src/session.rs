@@ -36,6 +36,8 @@ pub enum StopReason {
     WallTimeBudget,
     /// A complete evaluation reached `--target-success`.
     TargetSuccess,
+    /// `budget.solved`: enough complete evaluations in a row at its success level.
+    Solved,
 }
 
 impl StopReason {
@@ -46,6 +48,7 @@ impl StopReason {
             StopReason::EpisodesBudget => "episodes-budget",
             StopReason::WallTimeBudget => "wall-time-budget",
             StopReason::TargetSuccess => "target-success",
+            StopReason::Solved => "solved",
         }
     }
 }
@@ -79,9 +82,12 @@ pub struct Session<'a> {
     book: EvalBook,
     target: Option<f64>,
     target_reached: bool,
+    solved: Solved,
     /// The next epoch (rows of all earlier ones are written or waiting in the book).
     pub epoch: u64,
     checkpoint_pending: bool,
+    /// Cycles of `epoch` done when the run stops mid-epoch (see [`Session::pause_mid_epoch`]).
+    cycle: u32,
     /// Evaluation episodes not counted (see [`Recorded`]), by what was wrong.
     pub eval_refused: u64,
 }
@@ -116,10 +122,24 @@ impl<'a> Session<'a> {
             book: EvalBook::new(cfg.train.eval_episodes as u32),
             target: opts.target_success,
             target_reached: false,
+            solved: Solved::new(cfg.budget.solved),
             epoch,
             checkpoint_pending: false,
+            cycle: 0,
             eval_refused: 0,
         })
+    }
+
+    /// A signal arrived: true as soon as it has (the loops check it between updates too).
+    pub fn stop_requested(&self) -> bool {
+        self.control.stop_requested()
+    }
+
+    /// The run stops after `cycle` cycles of the current epoch, without ending it: the final
+    /// checkpoint records the position and a resumed run finishes the same epoch (the serial
+    /// loop on a signal), so the curve does not get a partial epoch.
+    pub fn pause_mid_epoch(&mut self, cycle: u32) {
+        self.cycle = cycle;
     }
 
     /// Wall seconds of the run (a resumed run continues from its checkpoint's).
@@ -134,6 +154,8 @@ impl<'a> Session<'a> {
             Some(StopReason::Signal)
         } else if self.target_reached {
             Some(StopReason::TargetSuccess)
+        } else if self.solved.reached() {
+            Some(StopReason::Solved)
         } else if b.env_steps.is_some_and(|n| c.env_steps >= n) {
             Some(StopReason::EnvStepsBudget)
         } else if b.episodes.is_some_and(|n| c.episodes >= n) {
@@ -240,6 +262,16 @@ impl<'a> Session<'a> {
         {
             self.target_reached = true;
         }
+        if self.solved.observe(row.eval_complete.then_some(row.eval_success).flatten())
+            && let Some(sv) = self.cfg.budget.solved
+        {
+            info!(
+                env_steps = row.env_steps,
+                "solved: eval success >= {} in {} epochs in a row; stopping (budget.solved)",
+                sv.success,
+                sv.epochs
+            );
+        }
     }
 
     /// Writes a checkpoint when the timer asked for one and no evaluation is waiting for its
@@ -252,15 +284,21 @@ impl<'a> Session<'a> {
         }
     }
 
-    fn save(&mut self, t: &Trainer, extra_rngs: &[RngState]) {
+    fn save(&mut self, t: &Trainer, extra_rngs: &[RngState]) -> bool {
         self.summary.wall_secs = self.wall();
-        let ls = LoopState { epoch: self.epoch, summary: self.summary.clone(), extra_rngs: extra_rngs.to_vec() };
-        checkpoint::save_logged(t, &ls, self.run_dir);
+        let ls = LoopState {
+            epoch: self.epoch,
+            cycle: self.cycle,
+            summary: self.summary.clone(),
+            extra_rngs: extra_rngs.to_vec(),
+        };
+        checkpoint::save_logged(t, &ls, self.run_dir)
     }
 
     /// Writes the rows still waiting (marked incomplete), the final checkpoint and
-    /// `summary.json`; returns the summary.
-    pub fn finish(mut self, t: &Trainer, reason: StopReason, extra_rngs: &[RngState]) -> anyhow::Result<Summary> {
+    /// `summary.json`; returns the summary and whether the final checkpoint (with the policy
+    /// export) was written.
+    pub fn finish(mut self, t: &Trainer, reason: StopReason, extra_rngs: &[RngState]) -> anyhow::Result<Finished> {
         for row in self.book.drain() {
             if !row.eval_complete {
                 warn!(epoch = row.epoch, arrived = row.eval_episodes, "run stopped before this evaluation completed");
@@ -270,10 +308,66 @@ impl<'a> Session<'a> {
         if let Err(e) = self.metrics.retry() {
             tracing::error!("{e}");
         }
-        self.save(t, extra_rngs);
+        let saved = self.save(t, extra_rngs);
         let wall = self.wall();
         self.summary.finish(&t.counters, wall, reason.as_str(), self.run_dir)?;
-        Ok(self.summary)
+        Ok(Finished { summary: self.summary, final_checkpoint_written: saved })
+    }
+}
+
+/// Counts complete evaluations in a row at or above `budget.solved.success`. Rows arrive in epoch
+/// order; an incomplete evaluation breaks the run. A resumed run counts from its resume.
+#[derive(Debug, Clone, Copy)]
+struct Solved {
+    rule: Option<erher_common::config::SolvedConfig>,
+    in_a_row: u32,
+}
+
+impl Solved {
+    fn new(rule: Option<erher_common::config::SolvedConfig>) -> Self {
+        Solved { rule, in_a_row: 0 }
+    }
+
+    /// Takes the next row's complete evaluation (`None`: incomplete or missing); true when this
+    /// row makes the run solved.
+    fn observe(&mut self, eval: Option<f64>) -> bool {
+        let Some(rule) = self.rule else { return false };
+        let was = self.reached();
+        self.in_a_row = match eval {
+            Some(s) if s >= rule.success => self.in_a_row.saturating_add(1),
+            _ => 0,
+        };
+        !was && self.reached()
+    }
+
+    fn reached(&self) -> bool {
+        self.rule.is_some_and(|r| self.in_a_row >= r.epochs)
+    }
+}
+
+/// What [`Session::finish`] leaves: the summary, and whether the final checkpoint was written.
+#[derive(Debug)]
+pub struct Finished {
+    pub summary: Summary,
+    pub final_checkpoint_written: bool,
+}
+
+impl Finished {
+    /// The summary, or an error when the final checkpoint (or the policy export beside it)
+    /// could not be written: the run then exits non-zero with that as its last line, since what
+    /// it learned since its last good checkpoint is not on disk (the log names the cause, e.g. a
+    /// full disk).
+    pub fn into_result(self, run_dir: &Path) -> anyhow::Result<Summary> {
+        if self.final_checkpoint_written {
+            Ok(self.summary)
+        } else {
+            anyhow::bail!(
+                "{}: the final checkpoint or policy export could not be written (see the checkpoint error above); \
+                 the run stopped at {} env steps but only its last good checkpoint is on disk",
+                run_dir.display(),
+                self.summary.env_steps
+            )
+        }
     }
 }
 
@@ -289,8 +383,25 @@ mod tests {
             StopReason::EpisodesBudget,
             StopReason::WallTimeBudget,
             StopReason::TargetSuccess,
+            StopReason::Solved,
         ];
         let names: Vec<_> = all.iter().map(|r| r.to_string()).collect();
-        assert_eq!(names, ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success"]);
+        assert_eq!(names, ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success", "solved"]);
+    }
+
+    #[test]
+    fn solved_needs_its_epochs_in_a_row_of_complete_evaluations() {
+        let rule = erher_common::config::SolvedConfig { success: 0.95, epochs: 3 };
+        let mut s = Solved::new(Some(rule));
+        let seen: Vec<bool> =
+            [Some(1.0), Some(0.95), None, Some(1.0), Some(0.96), Some(0.9), Some(1.0), Some(1.0), Some(1.0), Some(1.0)]
+                .iter()
+                .map(|e| s.observe(*e))
+                .collect();
+        // An incomplete row (None) and a 0.9 break the run; the third of 1.0, 1.0, 1.0 solves it, once.
+        assert_eq!(seen, [false, false, false, false, false, false, false, false, true, false]);
+        assert!(s.reached());
+        let mut off = Solved::new(None);
+        assert!(!off.observe(Some(1.0)) && !off.reached());
     }
 }

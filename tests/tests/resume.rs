@@ -111,3 +111,53 @@ fn a_linear_threshold_schedule_shows_in_the_metrics() {
     assert!(proposed.iter().all(|&p| p > 0.0));
     assert!(kept[2] / proposed[2] < kept[0] / proposed[0], "{kept:?} / {proposed:?}");
 }
+
+/// The metrics of a run without its time columns (what must not depend on the machine's speed).
+fn untimed(run: &Path) -> Vec<Vec<String>> {
+    let r = rows(run);
+    let keep: Vec<usize> = (0..r[0].len())
+        .filter(|&i| !matches!(r[0][i].as_str(), "wall_secs" | "episodes_per_sec" | "updates_per_sec"))
+        .collect();
+    r.iter().map(|row| keep.iter().map(|&i| row[i].clone()).collect()).collect()
+}
+
+/// A serial run stopped by SIGTERM at an arbitrary moment (mid-epoch, mid-updates) and resumed
+/// writes exactly the metrics of the same run left alone (outside the time columns), and the two
+/// uninterrupted runs agree with each other: the grid's cells are a function of config and seed.
+#[test]
+fn a_run_stopped_anywhere_and_resumed_equals_the_uninterrupted_run() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let common = ["--env-steps", "3000", "--threads", "1", "--seed", "5", "--progress", "never", "--threshold", "0.3"];
+    let ck = ["--set", "checkpoint.include_replay=true"];
+    let whole = tmp.path().join("whole");
+    let out = learner(&[&["serial", "--run-dir", whole.to_str().expect("utf8")][..], &common, &ck].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let reference = untimed(&whole);
+    assert_eq!(reference.len(), 4, "{reference:?}");
+
+    for (k, delay_ms) in [150u64, 700].into_iter().enumerate() {
+        let cut = tmp.path().join(format!("cut{k}"));
+        let mut child = Command::new(learner_bin().expect("erher-learner"))
+            .args([&["serial", "--run-dir", cut.to_str().expect("utf8")][..], &common, &ck].concat())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        // After the first epoch's row, a little into the second epoch.
+        let t = std::time::Instant::now();
+        while std::fs::read_to_string(cut.join("metrics.csv")).map_or(0, |m| m.lines().count()) < 2 {
+            assert!(t.elapsed() < std::time::Duration::from_secs(600), "no first row");
+            assert!(child.try_wait().expect("wait").is_none(), "ended before its first row");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        assert!(erher_tests::send_signal(child.id() as i32, 15));
+        let out = child.wait_with_output().expect("wait");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let summary = std::fs::read_to_string(cut.join("summary.json")).expect("summary");
+        assert!(summary.contains("\"stop_reason\": \"signal\""), "{summary}");
+        let out = learner(&["serial", "--resume", cut.to_str().expect("utf8"), "--progress", "never"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(untimed(&cut), reference, "stopped {delay_ms} ms into epoch 1 and resumed");
+    }
+}

@@ -164,6 +164,58 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
     );
 }
 
+/// Runs inside `unshare --mount` like [`SCRIPT`], but the disk stays full until the learner is
+/// stopped, so its final checkpoint fails too.
+const STAYS_FULL: &str = r#"
+set -u
+mnt=$1 learner=$2 config=$3 out=$4
+mount -t tmpfs -o size=32m tmpfs "$mnt" || exit 90
+run="$mnt/run"
+"$learner" serial --config "$config" --run-dir "$run" --env-steps 1000000 --threads 1 >"$out/learner.out" 2>"$out/learner.err" &
+pid=$!
+for _ in $(seq 1 1200); do [ -f "$run/metrics.csv" ] && (( $(wc -l <"$run/metrics.csv") >= 2 )) && break; sleep 0.1; done
+dd if=/dev/zero of="$mnt/filler" bs=64k 2>/dev/null
+for _ in $(seq 1 1200); do grep -q "checkpoint failed" "$out/learner.err" && break; sleep 0.1; done
+kill -TERM "$pid"
+wait "$pid"; rc=$?
+echo "phase: learner exited with $rc"
+exit 0
+"#;
+
+/// A disk that fills and stays full: the final checkpoint fails, and the run says so as its last
+/// line and exits non-zero (issue 25: it used to end 0 with a normal-looking last line).
+#[test]
+fn a_final_checkpoint_that_fails_is_a_non_zero_exit_said_last() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (mnt, out) = (tmp.path().join("mnt"), tmp.path().join("out"));
+    std::fs::create_dir_all(&mnt).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    let config = tmp.path().join("config.toml");
+    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
+    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
+    let learner = learner_bin().expect("erher-learner");
+    let mut unshare = Command::new("unshare");
+    if effective_uid() != 0 {
+        unshare.arg("--map-root-user");
+    }
+    let res = unshare
+        .args(["--mount", "--propagation", "private", "bash", "-c", STAYS_FULL, "stays-full"])
+        .args([&mnt, &learner, &config, &out])
+        .output()
+        .expect("run unshare (util-linux)");
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
+    let err = std::fs::read_to_string(out.join("learner.err")).unwrap_or_default();
+    let rc: i32 = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("phase: learner exited with ")?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no exit code:\n{stdout}\n{err}"));
+    assert_ne!(rc, 0, "a run whose final checkpoint failed exited 0:\n{err}");
+    let last = err.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or_default();
+    assert!(last.starts_with("error: ") && last.contains("final checkpoint"), "last line: {last}\n{err}");
+}
+
 /// The effective user id, from `/proc/self/status`.
 fn effective_uid() -> u32 {
     std::fs::read_to_string("/proc/self/status")
