@@ -14,6 +14,7 @@ use super::frame::{self, Ack, Beacon, FrameKey, Kind};
 use super::gate::{Gate, Verdict};
 use super::{BEACON_EVERY, ZenohConfig, lock, zerr};
 use crate::transport::{EpisodeSource, RecvFn, SourceCore, SourceStats, TransportError, WeightsPublisher, sparse};
+use crate::task::TaskId;
 use crate::wire::{self, EpisodeHeader, WeightsMsg};
 
 /// Remote episodes the learner holds before it refuses more (unacknowledged: they are resent).
@@ -129,6 +130,68 @@ struct Inbox {
     stats: RemoteStats,
     /// Set by [`EpisodeSource::close`]: frames are then ignored (not counted, not acknowledged).
     closed: bool,
+    /// Where a frame's episode is decoded before it may take a gate entry.
+    scratch: crate::episode::Episode,
+}
+
+/// What one episode frame did: whether it was queued, and the ack to send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Handled {
+    taken: bool,
+    ack: Option<Ack>,
+}
+
+/// One episode frame from the network, in order: authenticate (tag), bound its size, parse the
+/// envelope, run the wire checks, and only then let the gate decide. Every refusal is counted
+/// by reason in `inbox.stats` (and logged sparsely); nothing before the gate can take a slot.
+fn handle_episode_frame(key: &FrameKey, task: TaskId, inbox: &mut Inbox, bytes: &[u8], now: Instant) -> Handled {
+    let nothing = Handled { taken: false, ack: None };
+    if inbox.closed {
+        return nothing;
+    }
+    inbox.stats.frames += 1;
+    let max_body = frame::BASE_BYTES + EpisodeHeader::BYTES + 4 * wire::payload_len(task, crate::wire::MAX_STEPS as usize);
+    let mut payload = Vec::new();
+    let parsed = key.open(Kind::Episode, bytes).and_then(|body| {
+        if body.len() > max_body {
+            return Err(frame::FrameError::Body { what: "episode", len: body.len() });
+        }
+        frame::parse_episode(body, &mut payload)
+    });
+    let refuse = |inbox: &mut Inbox, reason: &'static str, error: &dyn std::fmt::Display| {
+        let n = inbox.stats.refused_frames.entry(reason).or_insert(0);
+        *n += 1;
+        if sparse(*n) {
+            tracing::warn!(reason, error = %error, total = *n, "remote frame refused");
+        }
+    };
+    let (base, h) = match parsed {
+        Ok(parsed) => parsed,
+        Err(e) => {
+            refuse(inbox, e.reason(), &e);
+            return nothing;
+        }
+    };
+    // The wire checks (magic, version, task, dims, finite values) before the gate.
+    if let Err(e) = wire::decode_episode(&h, &payload, task, &mut inbox.scratch) {
+        refuse(inbox, e.reason(), &e);
+        return nothing;
+    }
+    let room = inbox.queue.len() < QUEUE_CAP;
+    let verdict = inbox.gate.decide(h.actor_id, h.incarnation, h.seq, base, room, now);
+    let taken = matches!(verdict, Verdict::Take { .. });
+    match verdict {
+        Verdict::Take { .. } => {
+            inbox.stats.taken += 1;
+            inbox.queue.push_back((h, payload));
+        }
+        Verdict::Duplicate { .. } => inbox.stats.duplicates += 1,
+        Verdict::Ahead { .. } => inbox.stats.ahead += 1,
+        Verdict::Full => inbox.stats.queue_full += 1,
+        Verdict::TooMany => inbox.stats.too_many_incarnations += 1,
+    }
+    let ack = verdict.ack().map(|next_seq| Ack { actor_id: h.actor_id, incarnation: h.incarnation, next_seq });
+    Handled { taken, ack }
 }
 
 struct Shared {
@@ -168,6 +231,7 @@ impl ZenohEpisodeSource {
                 gate: Gate::new(),
                 stats: RemoteStats::default(),
                 closed: false,
+                scratch: crate::episode::Episode::with_capacity(cfg.task, cfg.task.spec().max_episode_steps),
             }),
             ready: Condvar::new(),
         });
@@ -177,50 +241,17 @@ impl ZenohEpisodeSource {
             .wait()
             .map_err(|e| zerr("declare the ack publisher", e))?;
         let (sh, key, task) = (Arc::clone(&shared), frames.clone(), cfg.task);
-        let max_payload = wire::payload_len(task, crate::wire::MAX_STEPS as usize);
         let subscriber = session
             .declare_subscriber(cfg.key("episodes"))
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                let mut payload = Vec::new();
-                let parsed = key.open(Kind::Episode, &bytes).and_then(|body| {
-                    if body.len() > frame::BASE_BYTES + EpisodeHeader::BYTES + 4 * max_payload {
-                        return Err(frame::FrameError::Body { what: "episode", len: body.len() });
-                    }
-                    frame::parse_episode(body, &mut payload)
-                });
                 let mut inbox = lock(&sh.inbox);
-                if inbox.closed {
-                    return;
-                }
-                inbox.stats.frames += 1;
-                let (base, h) = match parsed {
-                    Ok(parsed) => parsed,
-                    Err(e) => {
-                        let n = inbox.stats.refused_frames.entry(e.reason()).or_insert(0);
-                        *n += 1;
-                        if sparse(*n) {
-                            tracing::warn!(reason = e.reason(), error = %e, total = *n, "remote frame refused");
-                        }
-                        return;
-                    }
-                };
-                let room = inbox.queue.len() < QUEUE_CAP;
-                let verdict = inbox.gate.decide(h.actor_id, h.incarnation, h.seq, base, room);
-                match verdict {
-                    Verdict::Take { .. } => {
-                        inbox.stats.taken += 1;
-                        inbox.queue.push_back((h, payload));
-                        sh.ready.notify_all();
-                    }
-                    Verdict::Duplicate { .. } => inbox.stats.duplicates += 1,
-                    Verdict::Ahead { .. } => inbox.stats.ahead += 1,
-                    Verdict::Full => inbox.stats.queue_full += 1,
-                    Verdict::TooMany => inbox.stats.too_many_incarnations += 1,
-                }
+                let handled = handle_episode_frame(&key, task, &mut inbox, &bytes, std::time::Instant::now());
                 drop(inbox);
-                if let Some(next_seq) = verdict.ack() {
-                    let ack = Ack { actor_id: h.actor_id, incarnation: h.incarnation, next_seq };
+                if handled.taken {
+                    sh.ready.notify_all();
+                }
+                if let Some(ack) = handled.ack {
                     if let Err(e) = acks.put(key.seal(Kind::Ack, &ack.to_bytes())).wait() {
                         tracing::warn!(error = %e, "cannot send an ack (the actor will resend)");
                     }
@@ -403,6 +434,116 @@ impl WeightsPublisher for ZenohWeightsPublisher {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::wire::tests::sample_episode;
+    use proptest::prelude::*;
+
+    fn inbox(task: TaskId) -> Inbox {
+        Inbox {
+            queue: VecDeque::new(),
+            gate: Gate::new(),
+            stats: RemoteStats::default(),
+            closed: false,
+            scratch: crate::episode::Episode::with_capacity(task, 50),
+        }
+    }
+
+    /// A sealed episode frame of `ep` (as a real actor sends it), with `base`.
+    fn frame_of(key: &FrameKey, ep: &crate::episode::Episode, base: u64) -> Vec<u8> {
+        let mut payload = Vec::new();
+        let h = wire::encode_episode(ep, &mut payload).expect("encode");
+        let mut body = Vec::new();
+        frame::episode_body(base, &h, &payload, &mut body);
+        key.seal(Kind::Episode, &body)
+    }
+
+    /// An insider (holding the secret) sending authenticated garbage, wire-invalid episodes and a
+    /// flood of made-up incarnations cannot stop, stall or lock out a real actor: the real
+    /// actor's episodes are taken in order and acknowledged throughout, every garbage frame is
+    /// counted as refused, and wire-invalid frames take no gate entry.
+    #[test]
+    fn an_insider_cannot_lock_out_a_real_actor() {
+        let task = TaskId::FetchReach;
+        let key = FrameKey::new(&[3; 32], "run");
+        let mut ib = inbox(task);
+        let now = Instant::now();
+        // Wire-invalid but authenticated: a NaN in the payload, a wrong magic, another task.
+        let mut bad = sample_episode(task, 50, 0);
+        bad.meta.actor_id = 66;
+        let mut payload = Vec::new();
+        let h = wire::encode_episode(&bad, &mut payload).expect("encode");
+        for i in 0..5000u64 {
+            let (mut h2, mut p2) = (h, payload.clone());
+            h2.incarnation = i;
+            match i % 3 {
+                0 => p2[i as usize % p2.len()] = f32::NAN,
+                1 => h2.magic ^= 1,
+                _ => h2.task = 250,
+            }
+            let mut body = Vec::new();
+            frame::episode_body(0, &h2, &p2, &mut body);
+            let r = handle_episode_frame(&key, task, &mut ib, &key.seal(Kind::Episode, &body), now);
+            assert_eq!(r, Handled { taken: false, ack: None });
+        }
+        assert!(ib.gate.is_empty(), "wire-invalid frames took {} gate entries", ib.gate.len());
+        assert_eq!(ib.stats.refused_frames.values().sum::<u64>(), 5000);
+        // Valid made-up incarnations fill the gate...
+        for i in 0..gate::MAX_INCARNATIONS as u64 {
+            let mut e = sample_episode(task, 50, 0);
+            e.meta.actor_id = 66;
+            e.meta.incarnation = 1_000_000 + i;
+            assert!(handle_episode_frame(&key, task, &mut ib, &frame_of(&key, &e, 0), now).taken);
+            ib.queue.clear(); // the learner drains its queue
+        }
+        // ...and a real actor's new incarnation gets in once the flood has been silent a while.
+        let mut real = sample_episode(task, 50, 0);
+        real.meta.actor_id = 1;
+        real.meta.incarnation = 42;
+        let refused = handle_episode_frame(&key, task, &mut ib, &frame_of(&key, &real, 0), now);
+        assert_eq!(refused, Handled { taken: false, ack: None }, "during the flood: refused, counted");
+        let later = now + gate::RECLAIM_AFTER;
+        for seq in 0..5 {
+            real.meta.seq = seq;
+            let r = handle_episode_frame(&key, task, &mut ib, &frame_of(&key, &real, seq), later);
+            assert!(r.taken, "seq {seq}");
+            assert_eq!(r.ack.map(|a| a.next_seq), Some(seq + 1));
+        }
+        assert_eq!(ib.stats.too_many_incarnations, 1);
+        // Frames without the secret are refused by the tag and take nothing.
+        let outsider = FrameKey::new(&[4; 32], "run");
+        real.meta.seq = 5;
+        assert!(!handle_episode_frame(&key, task, &mut ib, &frame_of(&outsider, &real, 5), later).taken);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(512))]
+        /// Any bytes, authenticated or not, and any bit flip of a valid frame: no panic, a frame
+        /// is either taken with its ack or refused and counted, never queued without passing the
+        /// wire checks.
+        #[test]
+        fn any_frame_is_taken_or_counted_and_never_panics(
+            raw in proptest::collection::vec(any::<u8>(), 0..600),
+            seal in any::<bool>(),
+            flip in any::<u16>(),
+        ) {
+            let task = TaskId::FetchReach;
+            let key = FrameKey::new(&[3; 32], "run");
+            let mut ib = inbox(task);
+            let now = Instant::now();
+            let bytes = if seal { key.seal(Kind::Episode, &raw) } else { raw.clone() };
+            let r = handle_episode_frame(&key, task, &mut ib, &bytes, now);
+            let refused: u64 = ib.stats.refused_frames.values().sum();
+            prop_assert_eq!(ib.stats.frames, 1);
+            prop_assert!(!r.taken && r.ack.is_none() && refused == 1, "{:?} {:?}", r, ib.stats.refused_frames);
+            // A valid frame with one bit flipped anywhere: refused (tag), and the original taken.
+            let good = frame_of(&key, &sample_episode(task, 50, 0), 0);
+            let mut bent = good.clone();
+            let bit = flip as usize % (8 * bent.len());
+            bent[bit / 8] ^= 1 << (bit % 8);
+            prop_assert!(!handle_episode_frame(&key, task, &mut ib, &bent, now).taken);
+            prop_assert!(handle_episode_frame(&key, task, &mut ib, &good, now).taken);
+            prop_assert_eq!(ib.queue.len(), 1);
+        }
+    }
 
     #[test]
     fn only_zenoh_usrpwd_handshake_failures_count_as_refusals() {

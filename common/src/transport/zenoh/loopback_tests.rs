@@ -150,3 +150,26 @@ fn a_restarted_learner_gets_what_the_old_one_never_acknowledged_without_an_actor
     });
     assert_eq!(source.stats().seq.missing, 0);
 }
+
+/// 300 TCP connections that never authenticate (more than Zenoh's default 100 pending handshakes)
+/// do not hold up a real actor: it gets the weights within seconds, not after the idle ones time
+/// out (issue 25: ~17 s with Zenoh's defaults).
+#[test]
+fn idle_unauthenticated_connections_do_not_delay_a_join() {
+    let dir = tempfile::tempdir().unwrap();
+    let ep = free_endpoint();
+    let learner = ZenohNode::listen(&cfg("idle", &ep, 1), &dir.path().join("users")).unwrap();
+    let mut publisher = learner.weights_publisher(77).unwrap();
+    publisher.publish(&sample_weights(TaskId::FetchReach, 40, 5)).unwrap();
+    let addr = ep.as_str().trim_start_matches("tcp/").to_string();
+    let idle: Vec<std::net::TcpStream> = (0..300).filter_map(|_| std::net::TcpStream::connect(&addr).ok()).collect();
+    assert!(idle.len() >= 250, "only {} idle connections opened", idle.len());
+    let t = Instant::now();
+    let actor = ZenohNode::connect(&cfg("idle", &ep, 1)).unwrap();
+    let mut weights = actor.weights_subscriber().unwrap();
+    let w = weights.wait_latest(Duration::from_secs(30)).unwrap().expect("weights despite the idle connections");
+    assert_eq!(w.version, 5);
+    let took = t.elapsed();
+    assert!(took < Duration::from_secs(8), "the join took {took:?} behind {} idle connections", idle.len());
+    drop(idle);
+}

@@ -176,6 +176,24 @@ fn zerr(op: &'static str, e: impl std::fmt::Display) -> TransportError {
     TransportError::Zenoh { op, reason: e.to_string() }
 }
 
+/// How long an incoming connection may take to authenticate (ms); a real handshake takes a few
+/// round trips.
+pub const ACCEPT_TIMEOUT_MS: u64 = 2000;
+/// Incoming connections that may be authenticating at once.
+pub const ACCEPT_PENDING: usize = 1024;
+/// Room on top of a payload for the frame's envelope, tag and headers.
+const MESSAGE_SLACK: usize = 64 * 1024;
+
+/// The largest message the learner reassembles: an episode frame of the longest episode.
+pub fn max_episode_message(cfg: &ZenohConfig) -> usize {
+    4 * crate::wire::payload_len(cfg.task, crate::wire::MAX_STEPS as usize) + MESSAGE_SLACK
+}
+
+/// The largest message an actor reassembles: a weights frame of this run's network.
+pub fn max_weights_message(cfg: &ZenohConfig) -> usize {
+    4 * crate::wire::max_weights_payload_len(cfg.task, cfg.n_params) + MESSAGE_SLACK
+}
+
 impl ZenohNode {
     /// The learner's session: listens on the endpoint and accepts only peers that present the
     /// run's credentials. Zenoh reads them from a file: `users_file` is written (mode 0600) and
@@ -191,7 +209,14 @@ impl ZenohNode {
             "mode": "peer",
             "listen": { "endpoints": [cfg.endpoint.as_str()], "exit_on_failure": true },
             "connect": { "endpoints": [] },
-            "transport": { "auth": { "usrpwd": { "dictionary_file": users } }, "link": { "tx": { "lease": LEASE_MS } } },
+            "transport": {
+                "auth": { "usrpwd": { "dictionary_file": users } },
+                // Connections that never authenticate hold a pending slot only this long, and up
+                // to this many may be pending at once: idle floods do not delay a real actor's join.
+                "unicast": { "accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING },
+                // No message larger than the largest episode frame is reassembled in memory.
+                "link": { "tx": { "lease": LEASE_MS }, "rx": { "max_message_size": max_episode_message(cfg) } },
+            },
         });
         Self::open(cfg, json)
     }
@@ -211,7 +236,7 @@ impl ZenohNode {
             },
             "transport": {
                 "auth": { "usrpwd": { "user": cfg.run_id, "password": cfg.secret.password() } },
-                "link": { "tx": { "lease": LEASE_MS } },
+                "link": { "tx": { "lease": LEASE_MS }, "rx": { "max_message_size": max_weights_message(cfg) } },
             },
         });
         Self::open(cfg, json)
