@@ -5,7 +5,7 @@
 #   deploy/experiment.sh --task T --seeds S --cells CELLS [--first-seed K] [--budget ENV_STEPS]
 #                        [--config FILE] [--mode serial|distributed] [--jobs N] [--actors N]
 #                        [--out DIR] [--results DIR] [--commit] [--checkpoint-minutes M]
-#                        [--set KEY=VALUE]... [--no-render] [--debug]
+#                        [--set KEY=VALUE]... [--no-render] [--debug] [--bin DIR]
 #   (--thresholds none,0.1,0.3 [--rule paper|released-code] is the older spelling of --cells)
 #
 # CELLS is a comma list; each cell is one of (folder label in brackets):
@@ -27,7 +27,8 @@
 # config.toml, metrics.csv and summary.json to DIR/<label>-s<seed>/ and keeps DIR/summary.md,
 # summary.csv and comparison.png up to date; --commit also commits DIR to git after each run.
 # --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
-# kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>.
+# kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>. --bin DIR takes
+# erher-learner and erher-actor from DIR instead of building them (serial mode).
 # Exits 2 on bad flags, 1 if any run failed (after summarizing the runs that finished).
 set -euo pipefail
 # The whole script is one brace group, read before it runs: editing this file while a grid runs
@@ -40,23 +41,23 @@ die() { echo "experiment: $*" >&2; exit 2; }
 say() { echo "experiment: $*" >&2; }
 task=""; seeds=""; first_seed=0; cells=""; thresholds=""; rule=paper; budget=""; mode=serial
 actors=""; out=""; results=""; commit=0; jobs=""; ckpt_minutes=3; config=""; render=1
-profile=release; sets=()
+profile=release; sets=(); prebuilt=""
 while (($#)); do
   case "$1" in
-    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set)
+    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin)
       [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value"
       case "$1" in
         --task) task="$2" ;; --seeds) seeds="$2" ;; --first-seed) first_seed="$2" ;;
         --cells) cells="$2" ;; --thresholds) thresholds="$2" ;; --rule) rule="$2" ;;
         --budget) budget="$2" ;; --mode) mode="$2" ;; --actors) actors="$2" ;; --out) out="$2" ;;
         --results) results="$2" ;; --jobs) jobs="$2" ;; --checkpoint-minutes) ckpt_minutes="$2" ;;
-        --config) config="$2" ;; --set) sets+=(--set "$2") ;;
+        --config) config="$2" ;; --set) sets+=(--set "$2") ;; --bin) prebuilt="$2" ;;
       esac
       shift 2 ;;
     --commit) commit=1; shift ;;
     --no-render) render=0; shift ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,33p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,35p' "$0"; exit 0 ;;
     *) die "unknown flag $1 (see --help)" ;;
   esac
 done
@@ -160,18 +161,25 @@ fi
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+if [ -n "$prebuilt" ]; then
+  [ -x "$prebuilt/erher-learner" ] && [ -x "$prebuilt/erher-actor" ] || die "--bin $prebuilt: no erher-learner and erher-actor there"
+  [ "$mode" = serial ] || die "--bin needs --mode serial (launch.sh builds its own)"
+  from=$prebuilt
+else
+  cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
+  cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+  from="${CARGO_TARGET_DIR:-$repo/target}/$profile"
+fi
 mkdir -p "$out/.bin"
 # The grid runs its own copy of the binaries: a rebuild while it runs changes no run of it.
 for b in erher-learner erher-actor; do
-  cp "${CARGO_TARGET_DIR:-$repo/target}/$profile/$b" "$out/.bin/$b.tmp" && mv "$out/.bin/$b.tmp" "$out/.bin/$b"
+  cp "$from/$b" "$out/.bin/$b.tmp" && mv "$out/.bin/$b.tmp" "$out/.bin/$b"
 done
 bin="$(cd "$out/.bin" && pwd)"
 
 # A run is done when its summary says it stopped at a budget (not a signal or a wall cap).
 finished() {
-  [ -f "$1/summary.json" ] && grep -Eq '"stop_reason": *"(env-steps-budget|episodes-budget|target-success)"' "$1/summary.json"
+  [ -f "$1/summary.json" ] && grep -Eq '"stop_reason": *"(env-steps-budget|episodes-budget|target-success|solved)"' "$1/summary.json"
 }
 has_checkpoint() { compgen -G "$1/checkpoint/ckpt-*.erher" >/dev/null; }
 
@@ -206,7 +214,9 @@ summarize_into() {
     [ -n "$dirs" ] && args+=(--label "$l=$dirs")
   done
   ((${#args[@]})) || return 0
-  "$bin/erher-learner" summarize --out "$to" --baseline HER "${args[@]}" >/dev/null
+  # Each ranked cell against plain HER, when the grid has it.
+  [[ " ${labels[*]} " == *" HER "* ]] && args+=(--baseline HER)
+  "$bin/erher-learner" summarize --out "$to" "${args[@]}" >/dev/null
 }
 
 declare -A running=()   # pid -> run name

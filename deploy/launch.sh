@@ -159,17 +159,25 @@ while kill -0 "$learner_pid" 2>/dev/null; do
       fi
       delay=$(( 1 << (${deaths[$i]} - 1) ))
       echo "launch: actor $i exited ($rc); restarting in ${delay}s (death ${deaths[$i]})" >&2
-      sleep "$delay"; start_actor "$i"
+      # A signal interrupts sleep and wait with status 130; under `set -e` that would end the
+      # script before its shutdown (Ctrl-C on a terminal), hence `|| true` on each.
+      sleep "$delay" || true
+      ((stopping)) || start_actor "$i"
     fi
   done
   ((${#actor_pid[@]} || actors == 0)) || { echo "launch: no actor left" >&2; failed=1; stop_all; break; }
-  sleep 0.5
+  sleep 0.5 || true
 done
-learner_rc=0; wait "$learner_pid" || learner_rc=$?
+# Wait for the learner's own exit (its final checkpoint): a signal interrupts `wait` early.
+learner_rc=0
+while :; do
+  rc=0; wait "$learner_pid" || rc=$?
+  if ! kill -0 "$learner_pid" 2>/dev/null; then learner_rc=$rc; break; fi
+done
 stopping=1
 for p in "${actor_pid[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
 for p in "${actor_pid[@]}"; do
-  for _ in $(seq 1 100); do kill -0 "$p" 2>/dev/null || break; sleep 0.1; done
+  for _ in $(seq 1 100); do kill -0 "$p" 2>/dev/null || break; sleep 0.1 || true; done
   kill -KILL "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true
 done
 "$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true
@@ -188,5 +196,17 @@ if ((render)) && [ -f "$run_dir/policy/policy.json" ]; then
   else
     echo "launch: rendering the policy failed (see $run_dir/render.log)" >&2
   fi
+fi
+# The last line: why the run stopped, where it got.
+if [ -f "$run_dir/summary.json" ]; then
+  field() { sed -n "s/.*\"$1\": *\"\{0,1\}\([^,\"]*\).*/\1/p" "$run_dir/summary.json" | head -n1; }
+  why=$(field stop_reason)
+  case "$why" in
+    solved) why="solved: the evaluation held budget.solved's level, before the budget" ;;
+    env-steps-budget) why="env-steps budget used up" ;;
+    target-success) why="--target-success reached" ;;
+    signal) why="stopped by a signal (resume with --resume $run_dir)" ;;
+  esac
+  echo "launch: done ($why): $(field env_steps) env steps in $(field wall_secs | cut -d. -f1) s, final eval success $(field final_eval_success)"
 fi
 exit $failed

@@ -2,7 +2,7 @@
 # The paper's experiment (issue 24): ranked HER against plain HER over seeds, both rules, from the
 # paper's Table I configs (configs/paper/), one task after another, resumable.
 #
-#   deploy/paper-grid.sh [--tasks fetch-reach,fetch-push,...] [--no-commit] [--jobs N]
+#   deploy/paper-grid.sh [--tasks fetch-reach,fetch-push,...] [--no-commit] [--jobs N] [--bin DIR]
 #
 # Runs go to runs/paper-grid/<task>/ (checkpoints, never committed); each finished run's
 # config.toml, metrics.csv and summary.json go to deploy/results/paper-grid/<task>/<label>-s<seed>/
@@ -23,6 +23,7 @@ while (($#)); do
   case "$1" in
     --tasks) [ $# -ge 2 ] || { echo "paper-grid: --tasks needs a value" >&2; exit 2; }; tasks="$2"; shift 2 ;;
     --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
+    --bin) [ $# -ge 2 ] || { echo "paper-grid: --bin needs a value" >&2; exit 2; }; extra+=(--bin "$2"); shift 2 ;;
     --no-commit) commit=(); shift ;;
     -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;

@@ -1,0 +1,124 @@
+//! The deploy scripts as a user meets them: two setups at once, and Ctrl-C on `launch.sh` in a
+//! terminal (a pseudo-terminal from util-linux `script`, so the interrupt reaches the whole
+//! foreground process group as a real Ctrl-C does).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Three `deploy/setup.sh` at once (as two launches and a test run would) all succeed, and the
+/// `env.sh` they leave is whole, with no temporary file beside it (issue 25: a fixed temporary
+/// name made concurrent setups fail at random).
+#[test]
+fn concurrent_setups_all_succeed_and_leave_one_whole_env_file() {
+    let root = erher_tests::workspace_root();
+    let children: Vec<_> = (0..3)
+        .map(|_| {
+            Command::new("bash")
+                .arg(root.join("deploy/setup.sh"))
+                .current_dir(&root)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let o = c.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let deps = std::env::var_os("ERHER_DEPS").map_or_else(|| root.join(".deps"), std::path::PathBuf::from);
+    let env = std::fs::read_to_string(deps.join("env.sh")).unwrap();
+    for var in ["LIBTORCH=", "LD_LIBRARY_PATH=", "ERHER_ASSETS=", "ERHER_REFERENCE="] {
+        assert_eq!(env.matches(var).count(), 1, "{var} once in env.sh:\n{env}");
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(&deps)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("env.sh."))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// Ctrl-C on a terminal: launch.sh runs its whole shutdown (the learner's final checkpoint, the
+/// results lines, the shared memory removed) instead of dying with the interrupted `sleep`.
+#[test]
+fn ctrl_c_on_a_terminal_shuts_launch_down_in_full() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let target = erher_tests::target_dir().expect("target dir");
+    let debug = if erher_tests::debug_build() { " --debug" } else { "" };
+    let cmd = format!(
+        "bash deploy/launch.sh{debug} --task fetch-reach --actors 1 --env-steps 1000000 --no-render --run-dir {}",
+        run.display()
+    );
+    let mut child = Command::new("script")
+        .args(["-qfec", &cmd, "/dev/null"])
+        .current_dir(&root)
+        .env("CARGO_TARGET_DIR", &target)
+        .env("TERM", "xterm")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("util-linux script");
+    let mut stdin = child.stdin.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let out = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = tx.send(line.clone());
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    // Wait until the run trains (its first metrics row), then press Ctrl-C.
+    let start = Instant::now();
+    let mut run_id = None;
+    while start.elapsed() < Duration::from_secs(300) {
+        while let Ok(line) = rx.try_recv() {
+            if let Some(rest) = line.split("launch: run ").nth(1)
+                && let Some((id, _)) = rest.split_once(':')
+            {
+                run_id = Some(id.trim().to_string());
+            }
+        }
+        if run_id.is_some() && std::fs::read_to_string(run.join("metrics.csv")).is_ok_and(|m| m.lines().count() >= 2) {
+            break;
+        }
+        assert!(child.try_wait().unwrap().is_none(), "launch.sh ended before training");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let run_id = run_id.expect("launch announced its run id");
+    stdin.write_all(b"\x03").unwrap();
+    stdin.flush().unwrap();
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(120), "launch.sh did not stop within 120 s of Ctrl-C");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    drop(stdin);
+    let term = reader.join().unwrap();
+    // The shutdown ran: the results lines are printed, the final checkpoint and summary written,
+    // nothing of the run is left in shared memory, and no process of it lives on.
+    assert!(term.contains("launch: stopping (signal)"), "{term}");
+    assert!(term.contains("launch: results in"), "the shutdown was skipped:\n{term}");
+    let log = std::fs::read_to_string(run.join("learner.log")).unwrap_or_default();
+    assert!(log.contains("checkpoint written"), "no final checkpoint:\n{log}");
+    let summary = std::fs::read_to_string(run.join("summary.json")).unwrap();
+    assert!(summary.contains("\"stop_reason\": \"signal\""), "{summary}");
+    assert!(erher_tests::run_files_left(&run_id).is_empty(), "{:?}", erher_tests::run_files_left(&run_id));
+    let alive = erher_tests::processes_with(&run.display().to_string());
+    assert!(alive.is_empty(), "{alive:?}");
+    // A stop by signal is not a failure of the run.
+    assert!(status.success(), "exit {status:?}:\n{term}");
+}
