@@ -30,36 +30,44 @@ fn value_of(text: &str) -> toml::Value {
     }
 }
 
-/// `cfg` with `key` set to `value` (not yet validated).
-pub fn apply(cfg: &Config, key: &str, value: &str) -> Result<Config, ConfigError> {
-    let origin = format!("--set {key}={value}");
-    let err = |message: String| ConfigError::Parse { origin: origin.clone(), message };
-    let mut root = toml::Table::try_from(cfg).map_err(|e| err(format!("config could not be serialized: {e}")))?;
+/// Sets `key` to `value` in the TOML table `root`, making tables on the way.
+fn set_in(root: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
     let parts: Vec<&str> = key.split('.').collect();
-    let (last, path) = parts.split_last().ok_or_else(|| err("empty key".into()))?;
-    let mut table = &mut root;
+    let (last, path) = parts.split_last().ok_or("empty key")?;
+    let mut table = root;
     for (i, part) in path.iter().enumerate() {
         let entry = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
         table = match entry {
             toml::Value::Table(t) => t,
-            _ => return Err(err(format!("`{}` is a value, not a table", parts[..=i].join(".")))),
+            _ => return Err(format!("`{}` is a value, not a table", parts[..=i].join("."))),
         };
     }
     if matches!(table.get(*last), Some(toml::Value::Table(_))) {
-        return Err(err(format!("`{key}` is a table: set one of its keys (e.g. {key}.<name>=...)")));
+        return Err(format!("`{key}` is a table: set one of its keys (e.g. {key}.<name>=...)"));
     }
     table.insert(last.to_string(), value_of(value));
-    let text = toml::to_string(&root).map_err(|e| err(format!("config could not be serialized: {e}")))?;
-    Config::from_toml_str(&text, &origin)
+    Ok(())
 }
 
-/// Applies every `KEY=VALUE` in order.
+/// `cfg` with `key` set to `value` (not yet validated).
+pub fn apply(cfg: &Config, key: &str, value: &str) -> Result<Config, ConfigError> {
+    apply_all(cfg, &[(key.to_string(), value.to_string())])
+}
+
+/// Applies every `KEY=VALUE` in order, then reads the result back once (so the keys of a new
+/// table, such as `her.schedule.*`, may be given one by one).
 pub fn apply_all(cfg: &Config, sets: &[(String, String)]) -> Result<Config, ConfigError> {
-    let mut out = cfg.clone();
-    for (k, v) in sets {
-        out = apply(&out, k, v)?;
+    if sets.is_empty() {
+        return Ok(cfg.clone());
     }
-    Ok(out)
+    let origin = sets.iter().map(|(k, v)| format!("--set {k}={v}")).collect::<Vec<_>>().join(" ");
+    let err = |message: String| ConfigError::Parse { origin: origin.clone(), message };
+    let mut root = toml::Table::try_from(cfg).map_err(|e| err(format!("config could not be serialized: {e}")))?;
+    for (k, v) in sets {
+        set_in(&mut root, k, v).map_err(|m| ConfigError::Parse { origin: format!("--set {k}={v}"), message: m })?;
+    }
+    let text = toml::to_string(&root).map_err(|e| err(format!("config could not be serialized: {e}")))?;
+    Config::from_toml_str(&text, &origin)
 }
 
 #[cfg(test)]

@@ -434,6 +434,7 @@ impl WeightsPublisher for ZenohWeightsPublisher {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use super::super::gate;
     use crate::wire::tests::sample_episode;
     use proptest::prelude::*;
 
@@ -475,7 +476,10 @@ mod tests {
             let (mut h2, mut p2) = (h, payload.clone());
             h2.incarnation = i;
             match i % 3 {
-                0 => p2[i as usize % p2.len()] = f32::NAN,
+                0 => {
+                    let at = i as usize % p2.len();
+                    p2[at] = f32::NAN;
+                }
                 1 => h2.magic ^= 1,
                 _ => h2.task = 250,
             }
