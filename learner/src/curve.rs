@@ -1,6 +1,7 @@
 //! An evaluation curve and the statistics read off it, one definition for the run summary,
-//! `plot`, `summarize` and `race-report`: levels reached (first and sustained) and the mean curve
-//! of a group of runs with its band.
+//! `plot`, `summarize` and `race-report`: levels reached (first and sustained), the success at a
+//! point of the budget, the area under the curve, and the curve of a group of runs (mean, median,
+//! quartiles) with its band.
 //!
 //! A point is one complete evaluation (`train.eval_episodes` deterministic episodes of an
 //! epoch's final weights, see [`erher_common::eval`]); incomplete evaluations (a run stopped while
@@ -11,6 +12,8 @@
 //!   A run that stops at its first success (`--target-success`) has no sustained point.
 
 use serde::{Deserialize, Serialize};
+
+use crate::stats;
 
 /// Consecutive epochs a level must hold to count as sustained.
 pub const SUSTAIN_EPOCHS: usize = 3;
@@ -63,7 +66,47 @@ impl LevelReached {
     }
 }
 
-/// One point of an aggregated curve.
+/// The success of the last point at or before `env_steps` (`None` before the first point): the
+/// step-wise hold every statistic here uses between evaluations.
+pub fn success_at(points: &[EvalPoint], env_steps: f64) -> Option<f64> {
+    let i = points.partition_point(|p| p.env_steps as f64 <= env_steps);
+    i.checked_sub(1).map(|i| points[i].success)
+}
+
+/// The success at `fraction` of `budget` env steps: that of the last complete evaluation at
+/// env steps ≤ `fraction · budget`, `None` if there is none (points sorted by env steps, as a
+/// run's are).
+pub fn success_at_fraction(points: &[EvalPoint], budget: u64, fraction: f64) -> Option<f64> {
+    success_at(points, fraction * budget as f64)
+}
+
+/// The area under the eval curve from 0 to `budget` env steps, divided by `budget`: a number in
+/// [0, 1] (1 = solved from the first env step).
+///
+/// Between evaluations the curve is the step-wise hold (left-constant: the last evaluation's
+/// success holds until the next one, as in [`aggregate_curve`]), and before the first evaluation
+/// it is 0; no point at (0, 0) is assumed and nothing is interpolated linearly, so the integral
+/// of this step function (exact, the trapezoids of a step function are its rectangles) never
+/// credits a run with success before it was measured. Points past the budget are ignored; the
+/// last one at or before it holds to the budget. `None` for a zero budget.
+pub fn auc(points: &[EvalPoint], budget: u64) -> Option<f64> {
+    if budget == 0 {
+        return None;
+    }
+    let b = budget as f64;
+    let inside: Vec<&EvalPoint> = points.iter().filter(|p| p.env_steps <= budget).collect();
+    let area: f64 = inside
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let end = inside.get(i + 1).map_or(b, |q| q.env_steps as f64);
+            p.success * (end - p.env_steps as f64)
+        })
+        .sum();
+    Some((area / b).clamp(0.0, 1.0))
+}
+
+/// One point of an aggregated curve: over the runs that have started by `env_steps`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CurvePoint {
     pub env_steps: u64,
@@ -72,6 +115,10 @@ pub struct CurvePoint {
     pub min: f64,
     pub max: f64,
     pub n_runs: usize,
+    pub median: f64,
+    /// First and third quartile (linear interpolation, see [`crate::stats::quantile`]).
+    pub q1: f64,
+    pub q3: f64,
 }
 
 /// Mean and population standard deviation.
@@ -88,7 +135,7 @@ pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 /// A group's curve on the union of its runs' evaluation steps, by a step-wise hold: at grid
 /// step x a run contributes its last evaluation at or before x; a run contributes from its first
 /// evaluation on (so `n_runs` can be smaller at the start) and, once it has ended, holds its final
-/// value. Standard deviations are population ones (ddof 0), as numpy's default.
+/// value. Standard deviations are population ones (ddof 0), quartiles numpy's default (linear).
 pub fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
     let mut grid: Vec<u64> = runs.iter().flat_map(|r| r.iter().map(|p| p.env_steps)).collect();
     grid.sort_unstable();
@@ -103,29 +150,60 @@ pub fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
                 vals.push(r[i - 1].success);
             }
         }
-        if let Some((mean, std)) = mean_std(&vals) {
-            let min = vals.iter().copied().fold(f64::INFINITY, f64::min);
-            let max = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            out.push(CurvePoint { env_steps: x, mean, std, min, max, n_runs: vals.len() });
-        }
+        let Some((mean, std)) = mean_std(&vals) else { continue };
+        vals.sort_by(f64::total_cmp);
+        let q = |f: f64| stats::quantile_sorted(&vals, f).unwrap_or(f64::NAN);
+        let (min, max) = (vals[0], vals[vals.len() - 1]);
+        out.push(CurvePoint {
+            env_steps: x,
+            mean,
+            std,
+            min,
+            max,
+            n_runs: vals.len(),
+            median: q(0.5),
+            q1: q(0.25),
+            q3: q(0.75),
+        });
     }
     out
 }
 
-/// The spread drawn around each group's mean.
+/// The line and the spread drawn per group: order statistics around the median, or the mean
+/// with its standard deviation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Band {
-    /// Minimum to maximum over the runs.
+    /// Median line, band from the minimum to the maximum over the runs.
     MinMax,
-    /// Mean ± one (population) standard deviation, clipped to [0, 1].
+    /// Mean line, band mean ± one (population) standard deviation, clipped to [0, 1].
     Std,
+    /// Median line, band the interquartile range (first to third quartile over the runs).
+    Iqr,
 }
 
 impl Band {
+    /// What the line is, for the legend and the title.
+    pub fn line(self) -> &'static str {
+        match self {
+            Band::MinMax | Band::Iqr => "median",
+            Band::Std => "mean",
+        }
+    }
+
+    /// What the band is, for the legend and the title.
     pub fn legend(self) -> &'static str {
         match self {
-            Band::MinMax => "band min–max",
-            Band::Std => "band ±1 std",
+            Band::MinMax => "min–max",
+            Band::Std => "±1 std",
+            Band::Iqr => "IQR",
+        }
+    }
+
+    /// The line's value at a point.
+    pub fn center(self, p: &CurvePoint) -> f64 {
+        match self {
+            Band::MinMax | Band::Iqr => p.median,
+            Band::Std => p.mean,
         }
     }
 
@@ -133,6 +211,7 @@ impl Band {
         match self {
             Band::MinMax => (p.min, p.max),
             Band::Std => ((p.mean - p.std).max(0.0), (p.mean + p.std).min(1.0)),
+            Band::Iqr => (p.q1, p.q3),
         }
     }
 }
@@ -195,5 +274,59 @@ mod tests {
             assert!((g.1 - w.1).abs() < 1e-12, "{g:?} vs {w:?}");
         }
         assert!((c[2].std - 0.1).abs() < 1e-12 && c[2].min == 0.4 && c[2].max == 0.6);
+        // Two values 0.4, 0.6: median 0.5, quartiles at positions 0.25 and 0.75: 0.45, 0.55.
+        assert!((c[2].median - 0.5).abs() < 1e-12 && (c[2].q1 - 0.45).abs() < 1e-12 && (c[2].q3 - 0.55).abs() < 1e-12);
+        assert_eq!(Band::Iqr.bounds(&c[2]), (c[2].q1, c[2].q3));
+        assert_eq!((Band::Iqr.center(&c[2]), Band::Std.center(&c[2])), (c[2].median, c[2].mean));
+    }
+
+    fn at(v: &[(u64, f64)]) -> Vec<EvalPoint> {
+        v.iter()
+            .enumerate()
+            .map(|(i, &(env_steps, success))| EvalPoint { epoch: i as u64, env_steps, wall_secs: 0.0, success })
+            .collect()
+    }
+
+    #[test]
+    fn median_and_quartiles_of_five_runs_ignore_an_outlier() {
+        let runs: Vec<Vec<EvalPoint>> = [0.0, 0.2, 0.4, 0.6, 1.0].iter().map(|&s| at(&[(100, s)])).collect();
+        let refs: Vec<&[EvalPoint]> = runs.iter().map(Vec::as_slice).collect();
+        let c = aggregate_curve(&refs);
+        assert_eq!(c.len(), 1);
+        let p = &c[0];
+        assert!((p.mean - 0.44).abs() < 1e-12, "{p:?}");
+        assert_eq!((p.median, p.q1, p.q3, p.min, p.max, p.n_runs), (0.4, 0.2, 0.6, 0.0, 1.0, 5));
+    }
+
+    #[test]
+    fn success_at_a_fraction_of_the_budget_is_the_last_evaluation_at_or_before_it() {
+        let c = at(&[(1000, 0.1), (2000, 0.5), (3000, 0.9), (4000, 0.8)]);
+        // Budget 4000: 25 % = 1000 (that point itself), 50 % = 2000, 100 % = 4000.
+        let f = |x| success_at_fraction(&c, 4000, x);
+        assert_eq!((f(0.25), f(0.5), f(1.0)), (Some(0.1), Some(0.5), Some(0.8)));
+        // Budget 6000: 25 % = 1500 → the 1000 point; 50 % = 3000; 100 % holds the last point.
+        let g = |x| success_at_fraction(&c, 6000, x);
+        assert_eq!((g(0.25), g(0.5), g(1.0)), (Some(0.1), Some(0.9), Some(0.8)));
+        // Budget 3000: 25 % = 750, before the first evaluation.
+        assert_eq!(success_at_fraction(&c, 3000, 0.25), None);
+        assert_eq!(success_at_fraction(&[], 3000, 1.0), None);
+    }
+
+    #[test]
+    fn area_under_the_curve_is_the_step_hold_integral_over_the_budget() {
+        // 0 until 1000, 0.5 on [1000, 2000), 1.0 on [2000, 4000]: (0.5·1000 + 1.0·2000)/4000.
+        let c = at(&[(1000, 0.5), (2000, 1.0)]);
+        assert!((auc(&c, 4000).expect("budget") - 0.625).abs() < 1e-12);
+        // A point past the budget is ignored; the hold stops at the budget: 0.5·1000/2000.
+        let c = at(&[(1000, 0.5), (3000, 1.0)]);
+        assert!((auc(&c, 2000).expect("budget") - 0.25).abs() < 1e-12);
+        // Solved at the first evaluation, which is at the very start: 1.
+        assert_eq!(auc(&at(&[(0, 1.0), (500, 1.0)]), 1000), Some(1.0));
+        // Nothing measured inside the budget: 0; a zero budget: none.
+        assert_eq!(auc(&at(&[(5000, 1.0)]), 1000), Some(0.0));
+        assert_eq!(auc(&c, 0), None);
+        // Four points: 0.1·1000 + 0.5·1000 + 0.9·1000 + 0.8·0 over 4000 = 0.375.
+        let c = at(&[(1000, 0.1), (2000, 0.5), (3000, 0.9), (4000, 0.8)]);
+        assert!((auc(&c, 4000).expect("budget") - 0.375).abs() < 1e-12);
     }
 }

@@ -8,7 +8,7 @@
 //! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
 //! - [`session`]: what both loops share (metrics, evaluation rows, stop reasons, checkpoints);
 //! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
-//! - [`runs`], [`plot`], [`aggregate`], [`race`]: the tools over run folders;
+//! - [`runs`], [`plot`], [`aggregate`], [`race`], [`stats`]: the tools over run folders;
 //! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing.
 //!
 //! `serial` and `calibrate` step MuJoCo in-process (through `erher-actor`) and exist only with the
@@ -40,5 +40,6 @@ pub mod runs;
 #[cfg(feature = "env")]
 pub mod serial;
 pub mod session;
+pub mod stats;
 pub mod tensorboard;
 pub mod trainer;

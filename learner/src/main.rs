@@ -65,9 +65,11 @@ enum Command {
     },
     /// Benchmark DDPG updates, HER insertion and sampling, against PyTorch where available.
     Bench(erher_learner::bench::BenchArgs),
-    /// Plot eval success vs env steps of run folders: mean and band over seeds, PNG + CSV.
+    /// Plot eval success vs env steps of run folders: median (mean with --band std) and band over seeds, PNG + CSV.
     Plot(erher_learner::plot::PlotArgs),
-    /// Summarize run folders per group (steps to 0.5 / 0.9, final success) with a comparison plot.
+    /// Summarize run folders per group: steps to 0.5 / 0.9 (median, range), success at 25/50/100 %
+    /// of the budget, area under the curve, each group against --baseline (bootstrap interval,
+    /// Mann-Whitney), with a Fig. 3-style comparison plot.
     Summarize(erher_learner::aggregate::SummarizeArgs),
     /// Wall seconds and env steps to a target success per seed (what deploy/race.sh prints).
     RaceReport(erher_learner::race::RaceArgs),
@@ -195,7 +197,9 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
         _ => "not reached".to_string(),
     };
     if s.stop_reason == "solved" {
-        println!("solved: the evaluation held budget.solved's level (config.toml), so the run stopped before its budget");
+        println!(
+            "solved: the evaluation held budget.solved's level (config.toml), so the run stopped before its budget"
+        );
     }
     println!(
         "run folder: {}\nfinal eval success {}, best {}; 0.9 first {}, sustained {} ({}, {} env steps, {:.0} s)",

@@ -1,7 +1,8 @@
-//! Run folders as the tools read them: what a run was (`config.toml` or `summary.json`), its
-//! complete evaluations (`metrics.csv`), and the groups `plot`, `summarize` and `race-report`
-//! compare (explicit `--label NAME=DIRS`, or by rule and threshold in the paper's legend style:
-//! `HER`, `ER_HER 0.3`). A folder given twice is an error (it would count as two seeds).
+//! Run folders as the tools read them: what a run was (`config.toml` or `summary.json`: task,
+//! rule, threshold, seed, env-steps budget), its complete evaluations and the ranker's relabel
+//! counts (`metrics.csv`), and the groups `plot`, `summarize` and `race-report` compare (explicit
+//! `--label NAME=DIRS`, or by rule and threshold in the paper's legend style: `HER`,
+//! `ER_HER 0.3`). A folder given twice is an error (it would count as two seeds).
 
 use std::path::{Path, PathBuf};
 
@@ -60,6 +61,8 @@ pub struct RunMeta {
     /// A short description of a threshold schedule, if the run used one.
     pub schedule: Option<String>,
     pub seed: Option<u64>,
+    /// `[budget] env_steps` of the run's `config.toml` (`None` from a `summary.json`).
+    pub budget_env_steps: Option<u64>,
 }
 
 impl RunMeta {
@@ -86,6 +89,32 @@ impl RunMeta {
     }
 }
 
+/// The ranker's relabel counts of a whole run: the sums of `metrics.csv`'s per-epoch
+/// `rank_proposed` and `rank_kept`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RankTotals {
+    pub proposed: u64,
+    pub kept: u64,
+}
+
+impl RankTotals {
+    /// Kept / proposed; `None` when nothing was proposed (plain HER ranks nothing).
+    pub fn kept_share(self) -> Option<f64> {
+        (self.proposed > 0).then(|| self.kept as f64 / self.proposed as f64)
+    }
+}
+
+/// What the tools read of a `metrics.csv`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MetricsTable {
+    /// Every complete evaluation, in epoch order.
+    pub points: Vec<EvalPoint>,
+    /// `eval_episodes` of the complete evaluations when they all agree.
+    pub eval_episodes: Option<u64>,
+    /// Relabel counts, when the file has `rank_proposed` and `rank_kept` columns.
+    pub rank: Option<RankTotals>,
+}
+
 /// One run folder's evaluation curve and metadata.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunData {
@@ -93,9 +122,29 @@ pub struct RunData {
     pub meta: Option<RunMeta>,
     /// Every complete evaluation, in epoch order.
     pub points: Vec<EvalPoint>,
+    /// Deterministic episodes per evaluation, when every complete row says the same.
+    pub eval_episodes: Option<u64>,
+    /// The ranker's counts over the whole run, if `metrics.csv` has them.
+    pub rank: Option<RankTotals>,
 }
 
 impl RunData {
+    /// A run read from nothing but its points (no metadata, counts or episode count).
+    pub fn from_points(dir: impl Into<PathBuf>, points: Vec<EvalPoint>) -> Self {
+        RunData { dir: dir.into(), meta: None, points, eval_episodes: None, rank: None }
+    }
+
+    /// The run's env-steps budget: `[budget] env_steps` of its `config.toml`, else the env steps
+    /// of its last complete evaluation (`None` without either).
+    pub fn budget(&self) -> Option<u64> {
+        self.meta.as_ref().and_then(|m| m.budget_env_steps).or_else(|| self.points.last().map(|p| p.env_steps))
+    }
+
+    /// The run's seed, if its config or summary says it.
+    pub fn seed(&self) -> Option<u64> {
+        self.meta.as_ref().and_then(|m| m.seed)
+    }
+
     /// Env steps at the first evaluation with success ≥ `level`.
     pub fn steps_to(&self, level: f64) -> Option<u64> {
         first_at_or_above(&self.points, level).map(|p| p.env_steps)
@@ -137,21 +186,28 @@ impl Group {
     }
 }
 
-/// Reads `metrics.csv` of `dir`: its complete evaluations.
-pub fn read_metrics(dir: &Path) -> Result<Vec<EvalPoint>, ToolError> {
+/// Reads `metrics.csv` of `dir` (see [`parse_metrics_table`]).
+pub fn read_metrics(dir: &Path) -> Result<MetricsTable, ToolError> {
     if !dir.is_dir() {
         return Err(input(dir, "no such run folder"));
     }
     let path = dir.join("metrics.csv");
     let text = std::fs::read_to_string(&path).map_err(|e| input(&path, format!("cannot read: {e}")))?;
-    parse_metrics(&text, &path)
+    parse_metrics_table(&text, &path)
 }
 
-/// Parses the text of a `metrics.csv` into its complete evaluations (in epoch order); errors name
-/// `path` and the 1-based line. `env_steps` and `eval_success` are required; `epoch` (default:
-/// the row's position), `wall_secs` (default 0) and `eval_complete` (default: complete, as in
-/// files written before it existed) are read when present.
+/// The complete evaluations of a `metrics.csv`'s text (see [`parse_metrics_table`]).
 pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolError> {
+    parse_metrics_table(text, path).map(|t| t.points)
+}
+
+/// Parses the text of a `metrics.csv`: its complete evaluations (in epoch order), their episode
+/// count and the ranker's totals; errors name `path` and the 1-based line. `env_steps` and
+/// `eval_success` are required; `epoch` (default: the row's position), `wall_secs` (default 0),
+/// `eval_complete` (default: complete, as in files written before it existed), `eval_episodes`
+/// and `rank_proposed` / `rank_kept` (summed over every row, evaluated or not) are read when
+/// present.
+pub fn parse_metrics_table(text: &str, path: &Path) -> Result<MetricsTable, ToolError> {
     let row_err = |line: usize, msg: String| ToolError::Row { path: path.to_path_buf(), line, msg };
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
     let (_, header) = lines.next().ok_or_else(|| row_err(1, "empty file: no CSV header".to_string()))?;
@@ -162,7 +218,11 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolErro
     let (i_steps, i_succ) = (find("env_steps")?, find("eval_success")?);
     let optional = |name: &str| cols.iter().position(|c| *c == name);
     let (i_epoch, i_wall, i_complete) = (optional("epoch"), optional("wall_secs"), optional("eval_complete"));
+    let i_rank = optional("rank_proposed").zip(optional("rank_kept"));
+    let i_episodes = optional("eval_episodes");
     let mut points = Vec::new();
+    let mut rank = i_rank.map(|_| RankTotals::default());
+    let mut episodes: Vec<u64> = Vec::new();
     for (row, (n, line)) in lines.filter(|(_, l)| !l.trim().is_empty()).enumerate() {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != cols.len() {
@@ -188,9 +248,23 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolErro
             Some("false") => false,
             Some(other) => return Err(row_err(n, format!("eval_complete `{other}` is not true or false"))),
         };
+        let count = |i: usize| -> Result<Option<u64>, ToolError> {
+            let f = fields[i];
+            if f.is_empty() {
+                return Ok(None);
+            }
+            f.parse().map(Some).map_err(|_| row_err(n, format!("{} `{f}` is not a non-negative integer", cols[i])))
+        };
+        if let (Some((ip, ik)), Some(r)) = (i_rank, rank.as_mut()) {
+            r.proposed = r.proposed.saturating_add(count(ip)?.unwrap_or(0));
+            r.kept = r.kept.saturating_add(count(ik)?.unwrap_or(0));
+        }
         let s = fields[i_succ];
         if s.is_empty() || !complete {
             continue;
+        }
+        if let Some(e) = i_episodes.map(count).transpose()?.flatten() {
+            episodes.push(e);
         }
         let v: f64 = s.parse().map_err(|_| row_err(n, format!("eval_success `{s}` is not a number")))?;
         if !(0.0..=1.0).contains(&v) {
@@ -199,7 +273,9 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolErro
         points.push(EvalPoint { epoch, env_steps: steps, wall_secs, success: v });
     }
     points.sort_by_key(|p| p.epoch);
-    Ok(points)
+    let eval_episodes =
+        episodes.first().copied().filter(|e| episodes.len() == points.len() && episodes.iter().all(|x| x == e));
+    Ok(MetricsTable { points, eval_episodes, rank })
 }
 
 /// Reads what a run was from `config.toml`, else `summary.json`; `None` if neither exists.
@@ -222,6 +298,7 @@ pub fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
             threshold: cfg.threshold_at(0),
             schedule,
             seed: Some(cfg.seed),
+            budget_env_steps: cfg.budget.env_steps,
         }));
     }
     let sum_path = dir.join("summary.json");
@@ -245,6 +322,7 @@ pub fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
             threshold,
             schedule: None,
             seed: m.seed,
+            budget_env_steps: None,
         }));
     }
     Ok(None)
@@ -252,11 +330,11 @@ pub fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
 
 /// Reads one run folder.
 pub fn read_run(dir: &Path) -> Result<RunData, ToolError> {
-    let points = read_metrics(dir)?;
+    let MetricsTable { points, eval_episodes, rank } = read_metrics(dir)?;
     if points.is_empty() {
         return Err(input(&dir.join("metrics.csv"), "no row with an eval_success value yet"));
     }
-    Ok(RunData { dir: dir.to_path_buf(), meta: read_meta(dir)?, points })
+    Ok(RunData { dir: dir.to_path_buf(), meta: read_meta(dir)?, points, eval_episodes, rank })
 }
 
 /// The groups to plot or summarize: explicit `labels` first (in order), then `dirs` grouped by
@@ -342,9 +420,9 @@ pub struct RunSelection {
     /// and threshold (`HER`, `ER_HER 0.3`).
     #[arg(long = "label", value_name = "NAME=DIRS")]
     pub labels: Vec<LabelArg>,
-    /// The band drawn around the mean.
-    #[arg(long, value_enum, default_value_t = Band::MinMax)]
-    pub band: Band,
+    /// The line and band drawn per group [default: iqr for summarize, min-max for plot].
+    #[arg(long, value_enum)]
+    pub band: Option<Band>,
     /// Run folders (each with metrics.csv and config.toml or summary.json).
     pub dirs: Vec<PathBuf>,
 }
@@ -388,6 +466,43 @@ mod tests {
     }
 
     #[test]
+    fn ranker_totals_sum_every_row_and_the_episode_count_is_read() {
+        let p = Path::new("r/metrics.csv");
+        let text = "epoch,env_steps,eval_success,eval_episodes,eval_complete,rank_proposed,rank_kept\n\
+                    0,100,0.2,10,true,400,300\n1,200,,0,false,100,100\n2,300,0.5,10,true,500,200\n";
+        let t = parse_metrics_table(text, p).expect("parses");
+        assert_eq!(t.points.len(), 2);
+        assert_eq!(t.rank, Some(RankTotals { proposed: 1000, kept: 600 }));
+        assert_eq!(t.rank.and_then(RankTotals::kept_share), Some(0.6));
+        assert_eq!(t.eval_episodes, Some(10));
+        assert_eq!(RankTotals::default().kept_share(), None, "HER proposes nothing");
+        let t = parse_metrics_table("env_steps,eval_success\n100,0.5\n", p).expect("parses");
+        assert_eq!((t.rank, t.eval_episodes), (None, None));
+        let t =
+            parse_metrics_table("env_steps,eval_success,eval_episodes\n100,0.5,10\n200,0.5,5\n", p).expect("parses");
+        assert_eq!(t.eval_episodes, None, "the runs disagree");
+        let e =
+            parse_metrics_table("env_steps,eval_success,rank_proposed,rank_kept\n100,0.5,x,1\n", p).expect_err("bad");
+        assert!(e.to_string().contains(":2: rank_proposed `x`"), "{e}");
+    }
+
+    #[test]
+    fn the_budget_comes_from_config_toml_else_the_last_evaluation() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        std::fs::write(
+            dir.path().join("config.toml"),
+            "task = \"fetch-reach\"\nseed = 4\n[budget]\nenv_steps = 5000\n",
+        )
+        .expect("write");
+        std::fs::write(dir.path().join("metrics.csv"), "env_steps,eval_success\n1000,0.5\n2000,0.7\n").expect("write");
+        let r = read_run(dir.path()).expect("reads");
+        assert_eq!((r.budget(), r.seed()), (Some(5000), Some(4)));
+        let bare = RunData::from_points("x", r.points.clone());
+        assert_eq!((bare.budget(), bare.seed()), (Some(2000), None));
+        assert_eq!(RunData::from_points("x", vec![]).budget(), None);
+    }
+
+    #[test]
     fn a_folder_given_twice_is_refused() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path().to_path_buf();
@@ -400,7 +515,14 @@ mod tests {
 
     #[test]
     fn labels_follow_the_paper_legend() {
-        let m = RunMeta { task: None, rule: RankRule::Paper, threshold: Some(0.3), schedule: None, seed: None };
+        let m = RunMeta {
+            task: None,
+            rule: RankRule::Paper,
+            threshold: Some(0.3),
+            schedule: None,
+            seed: None,
+            budget_env_steps: None,
+        };
         assert_eq!(m.label(), "ER_HER 0.3");
         let m = RunMeta { rule: RankRule::None, threshold: None, ..m };
         assert_eq!(m.label(), "HER");

@@ -1,6 +1,7 @@
 //! The researcher-facing tools of `erher-learner`: `plot`, `summarize` and `calibrate` on small
-//! hand-written run folders (values checked against hand-computed means), their error handling,
-//! and the reproduction grid `deploy/experiment.sh` on a short serial FetchReach grid.
+//! hand-written run folders (values checked against hand-computed medians, areas and tests),
+//! their error handling, and the reproduction grid `deploy/experiment.sh` on short FetchReach
+//! grids (serial and distributed): its labels, flags, `--results` copy and resumability.
 
 #![allow(clippy::unwrap_used)]
 
@@ -59,15 +60,37 @@ fn check_png(path: &Path) {
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{}", path.display());
     let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
     let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
-    assert_eq!((w, h), (900, 600));
+    assert_eq!((w, h), (1200, 640));
     assert!(bytes.len() > 5_000 && bytes.len() < 3_000_000, "{} bytes", bytes.len());
+}
+
+/// The cells of the rows of the markdown table under the heading `## {heading}` (header and
+/// alignment rows left out).
+fn md_table(md: &str, heading: &str) -> Vec<Vec<String>> {
+    let start = md.find(&format!("## {heading}\n")).unwrap_or_else(|| panic!("no `## {heading}` in\n{md}"));
+    md[start..]
+        .lines()
+        .skip_while(|l| !l.starts_with('|'))
+        .take_while(|l| l.starts_with('|'))
+        .skip(2)
+        .map(|l| l.trim_matches('|').split(" | ").map(|c| c.trim().to_string()).collect())
+        .collect()
+}
+
+/// One value of a `summary.csv`: the column `name` of the row whose group is `group`.
+fn csv_value(csv: &str, group: &str, name: &str) -> String {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|c| *c == name).unwrap_or_else(|| panic!("no column {name}: {header:?}"));
+    let row = lines.find(|l| l.split(',').next() == Some(group)).unwrap_or_else(|| panic!("no group {group}"));
+    row.split(',').nth(col).unwrap().to_string()
 }
 
 /// Rows of an aggregated-curve CSV as (group, env_steps, mean, n_runs).
 fn curve_rows(path: &Path) -> Vec<(String, u64, f64, usize)> {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("group,env_steps,mean,std,min,max,n_runs"));
+    assert_eq!(lines.next(), Some("group,env_steps,mean,std,min,max,n_runs,median,q1,q3"));
     lines
         .map(|l| {
             let f: Vec<&str> = l.split(',').collect();
@@ -95,6 +118,13 @@ fn plot_aggregates_two_runs_into_a_png_and_a_csv() {
         assert_eq!(r.0, "ER_HER 0.3");
         assert_eq!((r.1, r.3), (w.0, w.2), "{r:?}");
         assert!((r.2 - w.1).abs() < 1e-9, "{r:?} vs {w:?}");
+    }
+    // The median and quartiles of two runs at 2000 (0.6 and 0.4): 0.5, 0.45, 0.55.
+    let text = std::fs::read_to_string(out.with_extension("csv")).unwrap();
+    let at_2000: Vec<f64> = text.lines().nth(3).unwrap().split(',').skip(7).map(|v| v.parse().unwrap()).collect();
+    assert_eq!(at_2000.len(), 3, "{text}");
+    for (got, want) in at_2000.iter().zip([0.5, 0.45, 0.55]) {
+        assert!((got - want).abs() < 1e-9, "{text}");
     }
     // Explicit labels name the groups; the std band also works.
     let out2 = tmp.path().join("labelled.png");
@@ -145,7 +175,7 @@ fn plot_errors_name_the_file_and_exit_2() {
 }
 
 #[test]
-fn summarize_reports_hand_computed_steps_and_finals() {
+fn summarize_reports_hand_computed_steps_successes_areas_and_the_comparison() {
     let tmp = tempfile::tempdir().unwrap();
     let runs = tmp.path().join("runs");
     let dirs = [runs.join("her-s0"), runs.join("her-s1"), runs.join("er-s0"), runs.join("er-s1")];
@@ -154,37 +184,86 @@ fn summarize_reports_hand_computed_steps_and_finals() {
     write_run(&dirs[2], 0, Some(0.3), &[(1000, 0.5), (2000, 0.9), (3000, 1.0), (4000, 1.0)]);
     write_run(&dirs[3], 1, Some(0.3), &[(1000, 0.3), (2000, 0.7), (3000, 0.95), (4000, 0.9)]);
     let out = tmp.path().join("summary");
-    let mut args = vec![os("summarize"), os("--out"), out.as_os_str()];
+    let mut args = vec![os("summarize"), os("--out"), out.as_os_str(), os("--baseline"), os("HER")];
     // ER first on the command line: grouping still puts HER first.
     args.extend([dirs[2].as_os_str(), dirs[0].as_os_str(), dirs[3].as_os_str(), dirs[1].as_os_str()]);
     let o = learner(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
-    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
-    // HER: finals 0.8, 0.6 → 0.7 ± 0.1; to 0.5: 2000, 3000 → 2500; to 0.9: only 3000.
-    // ER_HER 0.3: finals 1.0, 0.9 → 0.95 ± 0.05; to 0.5: 1000, 2000; to 0.9: 2000, 3000.
-    // 0.9 sustained for 3 epochs: HER never; ER s0 from 2000 (0.9, 1.0, 1.0), ER s1 not
-    // (0.95 and 0.9 are only two epochs).
+    // No config.toml: the budget is the last evaluation, 4000 env steps.
+    // HER: finals 0.8, 0.6 → 0.7 ± 0.1; ER_HER 0.3: finals 1.0, 0.9 → 0.95 ± 0.05.
     assert_eq!(
-        rows,
+        md_table(&md, "Runs"),
+        [["HER", "2", "0, 1", "4k", "0.700 ± 0.100"], ["ER_HER 0.3", "2", "0, 1", "4k", "0.950 ± 0.050"]],
+        "{md}"
+    );
+    // HER to 0.5: first 2000, 3000; sustained (3 epochs) s0 from 2000, s1 never (0.6, 0.6 are two
+    // epochs) → the median of {2000, ∞} is not by the budget. To 0.9: s0 first at 3000, s1
+    // never; sustained neither. ER to 0.5: first 1000, 2000; sustained the same. To 0.9: first
+    // 2000, 3000; sustained s0 from 2000 (0.9, 1.0, 1.0), s1 not (0.95, 0.9).
+    assert_eq!(
+        md_table(&md, "Env steps to an eval success level"),
         [
-            "| HER | 2 | 0.700 ± 0.100 | 2500 (2/2) | 3000 (1/2) | — (0/2) |",
-            "| ER_HER 0.3 | 2 | 0.950 ± 0.050 | 1500 (2/2) | 2500 (2/2) | 2000 (1/2) |"
+            ["HER", "2.5k [2k–3k] (2/2)", "not by budget (1/2)", "not by budget (1/2)", "not by budget (0/2)"],
+            ["ER_HER 0.3", "1.5k [1k–2k] (2/2)", "1.5k [1k–2k] (2/2)", "2.5k [2k–3k] (2/2)", "not by budget (1/2)"]
         ],
         "{md}"
     );
-    assert!(String::from_utf8_lossy(&o.stdout).contains("| ER_HER 0.3 | 2 |"));
+    assert!(md.contains("never reached a level count as \"not by the budget\""), "{md}");
+    // At 1000, 2000 and 4000 env steps (25 %, 50 %, 100 % of 4000).
+    assert_eq!(
+        md_table(&md, "Eval success at a share of the budget"),
+        [
+            ["HER", "0.15 [0.10–0.20]", "0.45 [0.40–0.50]", "0.70 [0.60–0.80]"],
+            ["ER_HER 0.3", "0.40 [0.30–0.50]", "0.80 [0.70–0.90]", "0.95 [0.90–1.00]"]
+        ],
+        "{md}"
+    );
+    // AUC (success held between evaluations, 0 before the first, over 4000): HER
+    // (0.1 + 0.5 + 0.9)/4 = 0.375 and (0.2 + 0.4 + 0.6)/4 = 0.3; ER (0.5 + 0.9 + 1.0)/4 = 0.6 and
+    // (0.3 + 0.7 + 0.95)/4 = 0.4875. Δ mean = 0.54375 − 0.3375 = 0.20625. Every bootstrap mean of
+    // ER is ≥ 0.4875 and of HER ≤ 0.375, and the extremes have probability 1/16 > 2.5 %: the
+    // interval is [0.1125, 0.3]. Mann–Whitney, separated 2 vs 2: p = 2/C(4, 2) = 1/3.
+    let auc = md_table(&md, "Area under the eval curve");
+    assert_eq!(auc[0][..4], ["HER", "0.338", "0.338 [0.300–0.375]", "(baseline)"], "{md}");
+    assert_eq!(auc[1][0], "ER_HER 0.3", "{md}");
+    assert_eq!(auc[1][4..], ["0.333", "better than HER"], "{md}");
     let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
-    let her: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
-    let num = |s: &str| s.parse::<f64>().unwrap();
-    assert_eq!(her[0], "HER");
-    assert!((num(her[2]) - 0.7).abs() < 1e-9 && (num(her[3]) - 0.1).abs() < 1e-9, "{her:?}");
-    assert_eq!((num(her[6]), her[7]), (3000.0, "1"));
-    let er: Vec<&str> = csv.lines().nth(2).unwrap().split(',').collect();
-    assert!((num(er[2]) - 0.95).abs() < 1e-9 && (num(er[3]) - 0.05).abs() < 1e-9, "{er:?}");
-    assert_eq!((num(er[6]), er[7]), (2500.0, "2"));
+    let num = |g: &str, c: &str| csv_value(&csv, g, c).parse::<f64>().unwrap();
+    let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
+    assert!(near(num("HER", "final_mean"), 0.7) && near(num("HER", "final_std"), 0.1));
+    assert!(near(num("ER_HER 0.3", "final_mean"), 0.95) && near(num("ER_HER 0.3", "final_std"), 0.05));
+    assert_eq!((num("HER", "steps_to_0_9_mean"), csv_value(&csv, "HER", "reached_0_9")), (3000.0, "1".into()));
+    assert_eq!((num("ER_HER 0.3", "steps_to_0_9_mean"), num("ER_HER 0.3", "reached_0_9")), (2500.0, 2.0));
+    assert_eq!((num("HER", "first_0_9_median"), num("HER", "first_0_9_min")), (f64::INFINITY, 3000.0));
+    assert_eq!(csv_value(&csv, "HER", "first_0_9_max"), "inf");
+    assert_eq!((num("ER_HER 0.3", "first_0_9_median"), num("ER_HER 0.3", "sustained_0_9_min")), (2500.0, 2000.0));
+    assert!(near(num("HER", "success_at_50_median"), 0.45) && num("HER", "success_at_50_n") == 2.0);
+    assert!(near(num("ER_HER 0.3", "success_at_100_min"), 0.9));
+    assert!(near(num("HER", "auc_mean"), 0.3375) && near(num("ER_HER 0.3", "auc_median"), 0.54375));
+    assert_eq!(
+        (csv_value(&csv, "HER", "baseline"), csv_value(&csv, "ER_HER 0.3", "baseline")),
+        ("".into(), "HER".into())
+    );
+    assert!(near(num("ER_HER 0.3", "auc_diff_mean"), 0.20625));
+    assert!(near(num("ER_HER 0.3", "auc_diff_ci_low"), 0.1125) && near(num("ER_HER 0.3", "auc_diff_ci_high"), 0.3));
+    assert!(near(num("ER_HER 0.3", "mann_whitney_p"), 1.0 / 3.0) && num("ER_HER 0.3", "mann_whitney_u") == 4.0);
+    assert_eq!(csv_value(&csv, "ER_HER 0.3", "verdict"), "better than HER");
+    // write_run's rows propose 800 relabels and keep 600.
+    assert!(near(num("HER", "kept_share_median"), 0.75));
+    assert_eq!(md_table(&md, "Ranker")[1], ["ER_HER 0.3", "0.750 [0.750–0.750]"], "{md}");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("| ER_HER 0.3 | 2 | 0, 1 |") && stdout.contains("better than HER"), "{stdout}");
     check_png(&out.join("comparison.png"));
     assert!(out.join("comparison.csv").is_file());
+
+    // A baseline that is no group: exit 2, naming it and the groups.
+    let mut args = vec![os("summarize"), os("--out"), out.as_os_str(), os("--baseline"), os("NOPE")];
+    args.extend(dirs.iter().map(|d| d.as_os_str()));
+    let o = learner(&args);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--baseline NOPE") && e.contains("HER, ER_HER 0.3"), "{e}");
 }
 
 #[test]
@@ -276,6 +355,9 @@ fn experiment_rejects_bad_flags_with_exit_2() {
         (&["--task", "fetch-reach", "--seeds", "2", "--thresholds", "0.3", "--mode", "mpi"][..], "--mode"),
         (&["--task", "fetch-foo", "--seeds", "2", "--thresholds", "0.3"][..], "fetch-foo"),
         (&["--seeds", "2", "--thresholds", "0.3", "--bogus"][..], "--bogus"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--cells", "paper:-0.3"][..], "paper:-0.3"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER,none"][..], "listed twice"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--jobs", "0"][..], "--jobs"),
     ] {
         let o = experiment(args, None);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
@@ -284,30 +366,100 @@ fn experiment_rejects_bad_flags_with_exit_2() {
     }
 }
 
+/// Files directly in `dir`, sorted (folders with a trailing `/`).
+fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            let name = e.file_name().to_string_lossy().into_owned();
+            if e.file_type().unwrap().is_dir() { format!("{name}/") } else { name }
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+fn mtime(p: &Path) -> std::time::SystemTime {
+    std::fs::metadata(p).unwrap().modified().unwrap()
+}
+
 #[test]
 fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     erher_tests::learner_bin().unwrap();
     let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("grid");
-    let mut args = vec!["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,0.3"];
-    args.extend(["--budget", "3000", "--mode", "serial"]);
+    let (out, results) = (tmp.path().join("grid"), tmp.path().join("results"));
+    // The older spelling of the cells; serial is the default mode.
+    let mut args = vec!["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,0.3", "--budget", "3000"];
+    let results_arg = results.to_str().unwrap();
+    args.extend(["--results", results_arg]);
     if erher_tests::debug_build() {
         args.push("--debug");
     }
     let o = experiment(&args, Some(&out));
     let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
-    for name in ["HER-s0", "HER-s1", "ER_HER_0.3-s0", "ER_HER_0.3-s1"] {
+    let names = ["HER-s0", "HER-s1", "ER_paper_0.3-s0", "ER_paper_0.3-s1"];
+    for name in names {
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join(name).join("summary.json")).unwrap()).unwrap();
         assert!(s["env_steps"].as_u64().unwrap() >= 3000, "{name}: {s}");
     }
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
-    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
+    let rows = md_table(&md, "Runs");
     assert_eq!(rows.len(), 2, "{md}");
-    assert!(rows[0].starts_with("| HER | 2 |") && rows[1].starts_with("| ER_HER 0.3 | 2 |"), "{md}");
+    // The budget comes from the runs' config.toml (--budget 3000).
+    assert_eq!(rows[0][..4], ["HER", "2", "0, 1", "3k"], "{md}");
+    assert_eq!(rows[1][..4], ["ER_paper_0.3", "2", "0, 1", "3k"], "{md}");
+    // Compared with HER (the grid passes --baseline HER).
+    let auc = md_table(&md, "Area under the eval curve");
+    assert_eq!(auc[0][3], "(baseline)", "{md}");
+    assert!(
+        auc[1][5] == "better than HER" || auc[1][5] == "worse than HER" || auc[1][5] == "not separable at n=2/2 seeds"
+    );
     check_png(&out.join("comparison.png"));
     assert!(so.contains("summary.md") && so.contains("comparison.png"), "{so}");
+    // The best run of each cell is rendered (or the attempt logged) without --no-render.
+    assert!(out.join("HER-best.gif").exists() || out.join("HER-best.gif.log").exists(), "{:?}", listing(&out));
+
+    // --results: exactly each run's config.toml, metrics.csv and summary.json, and the summary.
+    let mut want: Vec<String> = names.iter().map(|n| format!("{n}/")).collect();
+    want.extend(["comparison.csv", "comparison.png", "summary.csv", "summary.md"].map(String::from));
+    want.sort();
+    assert_eq!(listing(&results), want);
+    for name in names {
+        assert_eq!(listing(&results.join(name)), ["config.toml", "metrics.csv", "summary.json"], "{name}");
+        for f in ["config.toml", "metrics.csv", "summary.json"] {
+            assert_eq!(
+                std::fs::read(results.join(name).join(f)).unwrap(),
+                std::fs::read(out.join(name).join(f)).unwrap(),
+                "{name}/{f}"
+            );
+        }
+    }
+    let rmd = std::fs::read_to_string(results.join("summary.md")).unwrap();
+    assert_eq!(md_table(&rmd, "Runs").len(), 2, "{rmd}");
+    check_png(&results.join("comparison.png"));
+
+    // The same command again: every run is finished, none runs again.
+    let before: Vec<_> = names
+        .iter()
+        .map(|n| {
+            let log = out.join(format!("{n}.out"));
+            (std::fs::read(&log).unwrap(), mtime(&log), mtime(&out.join(n).join("summary.json")))
+        })
+        .collect();
+    let o = experiment(&args, Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    assert!(se.contains("4 runs, 4 already done, 0 to run"), "{se}");
+    for (n, (text, log_time, summary_time)) in names.iter().zip(before) {
+        let log = out.join(format!("{n}.out"));
+        assert_eq!(std::fs::read(&log).unwrap(), text, "{n}.out was rewritten");
+        assert_eq!(mtime(&log), log_time, "{n}.out was touched");
+        assert_eq!(mtime(&out.join(n).join("summary.json")), summary_time, "{n} ran again");
+    }
+    assert_eq!(md_table(&std::fs::read_to_string(out.join("summary.md")).unwrap(), "Runs").len(), 2);
 }
 
 /// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
@@ -333,22 +485,22 @@ fn serial_on_a_terminal_shows_a_live_progress_line() {
     assert!(log.contains("epoch=0") && !log.contains("steps, eta"), "{log}");
 }
 
-/// The grid's default mode: every run goes through `deploy/launch.sh` (a learner and one actor
-/// over iceoryx2), and the summary covers both groups.
+/// The distributed mode: every run goes through `deploy/launch.sh` (a learner and one actor over
+/// iceoryx2), and the summary covers both cells.
 #[test]
 fn experiment_runs_a_short_distributed_grid() {
     erher_tests::runtime_bins().unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("grid");
-    let mut args = vec!["--task", "fetch-reach", "--seeds", "1", "--thresholds", "none,0.3"];
-    args.extend(["--budget", "2000", "--mode", "distributed", "--actors", "1"]);
+    let mut args = vec!["--task", "fetch-reach", "--seeds", "1", "--cells", "HER,paper:0.3", "--budget", "2000"];
+    args.extend(["--mode", "distributed", "--actors", "1", "--jobs", "1", "--no-render"]);
     if erher_tests::debug_build() {
         args.push("--debug");
     }
     let o = experiment(&args, Some(&out));
     let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
-    for name in ["HER-s0", "ER_HER_0.3-s0"] {
+    for name in ["HER-s0", "ER_paper_0.3-s0"] {
         let run = out.join(name);
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
@@ -360,7 +512,11 @@ fn experiment_runs_a_short_distributed_grid() {
         assert!(run.join("actor-0.log").exists(), "{name}");
     }
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
-    let rows: Vec<&str> = md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| group")).collect();
-    assert!(rows.len() == 2 && rows[0].starts_with("| HER | 1 |") && rows[1].starts_with("| ER_HER 0.3 | 1 |"), "{md}");
+    let rows = md_table(&md, "Runs");
+    assert!(rows.len() == 2 && rows[0][..3] == ["HER", "1", "0"] && rows[1][..3] == ["ER_paper_0.3", "1", "0"], "{md}");
+    // One seed per cell: no interval.
+    assert_eq!(md_table(&md, "Area under the eval curve")[1][5], "one seed: no interval", "{md}");
     check_png(&out.join("comparison.png"));
+    // --no-render: no GIF.
+    assert!(!listing(&out).iter().any(|f| f.ends_with(".gif")), "{:?}", listing(&out));
 }
