@@ -215,7 +215,7 @@ summarize_into() {
   done
   ((${#args[@]})) || return 0
   # Each ranked cell against plain HER, when the grid has it.
-  [[ " ${labels[*]} " == *" HER "* ]] && args+=(--baseline HER)
+  [[ " ${args[*]} " == *" HER="* ]] && args+=(--baseline HER)
   "$bin/erher-learner" summarize --out "$to" "${args[@]}" >/dev/null
 }
 

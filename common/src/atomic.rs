@@ -80,7 +80,10 @@ pub fn check_replaceable(path: &Path) -> std::io::Result<()> {
         None => Ok(()),
         Some(kind) => Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
-            format!("{}: is {kind}; only a regular file is replaced (give the path of a file to write)", path.display()),
+            format!(
+                "{}: is {kind}; only a regular file is replaced (give the path of a file to write)",
+                path.display()
+            ),
         )),
     }
 }
@@ -157,7 +160,11 @@ mod tests {
         assert!(std::fs::metadata(&fifo).expect("fifo").file_type().is_fifo());
         assert!(folder.is_dir());
         assert_eq!(std::fs::read_link(&to_null).expect("link"), Path::new("/dev/null"));
-        let leftovers: Vec<_> = std::fs::read_dir(dir.path()).expect("list").flatten().filter(|e| e.file_name().to_string_lossy().ends_with(".tmp")).collect();
+        let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("list")
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+            .collect();
         assert!(leftovers.is_empty(), "{leftovers:?}");
         // publish() (the plot's path) refuses too, and removes its temporary file.
         let tmp = dir.path().join(".x.tmp");

@@ -345,7 +345,8 @@ impl Config {
     }
 
     pub fn from_toml_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = crate::input::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        let text =
+            crate::input::read_to_string(path).map_err(|source| ConfigError::Read { path: path.into(), source })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -454,9 +455,7 @@ impl Config {
         if d.layers > crate::export::MAX_LAYERS {
             return Err(invalid("ddpg.layers", format!("{} is above {}", d.layers, crate::export::MAX_LAYERS)));
         }
-        for (key, v, max) in
-            [("ddpg.actor_lr", d.actor_lr, 10.0), ("ddpg.critic_lr", d.critic_lr, 10.0)]
-        {
+        for (key, v, max) in [("ddpg.actor_lr", d.actor_lr, 10.0), ("ddpg.critic_lr", d.critic_lr, 10.0)] {
             if !(v > 0.0 && v <= max) {
                 return Err(invalid(key, format!("{v} must be a number in (0, {max}]")));
             }
@@ -478,7 +477,7 @@ impl Config {
         }
         for (key, v) in [("ddpg.clip_obs", d.clip_obs), ("ddpg.norm_eps", d.norm_eps), ("ddpg.norm_clip", d.norm_clip)]
         {
-            if !(v >= 1e-6 && v <= 1e9) {
+            if !(1e-6..=1e9).contains(&v) {
                 return Err(invalid(key, format!("{v} must be a number in [1e-6, 1e9]")));
             }
         }
@@ -547,7 +546,10 @@ impl Config {
         }
         if let Some(sv) = self.budget.solved {
             if !(sv.success > 0.0 && sv.success <= 1.0) {
-                return Err(invalid("budget.solved.success", format!("{} must be a success rate in (0, 1]", sv.success)));
+                return Err(invalid(
+                    "budget.solved.success",
+                    format!("{} must be a success rate in (0, 1]", sv.success),
+                ));
             }
             if !(1..=1000).contains(&sv.epochs) {
                 return Err(invalid("budget.solved.epochs", format!("{} is out of range 1..=1000", sv.epochs)));

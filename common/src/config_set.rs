@@ -92,10 +92,15 @@ mod tests {
 
     #[test]
     fn makes_missing_tables_and_reads_them_back_whole() {
-        let sets: Vec<(String, String)> = ["her.schedule.kind=linear", "her.schedule.start=0.35", "her.schedule.end=0.1", "her.schedule.env_steps=800000"]
-            .iter()
-            .map(|a| parse_assignment(a).expect("assignment"))
-            .collect();
+        let sets: Vec<(String, String)> = [
+            "her.schedule.kind=linear",
+            "her.schedule.start=0.35",
+            "her.schedule.end=0.1",
+            "her.schedule.env_steps=800000",
+        ]
+        .iter()
+        .map(|a| parse_assignment(a).expect("assignment"))
+        .collect();
         let c = apply_all(&Config::default(), &sets).expect("schedule");
         let s = c.her.schedule.expect("schedule set");
         assert_eq!((s.kind, s.start, s.end, s.env_steps), (ScheduleKind::Linear, 0.35, 0.1, 800_000));

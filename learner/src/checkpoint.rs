@@ -404,8 +404,11 @@ pub fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError> {
         ),
         None => "no older checkpoint to fall back to".to_string(),
     };
-    let bytes =
-        erher_common::input::read(newest).map_err(|source| CheckpointError::Io { path: newest.clone(), op: "read", source })?;
+    let bytes = erher_common::input::read(newest).map_err(|source| CheckpointError::Io {
+        path: newest.clone(),
+        op: "read",
+        source,
+    })?;
     decode(newest, &bytes, &hint)
 }
 

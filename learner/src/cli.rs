@@ -302,11 +302,23 @@ mod tests {
 
     #[test]
     fn set_overrides_the_file_and_flags_override_set() {
-        let c = parse(&["--task", "fetch-push", "--set", "train.updates_per_cycle=20", "--set", "her.rule=released-code", "--threshold", "0.4"])
-            .expect("parse")
-            .resolve()
-            .expect("resolve");
-        assert_eq!((c.train.updates_per_cycle, c.effective_rule(), c.threshold_at(0)), (20, RankRule::ReleasedCode, Some(0.4)));
+        let c = parse(&[
+            "--task",
+            "fetch-push",
+            "--set",
+            "train.updates_per_cycle=20",
+            "--set",
+            "her.rule=released-code",
+            "--threshold",
+            "0.4",
+        ])
+        .expect("parse")
+        .resolve()
+        .expect("resolve");
+        assert_eq!(
+            (c.train.updates_per_cycle, c.effective_rule(), c.threshold_at(0)),
+            (20, RankRule::ReleasedCode, Some(0.4))
+        );
         // The defaults' FetchReach cycles are set before --set, so --set can change them.
         let c = parse(&["--set", "train.cycles_per_epoch=3"]).expect("parse").resolve().expect("resolve");
         assert_eq!(c.train.cycles_per_epoch, 3);
@@ -321,10 +333,16 @@ mod tests {
     #[test]
     fn a_resumed_run_takes_only_checkpoint_and_budget_sets() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let e = parse(&["--resume", "x", "--set", "ddpg.polyak=0.9"]).expect("parse").resolve_resume(dir.path()).expect_err("refused");
+        let e = parse(&["--resume", "x", "--set", "ddpg.polyak=0.9"])
+            .expect("parse")
+            .resolve_resume(dir.path())
+            .expect_err("refused");
         assert!(format!("{e:#}").contains("--set ddpg.polyak=0.9 cannot change a resumed run"), "{e:#}");
         // An allowed key goes on to the checkpoint (none here): the error is the missing checkpoint.
-        let e = parse(&["--resume", "x", "--set", "checkpoint.every_minutes=1"]).expect("parse").resolve_resume(dir.path()).expect_err("no checkpoint");
+        let e = parse(&["--resume", "x", "--set", "checkpoint.every_minutes=1"])
+            .expect("parse")
+            .resolve_resume(dir.path())
+            .expect_err("no checkpoint");
         assert!(format!("{e:#}").contains("no checkpoint"), "{e:#}");
     }
 }

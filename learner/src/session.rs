@@ -267,9 +267,7 @@ impl<'a> Session<'a> {
         {
             info!(
                 env_steps = row.env_steps,
-                "solved: eval success >= {} in {} epochs in a row; stopping (budget.solved)",
-                sv.success,
-                sv.epochs
+                "solved: eval success >= {} in {} epochs in a row; stopping (budget.solved)", sv.success, sv.epochs
             );
         }
     }
@@ -310,8 +308,8 @@ impl<'a> Session<'a> {
         }
         let saved = self.save(t, extra_rngs);
         let wall = self.wall();
-        self.summary.finish(&t.counters, wall, reason.as_str(), self.run_dir)?;
-        Ok(Finished { summary: self.summary, final_checkpoint_written: saved })
+        let summary_error = self.summary.finish(&t.counters, wall, reason.as_str(), self.run_dir).err();
+        Ok(Finished { summary: self.summary, final_checkpoint_written: saved, summary_error })
     }
 }
 
@@ -350,6 +348,8 @@ impl Solved {
 pub struct Finished {
     pub summary: Summary,
     pub final_checkpoint_written: bool,
+    /// Why `summary.json` could not be written, if it could not.
+    pub summary_error: Option<anyhow::Error>,
 }
 
 impl Finished {
@@ -358,15 +358,18 @@ impl Finished {
     /// it learned since its last good checkpoint is not on disk (the log names the cause, e.g. a
     /// full disk).
     pub fn into_result(self, run_dir: &Path) -> anyhow::Result<Summary> {
-        if self.final_checkpoint_written {
-            Ok(self.summary)
-        } else {
+        let also = self.summary_error.as_ref().map_or_else(String::new, |e| format!("; summary.json neither: {e:#}"));
+        if !self.final_checkpoint_written {
             anyhow::bail!(
                 "{}: the final checkpoint or policy export could not be written (see the checkpoint error above); \
-                 the run stopped at {} env steps but only its last good checkpoint is on disk",
+                 the run stopped at {} env steps but only its last good checkpoint is on disk{also}",
                 run_dir.display(),
                 self.summary.env_steps
             )
+        }
+        match self.summary_error {
+            Some(e) => Err(e),
+            None => Ok(self.summary),
         }
     }
 }
@@ -386,7 +389,10 @@ mod tests {
             StopReason::Solved,
         ];
         let names: Vec<_> = all.iter().map(|r| r.to_string()).collect();
-        assert_eq!(names, ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success", "solved"]);
+        assert_eq!(
+            names,
+            ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success", "solved"]
+        );
     }
 
     #[test]

@@ -124,28 +124,42 @@ fn summarize_refuses_a_folder_given_twice() {
 fn out_paths_that_are_not_regular_files_are_refused_and_left_alone() {
     use std::os::unix::fs::FileTypeExt as _;
     let dir = tempfile::tempdir().unwrap();
-    let fifo = dir.path().join("fifo");
-    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
-    let folder = dir.path().join("folder");
-    std::fs::create_dir(&folder).unwrap();
-    let dev = dir.path().join("dev-null-link");
-    std::os::unix::fs::symlink("/dev/null", &dev).unwrap();
     let golden = reference_dir().join("mujoco-2.2.2").join("FetchReach-v4.json");
     let run = dir.path().join("run");
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("metrics.csv"), "epoch,env_steps,eval_success\n0,100,0.5\n1,200,0.9\n").unwrap();
-    for (out, kind) in [(&fifo, "a FIFO"), (&folder, "a folder"), (&dev, "a character device")] {
-        let replay = actor().args(["replay", "--reference"]).arg(&golden).arg("--out").arg(out).output().unwrap();
-        let render = actor().args(["render", "--task", "fetch-reach", "--episodes", "1", "--out"]).arg(out).output().unwrap();
-        let plot = learner().args(["plot", "--out"]).arg(out).arg(&run).output().unwrap();
-        for (what, o) in [("replay", replay), ("render", render), ("plot", plot)] {
+    let label = format!("HER={}", run.display());
+    for (kind, what) in [("fifo", "a FIFO"), ("folder", "a folder"), ("devlink", "a character device")] {
+        // One of each per command, with the extension the command wants.
+        let make = |ext: &str| {
+            let p = dir.path().join(format!("{kind}.{ext}"));
+            match kind {
+                "fifo" => assert!(Command::new("mkfifo").arg(&p).status().unwrap().success()),
+                "folder" => std::fs::create_dir(&p).unwrap(),
+                _ => std::os::unix::fs::symlink("/dev/null", &p).unwrap(),
+            }
+            p
+        };
+        let (json, gif, png) = (make("json"), make("gif"), make("png"));
+        let replay = actor().args(["replay", "--reference"]).arg(&golden).arg("--out").arg(&json).output().unwrap();
+        let render = actor()
+            .args(["render", "--policy", "random", "--task", "fetch-reach", "--episodes", "1", "--out"])
+            .arg(&gif)
+            .output()
+            .unwrap();
+        let plot = learner().args(["plot", "--label", &label, "--out"]).arg(&png).output().unwrap();
+        for (cmd, o, out) in [("replay", replay, &json), ("render", render, &gif), ("plot", plot, &png)] {
             let line = refused(&o);
-            assert!(line.contains(&out.display().to_string()) && line.contains(kind), "{what}: {line}");
+            assert!(line.contains(&out.display().to_string()) && line.contains(what), "{cmd}: {line}");
+            let t = std::fs::symlink_metadata(out).unwrap().file_type();
+            let intact = match kind {
+                "fifo" => t.is_fifo(),
+                "folder" => t.is_dir() && std::fs::read_dir(out).unwrap().next().is_none(),
+                _ => t.is_symlink() && std::fs::read_link(out).unwrap() == Path::new("/dev/null"),
+            };
+            assert!(intact, "{cmd} changed {}", out.display());
         }
     }
-    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
-    assert!(folder.is_dir() && std::fs::read_dir(&folder).unwrap().next().is_none());
-    assert_eq!(std::fs::read_link(&dev).unwrap(), Path::new("/dev/null"));
 }
 
 /// A FIFO given as an input file (a config, a golden file) is refused at once with exit 2 naming
@@ -159,7 +173,13 @@ fn a_fifo_as_an_input_file_is_refused_at_once() {
     let o = learner().args(["serial", "--progress", "never", "--config"]).arg(&fifo).output().unwrap();
     let line = refused(&o);
     assert!(line.contains(&fifo.display().to_string()) && line.contains("a FIFO"), "{line}");
-    let o = actor().args(["replay", "--reference"]).arg(&fifo).arg("--out").arg(dir.path().join("o.json")).output().unwrap();
+    let o = actor()
+        .args(["replay", "--reference"])
+        .arg(&fifo)
+        .arg("--out")
+        .arg(dir.path().join("o.json"))
+        .output()
+        .unwrap();
     let line = refused(&o);
     assert!(line.contains("a FIFO"), "{line}");
     assert!(t.elapsed() < std::time::Duration::from_secs(60), "took {:?}", t.elapsed());

@@ -375,3 +375,86 @@ fn launch_listen_and_actors_sh_train_fetch_reach_over_loopback() {
         std::fs::read_to_string(log_dir.join("actor-100.log")).expect("actor log").contains("first weights received")
     );
 }
+
+/// Eight idle learners with `--listen` (no actor ever comes) on a machine kept busy by CPU hogs:
+/// each honours its wall budget, and SIGTERM, within seconds (issue 25: about a third hung in
+/// `recvfrom` for ever when a wait's last slice fell under a microsecond).
+#[test]
+fn idle_listening_learners_honour_their_budget_and_sigterm_under_load() {
+    let (learner, _) = runtime_bins().expect("binaries");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let hogs: Vec<std::process::Child> =
+        (0..2).map(|_| Command::new("sh").args(["-c", "while :; do :; done"]).spawn().expect("hog")).collect();
+    let start = |i: usize, wall: Option<&str>| {
+        let run_id = erher_tests::unique_run_id(&format!("idle{i}"));
+        let run_dir = tmp.path().join(format!("run{i}"));
+        let secret = tmp.path().join(format!("secret{i}"));
+        assert!(
+            Command::new(&learner)
+                .args(["secret", "--run-id", &run_id, "--out"])
+                .arg(&secret)
+                .status()
+                .expect("secret")
+                .success()
+        );
+        let port = std::net::TcpListener::bind("127.0.0.1:0").expect("port").local_addr().expect("addr").port();
+        let mut cmd = Command::new(&learner);
+        cmd.current_dir(workspace_root())
+            .args([
+                "train",
+                "--config",
+                "configs/fetch-reach.toml",
+                "--progress",
+                "never",
+                "--run-id",
+                &run_id,
+                "--run-dir",
+            ])
+            .arg(&run_dir)
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--secret"])
+            .arg(&secret)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(tmp.path().join(format!("learner{i}.err"))).expect("log"));
+        if let Some(w) = wall {
+            cmd.args(["--wall-secs", w]);
+        }
+        (cmd.spawn().expect("learner"), run_id)
+    };
+    let mut budgeted: Vec<_> = (0..4).map(|i| start(i, Some("4"))).collect();
+    let mut signalled: Vec<_> = (4..8).map(|i| start(i, None)).collect();
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs(6));
+    for (c, _) in &signalled {
+        assert!(erher_tests::send_signal(c.id() as i32, 15));
+    }
+    let signalled_at = Instant::now();
+    let wait_all = |set: &mut Vec<(std::process::Child, String)>, since: Instant, limit: Duration, what: &str| {
+        for (i, (c, run_id)) in set.iter_mut().enumerate() {
+            loop {
+                if let Some(status) = c.try_wait().expect("wait") {
+                    assert!(status.code().is_some(), "{what} {i} ({run_id}) died by a signal: {status:?}");
+                    break;
+                }
+                if since.elapsed() > limit {
+                    let _ = c.kill();
+                    panic!("{what} {i} ({run_id}) still ran {:?} after its stop", since.elapsed());
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    };
+    // The wall budget of 4 s: all exited by 4 s + 30 s (the final checkpoint and report included).
+    wait_all(&mut budgeted, t0, Duration::from_secs(34), "budgeted learner");
+    wait_all(&mut signalled, signalled_at, Duration::from_secs(30), "signalled learner");
+    for mut h in hogs {
+        let _ = h.kill();
+        let _ = h.wait();
+    }
+    for (i, (_, run_id)) in budgeted.iter().chain(signalled.iter()).enumerate() {
+        let summary = std::fs::read_to_string(tmp.path().join(format!("run{i}/summary.json"))).unwrap_or_default();
+        let want = if i < 4 { "wall-time-budget" } else { "signal" };
+        assert!(summary.contains(want), "learner {i} ({run_id}): {summary}");
+        let _ = Command::new(&learner).args(["clean-run", "--run-id", run_id]).status();
+    }
+}

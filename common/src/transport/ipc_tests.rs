@@ -563,7 +563,8 @@ fn sub_microsecond_waits_return() {
     }
     // The merged source (the learner with --listen) slices its wait and hands the iceoryx2
     // source every remainder down to nanoseconds before its deadline.
-    let (_sink, other) = crate::transport::inproc::episode_channel(crate::transport::inproc::InprocConfig::new(TaskId::FetchReach));
+    let (_sink, other) =
+        crate::transport::inproc::episode_channel(crate::transport::inproc::InprocConfig::new(TaskId::FetchReach));
     let mut merged = crate::transport::merge::MergedSource::new(source, other);
     for us in [1, 2, 3, 5, 7] {
         for _ in 0..30 {

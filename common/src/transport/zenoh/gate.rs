@@ -74,7 +74,15 @@ impl Gate {
     /// unacknowledged episode was `base`, arriving at `now`; `room` says whether the learner's
     /// queue can take it. Only [`Verdict::Take`] advances the sequence; any frame of a known
     /// incarnation counts as hearing from it.
-    pub fn decide(&mut self, actor_id: u32, incarnation: u64, seq: u64, base: u64, room: bool, now: Instant) -> Verdict {
+    pub fn decide(
+        &mut self,
+        actor_id: u32,
+        incarnation: u64,
+        seq: u64,
+        base: u64,
+        room: bool,
+        now: Instant,
+    ) -> Verdict {
         let k = (actor_id, incarnation);
         let known = self.entries.get_mut(&k).map(|e| {
             e.heard = now;
@@ -157,7 +165,11 @@ mod tests {
         // A restarted learner: the old one took 0..3, so the actor's outbox begins at 3.
         let mut g = Gate::new();
         assert_eq!(g.decide(1, 9, 3, 3, true, t0()), Verdict::Take { next: 4 });
-        assert_eq!(g.decide(1, 9, 2, 2, true, t0()), Verdict::Duplicate { next: 4 }, "a known incarnation ignores base");
+        assert_eq!(
+            g.decide(1, 9, 2, 2, true, t0()),
+            Verdict::Duplicate { next: 4 },
+            "a known incarnation ignores base"
+        );
     }
 
     #[test]
@@ -167,7 +179,11 @@ mod tests {
         assert_eq!(g.decide(1, 10, 0, 0, true, t0()), Verdict::Take { next: 1 }, "a new incarnation starts afresh");
         assert_eq!(g.decide(2, 9, 3, 3, true, t0()), Verdict::Take { next: 4 });
         assert_eq!(g.decide(1, 9, 1, 1, false, t0()), Verdict::Full);
-        assert_eq!(g.decide(1, 9, 1, 1, true, t0()), Verdict::Take { next: 2 }, "a refused episode is taken when resent");
+        assert_eq!(
+            g.decide(1, 9, 1, 1, true, t0()),
+            Verdict::Take { next: 2 },
+            "a refused episode is taken when resent"
+        );
         assert_eq!(g.decide(1, 9, 0, 0, false, t0()), Verdict::Duplicate { next: 2 }, "a duplicate needs no room");
         assert_eq!(Verdict::Full.ack(), None);
         assert_eq!(g.len(), 3);
@@ -206,6 +222,10 @@ mod tests {
         for i in 0..10 {
             assert!(matches!(g.decide(2, i, 0, 0, true, later + Duration::from_secs(1)), Verdict::Take { .. }));
         }
-        assert_eq!(g.decide(1, 1234, 1, 1, true, later), Verdict::Take { next: 2 }, "the restarted actor kept its place");
+        assert_eq!(
+            g.decide(1, 1234, 1, 1, true, later),
+            Verdict::Take { next: 2 },
+            "the restarted actor kept its place"
+        );
     }
 }

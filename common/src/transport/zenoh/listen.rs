@@ -13,8 +13,8 @@ use zenoh::qos::CongestionControl;
 use super::frame::{self, Ack, Beacon, FrameKey, Kind};
 use super::gate::{Gate, Verdict};
 use super::{BEACON_EVERY, ZenohConfig, lock, zerr};
-use crate::transport::{EpisodeSource, RecvFn, SourceCore, SourceStats, TransportError, WeightsPublisher, sparse};
 use crate::task::TaskId;
+use crate::transport::{EpisodeSource, RecvFn, SourceCore, SourceStats, TransportError, WeightsPublisher, sparse};
 use crate::wire::{self, EpisodeHeader, WeightsMsg};
 
 /// Remote episodes the learner holds before it refuses more (unacknowledged: they are resent).
@@ -150,7 +150,8 @@ fn handle_episode_frame(key: &FrameKey, task: TaskId, inbox: &mut Inbox, bytes: 
         return nothing;
     }
     inbox.stats.frames += 1;
-    let max_body = frame::BASE_BYTES + EpisodeHeader::BYTES + 4 * wire::payload_len(task, crate::wire::MAX_STEPS as usize);
+    let max_body =
+        frame::BASE_BYTES + EpisodeHeader::BYTES + 4 * wire::payload_len(task, crate::wire::MAX_STEPS as usize);
     let mut payload = Vec::new();
     let parsed = key.open(Kind::Episode, bytes).and_then(|body| {
         if body.len() > max_body {
@@ -251,10 +252,10 @@ impl ZenohEpisodeSource {
                 if handled.taken {
                     sh.ready.notify_all();
                 }
-                if let Some(ack) = handled.ack {
-                    if let Err(e) = acks.put(key.seal(Kind::Ack, &ack.to_bytes())).wait() {
-                        tracing::warn!(error = %e, "cannot send an ack (the actor will resend)");
-                    }
+                if let Some(ack) = handled.ack
+                    && let Err(e) = acks.put(key.seal(Kind::Ack, &ack.to_bytes())).wait()
+                {
+                    tracing::warn!(error = %e, "cannot send an ack (the actor will resend)");
                 }
             })
             .wait()
@@ -433,8 +434,8 @@ impl WeightsPublisher for ZenohWeightsPublisher {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::gate;
+    use super::*;
     use crate::wire::tests::sample_episode;
     use proptest::prelude::*;
 
