@@ -137,7 +137,8 @@ pub fn group_stats(g: &Group) -> GroupStats {
 }
 
 /// The verdict on a group against the baseline from the bootstrap interval of the difference of
-/// mean AUC: better / worse when the interval excludes 0, else not separable at these seeds.
+/// mean AUC: better / worse when the interval excludes 0 and the rank test's p is below
+/// [`SIGNIFICANCE`], else not separable at these seeds.
 pub fn verdict(baseline: &str, n_cell: usize, n_base: usize, diff: Option<&Interval>, p: Option<f64>) -> String {
     if n_cell < 2 || n_base < 2 {
         return "one seed: no interval".to_string();
@@ -413,7 +414,7 @@ pub fn markdown(title: &str, stats: &[GroupStats], baseline: Option<&str>) -> St
                  ({} resamples of each group's runs with replacement, fixed seed), and the \
                  two-sided Mann–Whitney U p-value of the per-run AUCs (exact for up to {MANN_WHITNEY_EXACT_MAX} \
                  runs pooled, else the normal approximation with tie correction). Better / worse: the interval \
-                 excludes 0.\n\n",
+                 excludes 0 and p < 0.05.\n\n",
                 CONFIDENCE * 100.0,
                 thousands(BOOTSTRAP_RESAMPLES)
             );
