@@ -703,30 +703,36 @@ mod tests {
     fn the_comparison_against_a_baseline_separates_clear_groups_only() {
         let curve = |s: f64| run(&[(1000, s), (2000, s)]);
         let her = group("HER", [0.1, 0.15, 0.2].map(curve).to_vec());
-        let er = group("ER", [0.7, 0.8, 0.9].map(curve).to_vec());
+        let er = group("ER", [0.6, 0.7, 0.8, 0.9, 1.0].map(curve).to_vec());
         let same = group("same", [0.1, 0.15, 0.2].map(curve).to_vec());
         let one = group("one", vec![curve(0.9)]);
-        let mut stats: Vec<GroupStats> = [&her, &er, &same, &one].map(group_stats).to_vec();
+        let sep3 = group("sep3", [0.7, 0.8, 0.9].map(curve).to_vec());
+        let mut stats: Vec<GroupStats> = [&her, &er, &same, &one, &sep3].map(group_stats).to_vec();
         compare_all(&mut stats, "HER").expect("HER is a group");
         assert!(stats[0].comparison.is_none(), "the baseline is not compared with itself");
         let c = stats[1].comparison.clone().expect("compared");
-        let d = c.diff.expect("3 vs 3");
+        let d = c.diff.expect("5 vs 3");
         // Constant curves: AUC = success (held from 1000 over a budget of 2000, so half of it).
-        // HER 0.05, 0.075, 0.1 (mean 0.075); ER 0.35, 0.4, 0.45 (mean 0.4).
+        // HER 0.05, 0.075, 0.1 (mean 0.075); ER 0.3 … 0.5 (mean 0.4).
         assert!((d.estimate - 0.325).abs() < 1e-12 && d.low > 0.0, "{d:?}");
+        // Separated 5 vs 3: exact p = 2/56.
+        assert!(c.mann_whitney.is_some_and(|m| m.exact && (m.p - 2.0 / 56.0).abs() < 1e-12), "{c:?}");
         assert_eq!(c.verdict, "better than HER");
-        // Separated 3 vs 3: exact p = 2/20.
-        assert!(c.mann_whitney.is_some_and(|m| m.exact && (m.p - 0.1).abs() < 1e-12), "{c:?}");
+        // Separated 3 vs 3: the interval excludes 0, but the exact p = 2/20 cannot reach 0.05.
+        let c3 = stats[4].comparison.clone().expect("compared");
+        assert!(c3.diff.is_some_and(|d| d.low > 0.0), "{c3:?}");
+        assert!(c3.mann_whitney.is_some_and(|m| (m.p - 0.1).abs() < 1e-12), "{c3:?}");
+        assert_eq!(c3.verdict, "not separable at n=3/3 seeds");
         let s = stats[2].comparison.clone().expect("compared");
         assert!(s.diff.is_some_and(|d| d.low < 0.0 && d.high > 0.0), "{s:?}");
         assert_eq!(s.verdict, "not separable at n=3/3 seeds");
         assert_eq!(stats[3].comparison.as_ref().map(|c| c.verdict.as_str()), Some("one seed: no interval"));
         let md = auc_table(&stats, Some("HER"));
-        assert!(md.contains("| ER | 0.400 | 0.400 [0.350–0.450] | +0.325 ["), "{md}");
-        assert!(md.contains("| 0.100 | better than HER |") && md.contains("| HER | 0.075 |"), "{md}");
+        assert!(md.contains("| ER | 0.400 | 0.400 [0.300–0.500] | +0.325 ["), "{md}");
+        assert!(md.contains("| 0.036 | better than HER |") && md.contains("| HER | 0.075 |"), "{md}");
         assert!(md.contains("(baseline)"), "{md}");
         let e = compare_all(&mut stats, "HRE").expect_err("no such group").to_string();
-        assert!(e.contains("--baseline HRE") && e.contains("HER, ER, same, one"), "{e}");
+        assert!(e.contains("--baseline HRE") && e.contains("HER, ER, same, one, sep3"), "{e}");
     }
 
     #[test]

@@ -223,11 +223,12 @@ fn summarize_reports_hand_computed_steps_successes_areas_and_the_comparison() {
     // (0.1 + 0.5 + 0.9)/4 = 0.375 and (0.2 + 0.4 + 0.6)/4 = 0.3; ER (0.5 + 0.9 + 1.0)/4 = 0.6 and
     // (0.3 + 0.7 + 0.95)/4 = 0.4875. Δ mean = 0.54375 − 0.3375 = 0.20625. Every bootstrap mean of
     // ER is ≥ 0.4875 and of HER ≤ 0.375, and the extremes have probability 1/16 > 2.5 %: the
-    // interval is [0.1125, 0.3]. Mann–Whitney, separated 2 vs 2: p = 2/C(4, 2) = 1/3.
+    // interval is [0.1125, 0.3]. Mann–Whitney, separated 2 vs 2: p = 2/C(4, 2) = 1/3, so the
+    // verdict (the interval and p < 0.05) is "not separable": two seeds cannot separate.
     let auc = md_table(&md, "Area under the eval curve");
     assert_eq!(auc[0][..4], ["HER", "0.338", "0.338 [0.300–0.375]", "(baseline)"], "{md}");
     assert_eq!(auc[1][0], "ER_HER 0.3", "{md}");
-    assert_eq!(auc[1][4..], ["0.333", "better than HER"], "{md}");
+    assert_eq!(auc[1][4..], ["0.333", "not separable at n=2/2 seeds"], "{md}");
     let csv = std::fs::read_to_string(out.join("summary.csv")).unwrap();
     let num = |g: &str, c: &str| csv_value(&csv, g, c).parse::<f64>().unwrap();
     let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
@@ -248,12 +249,12 @@ fn summarize_reports_hand_computed_steps_successes_areas_and_the_comparison() {
     assert!(near(num("ER_HER 0.3", "auc_diff_mean"), 0.20625));
     assert!(near(num("ER_HER 0.3", "auc_diff_ci_low"), 0.1125) && near(num("ER_HER 0.3", "auc_diff_ci_high"), 0.3));
     assert!(near(num("ER_HER 0.3", "mann_whitney_p"), 1.0 / 3.0) && num("ER_HER 0.3", "mann_whitney_u") == 4.0);
-    assert_eq!(csv_value(&csv, "ER_HER 0.3", "verdict"), "better than HER");
+    assert_eq!(csv_value(&csv, "ER_HER 0.3", "verdict"), "not separable at n=2/2 seeds");
     // write_run's rows propose 800 relabels and keep 600.
     assert!(near(num("HER", "kept_share_median"), 0.75));
     assert_eq!(md_table(&md, "Ranker")[1], ["ER_HER 0.3", "0.750 [0.750–0.750]"], "{md}");
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("| ER_HER 0.3 | 2 | 0, 1 |") && stdout.contains("better than HER"), "{stdout}");
+    assert!(stdout.contains("| ER_HER 0.3 | 2 | 0, 1 |") && stdout.contains("not separable at n=2/2 seeds"), "{stdout}");
     check_png(&out.join("comparison.png"));
     assert!(out.join("comparison.csv").is_file());
 
