@@ -254,7 +254,10 @@ fn summarize_reports_hand_computed_steps_successes_areas_and_the_comparison() {
     assert!(near(num("HER", "kept_share_median"), 0.75));
     assert_eq!(md_table(&md, "Ranker")[1], ["ER_HER 0.3", "0.750 [0.750–0.750]"], "{md}");
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("| ER_HER 0.3 | 2 | 0, 1 |") && stdout.contains("not separable at n=2/2 seeds"), "{stdout}");
+    assert!(
+        stdout.contains("| ER_HER 0.3 | 2 | 0, 1 |") && stdout.contains("not separable at n=2/2 seeds"),
+        "{stdout}"
+    );
     check_png(&out.join("comparison.png"));
     assert!(out.join("comparison.csv").is_file());
 
