@@ -189,11 +189,6 @@ pub fn max_episode_message(cfg: &ZenohConfig) -> usize {
     4 * crate::wire::payload_len(cfg.task, crate::wire::MAX_STEPS as usize) + MESSAGE_SLACK
 }
 
-/// The largest message an actor reassembles: a weights frame of this run's network.
-pub fn max_weights_message(cfg: &ZenohConfig) -> usize {
-    4 * crate::wire::max_weights_payload_len(cfg.task, cfg.n_params) + MESSAGE_SLACK
-}
-
 impl ZenohNode {
     /// The learner's session: listens on the endpoint and accepts only peers that present the
     /// run's credentials. Zenoh reads them from a file: `users_file` is written (mode 0600) and
@@ -236,7 +231,7 @@ impl ZenohNode {
             },
             "transport": {
                 "auth": { "usrpwd": { "user": cfg.run_id, "password": cfg.secret.password() } },
-                "link": { "tx": { "lease": LEASE_MS }, "rx": { "max_message_size": max_weights_message(cfg) } },
+                "link": { "tx": { "lease": LEASE_MS } },
             },
         });
         Self::open(cfg, json)
