@@ -83,7 +83,7 @@ fn a_linear_threshold_schedule_shows_in_the_metrics() {
     let cfg = tmp.path().join("sched.toml");
     std::fs::write(
         &cfg,
-        "task = \"fetch-reach\"\n[her]\nrule = \"paper\"\n[her.schedule]\nkind = \"linear\"\nstart = 0.4\nend = 0.1\nenv_steps = 3000\n[train]\ncycles_per_epoch = 10\n",
+        "task = \"fetch-reach\"\n[her]\nrule = \"paper\"\n[her.schedule]\nkind = \"linear\"\nstart = 0.4\nend = 0.001\nenv_steps = 2000\n[train]\ncycles_per_epoch = 10\n",
     )
     .expect("write config");
     let run = tmp.path().join("run");
@@ -101,15 +101,18 @@ fn a_linear_threshold_schedule_shows_in_the_metrics() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let r = rows(&run);
     let thr: Vec<f64> = col(&r, "threshold").iter().map(|s| s.parse().expect("threshold value")).collect();
-    let want = [0.3, 0.2, 0.1];
+    // Linear from 0.4 to 0.001 over 2000 env steps, read at the epochs' ends (1000, 2000, 3000).
+    let want = [0.2005, 0.001, 0.001];
     for (got, w) in thr.iter().zip(want) {
         assert!((got - w).abs() < 1e-9, "{thr:?}");
     }
-    // A tightening threshold rejects more: the kept share falls.
+    // A tightening threshold rejects more: the kept share falls. The last epoch runs wholly at 1 mm,
+    // far inside the tasks' 5 cm success radius, so the fall cannot be undone by a policy whose
+    // reached goals crowd round g as it learns (at 0.3 -> 0.1 they could, and on one CPU did).
     let kept: Vec<f64> = col(&r, "rank_kept").iter().map(|s| s.parse().expect("kept")).collect();
     let proposed: Vec<f64> = col(&r, "rank_proposed").iter().map(|s| s.parse().expect("proposed")).collect();
     assert!(proposed.iter().all(|&p| p > 0.0));
-    assert!(kept[2] / proposed[2] < kept[0] / proposed[0], "{kept:?} / {proposed:?}");
+    assert!(kept[2] / proposed[2] < 0.5 * (kept[0] / proposed[0]), "{kept:?} / {proposed:?}");
 }
 
 /// The metrics of a run without its time columns (what must not depend on the machine's speed).
