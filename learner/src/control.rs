@@ -56,16 +56,19 @@ impl Control {
         let asked = Arc::new(AtomicBool::new(false));
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+        // The handlers are installed here, before `start` returns: a SIGTERM that arrives once the
+        // caller holds a `Control` is always seen (installed on the thread, one that came while
+        // the thread was starting took the default action and killed the learner unsaved).
+        let (mut term, mut int) = {
+            use tokio::signal::unix::{SignalKind, signal};
+            let _in_runtime = rt.enter();
+            (signal(SignalKind::terminate())?, signal(SignalKind::interrupt())?)
+        };
         let f = flags.clone();
         let guard = OnExit { flags: flags.clone(), asked: asked.clone() };
         let thread = std::thread::Builder::new().name("control".into()).spawn(move || {
             let _guard = guard;
             rt.block_on(async move {
-                use tokio::signal::unix::{SignalKind, signal};
-                let (Ok(mut term), Ok(mut int)) = (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) else {
-                    tracing::error!("cannot install signal handlers");
-                    return;
-                };
                 let mut tick = tokio::time::interval(checkpoint_every);
                 tick.tick().await; // the first tick is immediate
                 let mut rx = rx;
