@@ -13,7 +13,8 @@
 //! - **Identity and seeds.** The incarnation is a random u64 drawn once per process from OS
 //!   entropy; `seq` counts accepted episodes from 0. The env and exploration RNG is ChaCha8
 //!   seeded with [`actor_seed`]`(seed, actor_id, incarnation)` (logged).
-//! - **Shutdown.** SIGTERM/SIGINT set a flag (a second signal exits at once) that is checked
+//! - **Shutdown.** SIGTERM/SIGINT set a flag (a second signal, a second or more after the first,
+//!   exits at once) that is checked
 //!   between episodes and inside every wait; the actor then flushes for at most the send timeout,
 //!   logs a one-line summary and returns normally (exit code 0). `--max-episodes N` stops after N
 //!   episodes, once all of them are delivered (or a signal arrives).
@@ -228,13 +229,37 @@ pub fn load_config(path: &Path) -> Result<Config, RunError> {
     Ok(cfg)
 }
 
-/// A flag set by SIGTERM or SIGINT; a second signal terminates the process at once.
+/// How long after the first stop signal a further one forces an immediate exit. Signals closer
+/// together are one request: Ctrl-C in a terminal reaches the actor from the terminal and again
+/// from `launch.sh` forwarding it, and neither should cut the final flush short.
+pub const FORCE_AFTER: Duration = Duration::from_secs(1);
+
+/// A flag set by SIGTERM or SIGINT; a further signal at least [`FORCE_AFTER`] later exits at once
+/// (code 128 + signal; the run's shared memory is then reclaimed as a dead node's by the next
+/// process that opens the run).
 pub fn install_stop_flag() -> Result<Arc<AtomicBool>, RunError> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop)).map_err(RunError::Signal)?;
-        signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(RunError::Signal)?;
-    }
+    // Registered before this returns: from here on no stop signal takes the default action.
+    let mut signals = signal_hook::iterator::Signals::new([SIGTERM, SIGINT]).map_err(RunError::Signal)?;
+    let flag = Arc::clone(&stop);
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let mut first: Option<Instant> = None;
+            for sig in signals.forever() {
+                flag.store(true, Ordering::SeqCst);
+                match first {
+                    None => first = Some(Instant::now()),
+                    Some(t) if t.elapsed() >= FORCE_AFTER => {
+                        tracing::warn!(signal = sig, "a second stop signal: exiting at once, without the final flush");
+                        signal_hook::low_level::exit(128 + sig);
+                    }
+                    Some(_) => {}
+                }
+            }
+        })
+        .map_err(RunError::Signal)?;
     Ok(stop)
 }
 

@@ -260,6 +260,36 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
     learner.finish();
 }
 
+/// Two SIGTERMs in a row (as Ctrl-C in a terminal plus `launch.sh` forwarding it deliver) are one
+/// stop request: the actor still finishes its flush and summary and exits 0 (issue 25: it exited
+/// at once, with code 1, leaving its shared memory).
+#[test]
+fn two_sigterms_in_a_row_are_one_graceful_stop() {
+    let task = TaskId::FetchReach;
+    let dir = tempfile::tempdir().unwrap();
+    let config = write_config(dir.path(), task, 8, 1);
+    let policy = random_policy(task, 8, 1, 1, 4);
+    let mut learner = FakeLearner::new("sig2", task, policy.shape.n_params());
+    learner.publisher.publish(&policy.to_weights_msg()).unwrap();
+    let log = dir.path().join("actor.log");
+    let mut child = spawn_actor(&learner.run_id, &config, 0, None, &log);
+    learner.receive(1, Duration::from_secs(60), &mut child);
+    for _ in 0..2 {
+        assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().unwrap().is_none() && Instant::now() < deadline {
+        learner.source.wait(Duration::from_millis(20)).unwrap();
+        learner.source.recv(16, &mut |_| {}).unwrap();
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(1), &log);
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{status}\n{stderr}");
+    assert!(stderr.contains("actor finished:") && stderr.contains("stopped by signal"), "{stderr}");
+    learner.finish();
+}
+
 #[test]
 fn run_stops_on_sigterm_with_exit_code_0() {
     let task = TaskId::FetchReach;
