@@ -136,7 +136,24 @@ fn active(book: &ActorBook) -> usize {
 /// [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its episodes go to the
 /// others).
 fn evaluators(book: &ActorBook) -> Vec<u32> {
-    book.heard_within(EVAL_WINDOW).take(MAX_EVAL_ACTORS).collect()
+    book.heard_within(EVAL_WINDOW).filter(|&id| !book.eval_duty.is_benched(id)).take(MAX_EVAL_ACTORS).collect()
+}
+
+/// Leaves out of the evaluators an actor that owes its share for too long (see
+/// [`crate::eval_duty`]), so its episodes go to the others.
+fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
+    let listed = evaluators(book);
+    let requests = session.eval_requests();
+    let owes =
+        |id| requests.iter().any(|r| erher_common::eval::share(&listed, id, r.episodes, r.done).next().is_some());
+    for id in book.eval_duty.review(&listed, owes, Instant::now()) {
+        warn!(
+            actor = id,
+            secs = crate::eval_duty::SILENCE.as_secs(),
+            "an actor sent none of its evaluation episodes in time: its share goes to the others \
+             (it may evaluate again in 5 minutes, or once it sends one)"
+        );
+    }
 }
 
 /// How often the learner broadcasts and how many training episodes each actor may make per
@@ -288,6 +305,7 @@ pub fn serve(
     let (mut lag_sum, mut lag_n) = (0.0, 0u64);
     let mut next_row_at = (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch;
     let (mut last_tick, mut last_cleanup, mut last_behind_log) = (Instant::now(), Instant::now(), Instant::now());
+    let mut last_duty_review = Instant::now();
     let mut broadcast = Broadcast::new();
     let mut foreign_evals = 0u64;
     let mut refusals = Refusals::default();
@@ -335,14 +353,13 @@ pub fn serve(
                         eps.train.push(ep.clone());
                     }
                 }
-                Err(rej) => {
-                    eps.rejected += 1;
-                    warn!(reason = rej.error.reason(), error = %rej.error, actor = rej.header.actor_id, "rejected an episode");
-                }
+                // Logged (sparsely) and counted by reason where it was decoded.
+                Err(_) => eps.rejected += 1,
             })?;
             for ep in ingest.eval.drain(..) {
                 match ep.meta.kind {
                     EpisodeKind::Eval(tag) if ep.meta.learner == learner => {
+                        actors.eval_duty.delivered(ep.meta.actor_id);
                         session.record_eval(&mut trainer, &ep, tag);
                     }
                     _ => foreign_evals += 1,
@@ -397,6 +414,10 @@ pub fn serve(
             housekeeping();
             last_cleanup = Instant::now();
         }
+        if last_duty_review.elapsed() > Duration::from_secs(1) {
+            review_eval_duty(&mut actors, &session);
+            last_duty_review = Instant::now();
+        }
         session.checkpoint_if_due(&trainer, &[]);
         if !worked {
             // Caught up and idle: make sure actors waiting for newer weights get them (a new
@@ -442,7 +463,7 @@ pub fn serve(
             "rejected_by_reason": st.rejected_by_reason, "gaps_missing": st.seq.missing,
             "duplicates_dropped": st.duplicates_dropped, "seq_out_of_range": st.seq_out_of_range,
             "refused_by_reason": refusals.by_reason, "incarnations": st.seq.incarnations,
-            "restarts": st.seq.restarts, "stale": st.seq.stale, "ledger": lost,
+            "restarts": st.seq.restarts, "stale": st.seq.stale, "shared_actor_ids": st.seq.shared_ids, "ledger": lost,
             "eval_refused": eval_refused, "eval_foreign": foreign_evals,
             "learner_idle_secs": idle.as_secs_f64(), "learner_served_secs": served,
     });
@@ -579,9 +600,11 @@ mod serve_tests {
         obey_quota: bool,
         /// Lose this many training episodes made from version 2 on (never sent).
         lose: u32,
+        /// This actor id never runs its evaluation share (sends training episodes only).
+        never_eval: Option<u32>,
     }
 
-    const OBEDIENT: Quirks = Quirks { obey_quota: true, lose: 0 };
+    const OBEDIENT: Quirks = Quirks { obey_quota: true, lose: 0, never_eval: None };
 
     /// Obeys the protocol as `erher-actor run` does: evaluation share first (success on even
     /// indices), training episodes up to the per-version limit, then waits for newer weights.
@@ -612,7 +635,7 @@ mod serve_tests {
             if let Some(n) = sub.latest().unwrap() {
                 take(&mut w, n, &mut made, &mut st);
             }
-            let job = w.evals.iter().find_map(|r| {
+            let job = w.evals.iter().filter(|_| quirks.never_eval != Some(id)).find_map(|r| {
                 erher_common::eval::share(&w.eval_actors, id, r.episodes, r.done)
                     .find(|&i| !ran.contains(&(r.epoch, i)))
                     .map(|i| (r.epoch, r.version, i))
@@ -774,6 +797,20 @@ mod serve_tests {
         assert_eq!(s.evals.len(), 3);
     }
 
+    /// An actor id that sends training episodes but never its evaluation share (issue 25: the
+    /// epoch rows stayed incomplete for good) is left out of the evaluators after
+    /// [`crate::eval_duty::SILENCE`]; the other actor runs its share and every row completes.
+    #[test]
+    fn an_actor_that_never_evaluates_loses_its_share_and_the_rows_complete() {
+        let cfg = small_config();
+        let (s, stats, dir) = serve_with(&cfg, &[0, 1], Quirks { never_eval: Some(1), ..OBEDIENT });
+        let rows = rows(dir.path());
+        assert_eq!(rows.len(), 3, "{s:?}");
+        assert!(rows.iter().all(|r| r["eval_episodes"] == "4" && r["eval_complete"] == "true"), "{rows:?}");
+        assert_eq!(stats[1].eval, 0, "{stats:?}");
+        assert_eq!(stats[0].eval, 12, "{stats:?}");
+    }
+
     /// An actor whose whole share of a version is lost in flight waits for newer weights while the
     /// learner, having received nothing, has nothing to train on: only the heartbeat (the same
     /// version re-sent after a second idle) releases it, and the run completes.
@@ -781,7 +818,7 @@ mod serve_tests {
     fn the_heartbeat_releases_an_actor_whose_episodes_were_lost() {
         let cfg = small_config();
         let quota = cfg.max_episodes_per_version();
-        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: true, lose: quota });
+        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: true, lose: quota, never_eval: None });
         assert_eq!(stats[0].lost, quota, "{stats:?}");
         assert!(stats[0].resends >= 1, "no heartbeat reached the actor: {stats:?}");
         assert_eq!((s.stop_reason.as_str(), s.evals.len()), ("episodes-budget", 3), "{s:?}");
@@ -795,7 +832,7 @@ mod serve_tests {
     #[test]
     fn a_flooding_actor_is_held_back_and_the_ratio_holds() {
         let cfg = small_config();
-        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: false, lose: 0 });
+        let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: false, lose: 0, never_eval: None });
         assert!(stats[0].over_quota > 0, "the actor kept to its quota: {stats:?}");
         assert!(stats[0].train > s.episodes, "{stats:?} {s:?}");
         // 4 updates per 2 episodes, at most one cycle of updates short at the stop.

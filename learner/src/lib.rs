@@ -25,6 +25,7 @@ pub mod control;
 pub mod curve;
 pub mod ddpg;
 pub mod distributed;
+pub mod eval_duty;
 pub mod evaluation;
 pub mod losses;
 pub mod metrics;

@@ -42,6 +42,8 @@ pub struct ActorBook {
     /// The newest incarnation seen per actor id.
     current: BTreeMap<u32, u64>,
     heard: BTreeMap<u32, Instant>,
+    /// Which actors the evaluations may count on.
+    pub eval_duty: crate::eval_duty::EvalDuty,
 }
 
 /// The accounting of one incarnation.

@@ -54,6 +54,7 @@ pub fn sum(x: &SourceStats, y: &SourceStats) -> SourceStats {
     a.restarts += b.restarts;
     a.stale += b.stale;
     a.out_of_range += b.out_of_range;
+    a.shared_ids += b.shared_ids;
     s
 }
 

@@ -401,8 +401,17 @@ impl SourceCore {
         match wire::decode_episode(header, payload, self.task, &mut self.scratch) {
             Ok(()) => {
                 let m = self.scratch.meta;
+                let shared_before = self.tracker.totals().shared_ids;
                 let ev = self.tracker.observe(m.actor_id, m.incarnation, m.seq);
                 self.stats.seq = self.tracker.totals();
+                if self.stats.seq.shared_ids > shared_before {
+                    tracing::warn!(
+                        actor_id = m.actor_id,
+                        incarnation = m.incarnation,
+                        "two live processes send as this actor id (a replaced incarnation keeps sending): \
+                         give each actor host its own ids (deploy/actors.sh --first-id)"
+                    );
+                }
                 match ev {
                     SeqEvent::InOrder | SeqEvent::StaleIncarnation { .. } => {}
                     SeqEvent::NewIncarnation { previous, first_seq } => tracing::info!(
@@ -451,8 +460,13 @@ impl SourceCore {
             }
             Err(error) => {
                 self.stats.rejected += 1;
-                *self.stats.rejected_by_reason.entry(error.reason()).or_insert(0) += 1;
-                tracing::warn!(actor_id = header.actor_id, seq = header.seq, %error, "episode rejected");
+                let n = self.stats.rejected_by_reason.entry(error.reason()).or_insert(0);
+                *n += 1;
+                // The one log line of a rejection (the receiver only counts it); sparse, so a flood
+                // is seen without flooding the log: the exact counts are in the stats.
+                if sparse(*n) {
+                    tracing::warn!(actor_id = header.actor_id, seq = header.seq, %error, total = *n, "episode rejected");
+                }
                 out(Err(Rejected { error: &error, header }));
             }
         }

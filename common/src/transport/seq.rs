@@ -49,7 +49,14 @@ pub struct SeqTotals {
     pub restarts: u64,
     pub stale: u64,
     pub out_of_range: u64,
+    /// Actor ids that two live processes send as (see [`SHARED_ID_AFTER`]).
+    pub shared_ids: u64,
 }
+
+/// Episodes of one replaced incarnation after which it is taken to be alive, not late: a
+/// restarted actor's old process can deliver at most its outbox late, a second live process with
+/// the same actor id (two hosts using the same `--first-id`) keeps sending.
+pub const SHARED_ID_AFTER: u64 = 32;
 
 #[derive(Debug, Clone, Copy)]
 struct ActorState {
@@ -63,6 +70,8 @@ pub struct SeqTracker {
     actors: HashMap<u32, ActorState>,
     /// Incarnations that were replaced, per actor id, so their late episodes are recognised.
     retired: HashMap<u32, Vec<u64>>,
+    /// Episodes received per replaced incarnation (bounded: cleared past 4,096 entries).
+    stale_from: HashMap<(u32, u64), u64>,
     totals: SeqTotals,
 }
 
@@ -96,6 +105,14 @@ impl SeqTracker {
                 let retired = self.retired.entry(actor_id).or_default();
                 // An older process arriving late (its number is smaller) is not a restart.
                 if retired.contains(&incarnation) || incarnation < st.incarnation {
+                    if self.stale_from.len() >= 4096 {
+                        self.stale_from.clear();
+                    }
+                    let n = self.stale_from.entry((actor_id, incarnation)).or_insert(0);
+                    *n += 1;
+                    if *n == SHARED_ID_AFTER {
+                        self.totals.shared_ids += 1;
+                    }
                     SeqEvent::StaleIncarnation { current: st.incarnation }
                 } else {
                     let previous = st.incarnation;
@@ -147,6 +164,27 @@ impl SeqTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_live_processes_with_one_actor_id_are_told_from_a_restart() {
+        // A restart: the old process delivers a few late episodes. Not shared.
+        let mut t = SeqTracker::new();
+        for s in 0..5 {
+            t.observe(3, 10, s);
+        }
+        t.observe(3, 20, 0);
+        for s in 5..10 {
+            assert_eq!(t.observe(3, 10, s), SeqEvent::StaleIncarnation { current: 20 });
+        }
+        assert_eq!(t.totals().shared_ids, 0);
+        // Two hosts both sending as actor 7, interleaved: counted once, whichever is newer.
+        let mut t = SeqTracker::new();
+        for s in 0..(2 * SHARED_ID_AFTER) {
+            t.observe(7, 500, s);
+            t.observe(7, 400, s);
+        }
+        assert_eq!(t.totals().shared_ids, 1);
+    }
 
     #[test]
     fn a_forged_huge_sequence_number_cannot_starve_the_real_episodes() {
