@@ -44,6 +44,9 @@ done
 [[ "$first" =~ ^[0-9]{1,9}$ ]] || { echo "actors: --first-id must be a number, got $first" >&2; exit 2; }
 actors=$((10#$actors)); first=$((10#$first))
 join_run=$(cat "$join/run-id")
+# The run id names folders and shared-memory files: checked (as the binaries check it) before use.
+[[ "$join_run" =~ ^[A-Za-z0-9-]{1,32}$ ]] || {
+  echo "actors: --join $join: run-id holds \"$join_run\", expected 1 to 32 ASCII letters, digits or '-'" >&2; exit 2; }
 if [ -n "$run_id" ] && [ "$run_id" != "$join_run" ]; then
   echo "actors: --run-id $run_id, but $join is for run $join_run" >&2; exit 2
 fi

@@ -118,12 +118,25 @@ else
   "$bin/erher-learner" train --config "$config" "${task_args[@]}" --run-id "$run_id" --run-dir "$run_dir" \
     "${remote_args[@]}" "${learner_args[@]}" &
   learner_pid=$!
-  for _ in $(seq 1 200); do [ -f "$run_dir/config.toml" ] && break; kill -0 "$learner_pid" 2>/dev/null || break; sleep 0.1; done
+  # Ready when the folder's config.toml exists and its lock names *this* learner: another launch
+  # on the same --run-dir may have won the folder, and this one's actors must not join that run.
+  for _ in $(seq 1 200); do
+    [ -f "$run_dir/config.toml" ] && grep -qx "pid=$learner_pid\( .*\)\?" "$run_dir/.lock" 2>/dev/null && break
+    kill -0 "$learner_pid" 2>/dev/null || break
+    sleep 0.1
+  done
 fi
-if [ ! -f "$run_dir/config.toml" ] || ! kill -0 "$learner_pid" 2>/dev/null; then
+if [ ! -f "$run_dir/config.toml" ] || ! kill -0 "$learner_pid" 2>/dev/null \
+    || { [ -z "$resume" ] && ! grep -qx "pid=$learner_pid\( .*\)\?" "$run_dir/.lock" 2>/dev/null; }; then
   wait "$learner_pid" || true
   echo "launch: the learner failed to start (see above)" >&2
   "$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true
+  # A new run that never got its config.toml: remove what this script made for it (the remote
+  # join folder), so the same --run-dir can be used again at once.
+  if [ -z "$resume" ] && [ ! -f "$run_dir/config.toml" ]; then
+    [ -n "$listen" ] && rm -rf -- "$join"
+    rmdir -- "$run_dir" 2>/dev/null || true
+  fi
   exit 1
 fi
 

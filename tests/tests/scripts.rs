@@ -122,3 +122,32 @@ fn ctrl_c_on_a_terminal_shuts_launch_down_in_full() {
     // A stop by signal is not a failure of the run.
     assert!(status.success(), "exit {status:?}:\n{term}");
 }
+
+/// A join folder whose run id is not one (here a path that climbs out of `runs/`) is refused by
+/// `actors.sh` with exit 2, naming the file and what is expected, before any folder is made from
+/// it (issue 25: it made `runs/remote-<run id>/ledger` first).
+#[test]
+fn actors_sh_refuses_a_join_folder_with_a_bad_run_id_before_making_folders() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let join = tmp.path().join("join");
+    std::fs::create_dir(&join).unwrap();
+    for f in ["secret", "config.toml"] {
+        std::fs::write(join.join(f), "x").unwrap();
+    }
+    let name = format!("../../{}-escaped", erher_tests::unique_run_id("bad"));
+    std::fs::write(join.join("run-id"), &name).unwrap();
+    let o = Command::new("bash")
+        .arg(root.join("deploy/actors.sh"))
+        .args(["--connect", "tcp/127.0.0.1:7447", "--join"])
+        .arg(&join)
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("run-id") && err.contains("expected 1 to 32 ASCII letters"), "{err}");
+    // `mkdir -p runs/remote-../../X/ledger` would have made `runs/remote-..` and `runs/X`.
+    let escaped = root.join("runs").join(name.trim_start_matches("../../"));
+    assert!(!escaped.exists(), "{}", escaped.display());
+}
