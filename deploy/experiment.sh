@@ -5,7 +5,7 @@
 #   deploy/experiment.sh --task T --seeds S --cells CELLS [--first-seed K] [--budget ENV_STEPS]
 #                        [--config FILE] [--mode serial|distributed] [--jobs N] [--actors N]
 #                        [--out DIR] [--results DIR] [--commit] [--checkpoint-minutes M]
-#                        [--set KEY=VALUE]... [--no-render] [--debug] [--bin DIR]
+#                        [--set KEY=VALUE]... [--no-render] [--debug] [--bin DIR] [--lanes N]
 #   (--thresholds none,0.1,0.3 [--rule paper|released-code] is the older spelling of --cells)
 #
 # CELLS is a comma list; each cell is one of (folder label in brackets):
@@ -23,7 +23,7 @@
 # buffer every M minutes, default 3, at an epoch's end, so a kill loses at most that much), and
 # only a run that never checkpointed starts again (its folder is moved to DIR/.aside/).
 # --jobs N runs N runs at once (serial mode: default 2 on 2+ cores, each with
-# max(1, cores / N) update lanes; distributed mode: 1). --results DIR copies each finished run's
+# max(1, cores / N) update lanes, or --lanes N; distributed mode: 1). --results DIR copies each finished run's
 # config.toml, metrics.csv and summary.json to DIR/<label>-s<seed>/ and keeps DIR/summary.md,
 # summary.csv and comparison.png up to date; --commit also commits DIR to git after each run.
 # --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
@@ -41,17 +41,17 @@ die() { echo "experiment: $*" >&2; exit 2; }
 say() { echo "experiment: $*" >&2; }
 task=""; seeds=""; first_seed=0; cells=""; thresholds=""; rule=paper; budget=""; mode=serial
 actors=""; out=""; results=""; commit=0; jobs=""; ckpt_minutes=3; config=""; render=1
-profile=release; sets=(); prebuilt=""
+profile=release; sets=(); prebuilt=""; lanes=""
 while (($#)); do
   case "$1" in
-    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin)
+    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin|--lanes)
       [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value"
       case "$1" in
         --task) task="$2" ;; --seeds) seeds="$2" ;; --first-seed) first_seed="$2" ;;
         --cells) cells="$2" ;; --thresholds) thresholds="$2" ;; --rule) rule="$2" ;;
         --budget) budget="$2" ;; --mode) mode="$2" ;; --actors) actors="$2" ;; --out) out="$2" ;;
         --results) results="$2" ;; --jobs) jobs="$2" ;; --checkpoint-minutes) ckpt_minutes="$2" ;;
-        --config) config="$2" ;; --set) sets+=(--set "$2") ;; --bin) prebuilt="$2" ;;
+        --config) config="$2" ;; --set) sets+=(--set "$2") ;; --bin) prebuilt="$2" ;; --lanes) lanes="$2" ;;
       esac
       shift 2 ;;
     --commit) commit=1; shift ;;
@@ -101,6 +101,11 @@ jobs=$(count --jobs "$jobs"); ((jobs >= 1 && jobs <= 64)) || die "--jobs must be
 [[ "$ckpt_minutes" =~ ^[0-9]*\.?[0-9]+$ ]] && awk -v m="$ckpt_minutes" 'BEGIN { exit !(m >= 0.01) }' \
   || die "--checkpoint-minutes must be a number of minutes >= 0.01, got $ckpt_minutes"
 threads=$(( cores / jobs )); ((threads >= 1)) || threads=1
+# Update lanes change the order of the gradient sums, hence the bits of a run: a grid pins them
+# (and a resumed run keeps them) so every cell of it is the same function of (config, seed).
+if [ -n "$lanes" ]; then
+  threads=$(count --lanes "$lanes"); ((threads >= 1 && threads <= 64)) || die "--lanes must be 1..64, got $lanes"
+fi
 
 if [ -n "$thresholds" ]; then
   [ -z "$cells" ] || die "give --cells or --thresholds, not both"

@@ -40,7 +40,9 @@ for t in "${task_list[@]}"; do
     fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
     *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
   esac
-  bash deploy/experiment.sh --config "configs/paper/$t.toml" --mode serial --no-render "${a[@]}" "${extra[@]}" \
+  # One update lane per run whatever --jobs is: lanes change a run's bits, and the FetchReach cells
+  # ran with one (two runs side by side on two cores).
+  bash deploy/experiment.sh --config "configs/paper/$t.toml" --mode serial --no-render --lanes 1 "${a[@]}" "${extra[@]}" \
     --out "runs/paper-grid/$t" --results "deploy/results/paper-grid/$t" "${commit[@]}"
 done
 exit 0
