@@ -18,6 +18,7 @@ use erher_actor::rollout::{Explore, Scratch, run_episode};
 use erher_actor::tasks;
 use erher_common::config::Config;
 use erher_common::eval::eval_seed;
+use erher_common::policy::ActorPolicy;
 use erher_common::wire::PolicySnapshot;
 use erher_common::{Episode, EpisodeKind, EvalTag};
 use rand::SeedableRng;
@@ -27,6 +28,7 @@ use tracing::info;
 use crate::checkpoint::{self, Checkpoint, RngState};
 use crate::rundir::Summary;
 use crate::session::{Session, SessionOptions, StopReason};
+use crate::trainer::Trainer;
 
 /// Options of a serial run beyond the config.
 #[derive(Debug, Clone, Copy, Default)]
@@ -64,10 +66,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
     // first finishing the updates the signal cut short.
     let mut from_cycle = resumed.as_ref().map_or(0, |l| l.cycle);
     if trainer.updates_due() > 0 {
-        while trainer.updates_due() > 0 {
-            trainer.train_step();
-        }
-        trainer.sync_policy(&mut policy)?;
+        run_due_updates(&mut trainer, &mut policy, || false)?;
     }
     let stop = 'run: loop {
         let mut stop = None;
@@ -79,12 +78,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
             }
             trainer.ingest(&eps)?;
             session.tick(trainer.counters.env_steps);
-            while trainer.updates_due() > 0 && !session.stop_requested() {
-                trainer.train_step();
-            }
-            if trainer.updates_due() == 0 {
-                trainer.sync_policy(&mut policy)?;
-            }
+            run_due_updates(&mut trainer, &mut policy, || session.stop_requested())?;
             stop = session.stop_reason(&trainer);
             let cut_short = trainer.updates_due() > 0;
             if stop == Some(StopReason::Signal) && (cycle + 1 < cfg.train.cycles_per_epoch as u32 || cut_short) {
@@ -117,4 +111,20 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         }
     };
     session.finish(&trainer, stop, &[RngState::of(&env_rng)])?.into_result(run_dir)
+}
+
+/// Runs the updates due (until `stop` says so) and, once none is left, gives the rollouts the new
+/// weights; cut short, the rollouts keep the old ones and the updates left stay due.
+fn run_due_updates(
+    trainer: &mut Trainer,
+    policy: &mut ActorPolicy,
+    stop: impl Fn() -> bool,
+) -> Result<(), erher_common::policy::PolicyError> {
+    while trainer.updates_due() > 0 && !stop() {
+        trainer.train_step();
+    }
+    if trainer.updates_due() == 0 {
+        trainer.sync_policy(policy)?;
+    }
+    Ok(())
 }

@@ -55,28 +55,7 @@ fn count_lines(path: &Path) -> usize {
 #[test]
 fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let (mnt, out) = (tmp.path().join("mnt"), tmp.path().join("out"));
-    std::fs::create_dir_all(&mnt).unwrap();
-    std::fs::create_dir_all(&out).unwrap();
-    // Short epochs (200 env steps, 80 updates), so metrics rows come often enough to fill the
-    // last page of the metrics files while the disk is full; checkpoints every 1.2 s.
-    let config = tmp.path().join("config.toml");
-    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
-    assert!(base.contains("cycles_per_epoch = 10"), "{base}");
-    let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
-    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
-    let learner = learner_bin().expect("erher-learner");
-    // As root a private mount namespace suffices; otherwise map the user to root in a new user
-    // namespace (where the kernel allows unprivileged user namespaces).
-    let mut unshare = Command::new("unshare");
-    if effective_uid() != 0 {
-        unshare.arg("--map-root-user");
-    }
-    let res = unshare
-        .args(["--mount", "--propagation", "private", "bash", "-c", SCRIPT, "full-disk"])
-        .args([&mnt, &learner, &config, &out])
-        .output()
-        .expect("run unshare (util-linux)");
+    let (res, out) = on_a_small_tmpfs(tmp.path(), SCRIPT, "full-disk");
     let stdout = String::from_utf8_lossy(&res.stdout);
     let log = std::fs::read_to_string(out.join("learner.out")).unwrap_or_default();
     assert_ne!(
@@ -146,7 +125,7 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
     assert!(names.contains(&format!("ckpt-{updates:012}.erher")), "{names:?}");
     assert!(names.iter().all(|n| n.starts_with("ckpt-") && n.ends_with(".erher")), "temp files left: {names:?}");
     // It loads: resuming it (checksum checked) with a budget already spent stops after a cycle.
-    let resumed = Command::new(&learner)
+    let resumed = Command::new(learner_bin().expect("erher-learner"))
         .args(["serial", "--threads", "1", "--env-steps", "1", "--resume"])
         .arg(&run)
         .output()
@@ -187,23 +166,8 @@ exit 0
 #[test]
 fn a_final_checkpoint_that_fails_is_a_non_zero_exit_said_last() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let (mnt, out) = (tmp.path().join("mnt"), tmp.path().join("out"));
-    std::fs::create_dir_all(&mnt).unwrap();
-    std::fs::create_dir_all(&out).unwrap();
-    let config = tmp.path().join("config.toml");
-    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
-    let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
-    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
-    let learner = learner_bin().expect("erher-learner");
-    let mut unshare = Command::new("unshare");
-    if effective_uid() != 0 {
-        unshare.arg("--map-root-user");
-    }
-    let res = unshare
-        .args(["--mount", "--propagation", "private", "bash", "-c", STAYS_FULL, "stays-full"])
-        .args([&mnt, &learner, &config, &out])
-        .output()
-        .expect("run unshare (util-linux)");
+    let (res, out) = on_a_small_tmpfs(tmp.path(), STAYS_FULL, "stays-full");
+    assert_ne!(res.status.code(), Some(90), "cannot mount a tmpfs: {}", String::from_utf8_lossy(&res.stderr));
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert!(res.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
     let err = std::fs::read_to_string(out.join("learner.err")).unwrap_or_default();
@@ -214,6 +178,34 @@ fn a_final_checkpoint_that_fails_is_a_non_zero_exit_said_last() {
     assert_ne!(rc, 0, "a run whose final checkpoint failed exited 0:\n{err}");
     let last = err.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or_default();
     assert!(last.starts_with("error: ") && last.contains("final checkpoint"), "last line: {last}\n{err}");
+}
+
+/// Runs `script` (named `name`) in a private mount namespace with `$1` a mount point for its
+/// tmpfs, `$2` the learner, `$3` a FetchReach config with short epochs (200 env steps, 80 updates,
+/// so metrics rows come often enough to fill the last page of the metrics files while the disk is
+/// full) and checkpoints every 1.2 s, `$4` a folder outside the tmpfs for the results (returned).
+fn on_a_small_tmpfs(tmp: &Path, script: &str, name: &str) -> (std::process::Output, std::path::PathBuf) {
+    let (mnt, out) = (tmp.join("mnt"), tmp.join("out"));
+    std::fs::create_dir_all(&mnt).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    let config = tmp.join("config.toml");
+    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    assert!(base.contains("cycles_per_epoch = 10"), "{base}");
+    let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
+    std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
+    let learner = learner_bin().expect("erher-learner");
+    // As root a private mount namespace suffices; otherwise map the user to root in a new user
+    // namespace (where the kernel allows unprivileged user namespaces).
+    let mut unshare = Command::new("unshare");
+    if effective_uid() != 0 {
+        unshare.arg("--map-root-user");
+    }
+    let res = unshare
+        .args(["--mount", "--propagation", "private", "bash", "-c", script, name])
+        .args([&mnt, &learner, &config, &out])
+        .output()
+        .expect("run unshare (util-linux)");
+    (res, out)
 }
 
 /// The effective user id, from `/proc/self/status`.
