@@ -124,6 +124,11 @@ pub fn publish(tmp: &Path, path: &Path) -> std::io::Result<()> {
     std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(|e| named(dir, "cannot fsync the folder", e))
 }
 
+/// Fsyncs the folder that holds `path` (after a rename into it).
+pub fn sync_parent(path: &Path) -> std::io::Result<()> {
+    std::fs::File::open(folder_of(path)).and_then(|d| d.sync_all())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,5 @@
-//! The policy export: the actor network and its normalizer statistics as two files in one
-//! directory, loadable from Python with numpy alone (`deploy/load_policy.py`).
+//! The policy export: the actor network and its normalizer statistics as three files in one
+//! directory, loadable from Python with numpy alone (`deploy/load_policy.py`) or with onnxruntime.
 //!
 //! - `policy.safetensors`: little-endian f32 tensors `actor.l{i}.weight` `[out, in]`,
 //!   `actor.l{i}.bias` `[out]` for each layer `i` from 0, then `obs_mean`, `obs_std`, `goal_mean`,
@@ -8,11 +8,15 @@
 //! - `policy.json` ([`PolicyMeta`]): format version, task name and gym id, dimensions, hidden sizes,
 //!   `max_u`, `clip_obs`, `norm_clip`, `policy_version`, the tensor names in layer order, the
 //!   activation and input conventions, and the observation and goal layouts of the task.
+//! - `policy.onnx` ([`crate::onnx`]): the same actor as one ONNX graph, raw `observation` and
+//!   `desired_goal` in, `action` out, with the normalizer and the output scaling inside (for
+//!   onnxruntime and the deployment stacks that take ONNX; `deploy/check_onnx.py`).
 //!
 //! The forward pass is the one of [`crate::policy`]: `x = [clip((clip(o, ±clip_obs) − obs_mean) /
 //! obs_std, ±norm_clip), same for g]`, ReLU hidden layers, `max_u · tanh` output.
 //!
-//! Both files are written atomically (temporary file, fsync, rename, fsync of the directory).
+//! The files are written into a staging folder that then takes the export's place in one step
+//! ([`write_policy`]): readers and a kill at any moment see a whole export, old or new.
 //! [`read_policy`] validates everything and names the file and tensor of any problem.
 
 use std::collections::HashMap;
@@ -34,6 +38,8 @@ pub const FORMAT_VERSION: u32 = 2;
 pub const TENSORS_FILE: &str = "policy.safetensors";
 /// The metadata file inside an export directory.
 pub const META_FILE: &str = "policy.json";
+/// The ONNX model inside an export directory ([`crate::onnx`]).
+pub const ONNX_FILE: &str = "policy.onnx";
 /// The subdirectory of a run or checkpoint directory that holds its export.
 pub const POLICY_SUBDIR: &str = "policy";
 /// The activation convention recorded in `policy.json`.
@@ -358,12 +364,87 @@ impl PolicyExport {
     }
 }
 
-/// Writes `policy.safetensors` and `policy.json` into `dir` (created if needed), each atomically.
+/// Writes `policy.safetensors`, `policy.onnx` and `policy.json` as the export directory `dir`,
+/// whole: the files are written into a fresh sibling directory (`.<name>.new-<pid>`), which then takes `dir`'s place in
+/// one step (Linux `renameat2(RENAME_EXCHANGE)`, or a rename when there is no `dir` yet), and the
+/// old pair is removed. A kill at any moment leaves `dir` holding a whole pair, the old or the
+/// new, and at most a leftover staging folder, which the next export removes.
 ///
-/// The tensors file is written first: a crash in between leaves a pair whose `policy_version`s
-/// differ, which [`read_policy`] refuses.
+/// Where the filesystem cannot exchange two paths, the files are written in place, tensors first and
+/// `policy.json` last: a crash in between leaves a pair whose `policy_version`s differ, which
+/// [`read_policy`] refuses.
 pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError> {
     export.validate()?;
+    let io = io_error;
+    if dir.exists() && !dir.is_dir() {
+        return Err(ExportError::Io {
+            path: dir.to_path_buf(),
+            op: "cannot export into",
+            source: std::io::Error::other("not a directory"),
+        });
+    }
+    let staging = stage_policy(dir, export)?;
+    if !dir.exists() {
+        std::fs::rename(&staging, dir).map_err(io(dir, "cannot move the new export into place"))?;
+    } else {
+        match exchange(&staging, dir) {
+            Ok(()) => {}
+            Err(e) if matches!(e.raw_os_error(), Some(libc::EINVAL | libc::ENOSYS | libc::EOPNOTSUPP)) => {
+                let _ = std::fs::remove_dir_all(&staging);
+                return write_pair(dir, export);
+            }
+            Err(e) => return Err(io(dir, "cannot swap the new export into place")(e)),
+        }
+        // `staging` now holds the old pair.
+        let _ = std::fs::remove_dir_all(&staging);
+    }
+    crate::atomic::sync_parent(dir).map_err(io(dir, "cannot sync the directory of"))
+}
+
+/// Writes the export into a fresh staging folder beside `dir` (removing earlier sessions'
+/// leftovers first) and returns it.
+fn stage_policy(dir: &Path, export: &PolicyExport) -> Result<PathBuf, ExportError> {
+    let io = io_error;
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = dir.file_name().map_or_else(|| "policy".into(), |n| n.to_string_lossy().into_owned());
+    std::fs::create_dir_all(&parent).map_err(io(&parent, "cannot create directory"))?;
+    let prefix = format!(".{name}.new-");
+    if let Ok(entries) = std::fs::read_dir(&parent) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    let staging = parent.join(format!("{prefix}{}", std::process::id()));
+    std::fs::create_dir(&staging).map_err(io(&staging, "cannot create directory"))?;
+    write_pair(&staging, export)?;
+    Ok(staging)
+}
+
+/// An I/O error of `op` on `path`, as a `map_err` argument.
+fn io_error(path: &Path, op: &'static str) -> impl FnOnce(std::io::Error) -> ExportError {
+    let path = path.to_path_buf();
+    move |source| ExportError::Io { path, op, source }
+}
+
+/// Swaps the two paths in one step (both must exist).
+fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt as _;
+    let c = |p: &Path| std::ffi::CString::new(p.as_os_str().as_bytes()).map_err(std::io::Error::other);
+    let (ca, cb) = (c(a)?, c(b)?);
+    // SAFETY: both are valid NUL-terminated paths that outlive the call.
+    let rc =
+        unsafe { libc::renameat2(libc::AT_FDCWD, ca.as_ptr(), libc::AT_FDCWD, cb.as_ptr(), libc::RENAME_EXCHANGE) };
+    if rc == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+}
+
+/// Writes the three files into `dir` (created if needed), each atomically: tensors first,
+/// `policy.onnx`, then `policy.json`.
+fn write_pair(dir: &Path, export: &PolicyExport) -> Result<(), ExportError> {
     std::fs::create_dir_all(dir).map_err(|source| ExportError::Io {
         path: dir.to_path_buf(),
         op: "cannot create directory",
@@ -372,6 +453,10 @@ pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError
     let tensors_path = dir.join(TENSORS_FILE);
     let bytes = export.safetensors_bytes(&tensors_path)?;
     write_atomic(&tensors_path, &bytes)?;
+    let onnx_path = dir.join(ONNX_FILE);
+    let onnx = crate::onnx::to_bytes(export)
+        .map_err(|e| ExportError::Format { path: onnx_path.clone(), message: e.to_string() })?;
+    write_atomic(&onnx_path, &onnx)?;
     let meta_path = dir.join(META_FILE);
     let mut json = serde_json::to_vec_pretty(&export.meta(crc32fast::hash(&bytes)))
         .map_err(|e| ExportError::Format { path: meta_path.clone(), message: format!("cannot serialize: {e}") })?;
@@ -541,7 +626,7 @@ pub fn read_policy(dir: &Path) -> Result<PolicyExport, ExportError> {
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
@@ -578,6 +663,8 @@ mod tests {
             write_policy(&d, &e).unwrap();
             let back = read_policy(&d).unwrap();
             assert_eq!(back, e);
+            let onnx = std::fs::read(d.join(ONNX_FILE)).unwrap();
+            assert_eq!(onnx, crate::onnx::to_bytes(&e).unwrap(), "{task}: {ONNX_FILE} is the export's model");
             let (mut a, mut b) = (e.to_actor_policy().unwrap(), back.to_actor_policy().unwrap());
             let spec = task.spec();
             let o: Vec<f32> = (0..spec.obs_dim).map(|k| (k as f32 * 0.3).sin()).collect();
@@ -592,7 +679,7 @@ mod tests {
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
-        assert_eq!(leftovers.len(), 2, "{leftovers:?}");
+        assert_eq!(leftovers.len(), 3, "{leftovers:?}");
     }
 
     #[test]
@@ -614,6 +701,33 @@ mod tests {
                 assert_eq!(next, dim, "{task}");
             }
         }
+    }
+
+    /// issue 25: a kill between the two renames of the in-place write left a torn export.
+    #[test]
+    fn an_export_killed_at_any_step_leaves_a_whole_pair_and_the_next_one_cleans_up() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join(POLICY_SUBDIR);
+        let mut old = random_export(TaskId::FetchReach, 1);
+        old.policy_version = 1;
+        let mut new = random_export(TaskId::FetchReach, 2);
+        new.policy_version = 2;
+        write_policy(&dir, &old).unwrap();
+        // Killed once the new pair is staged, before the swap: the old pair, whole.
+        let staged = stage_policy(&dir, &new).unwrap();
+        assert_eq!(read_policy(&dir).unwrap().policy_version, 1);
+        // Killed after the swap, before the old pair is removed: the new pair, whole.
+        exchange(&staged, &dir).unwrap();
+        assert_eq!(read_policy(&dir).unwrap().policy_version, 2);
+        // The next export removes the leftover: only the export is left.
+        write_policy(&dir, &old).unwrap();
+        assert_eq!(read_policy(&dir).unwrap().policy_version, 1);
+        let names: Vec<String> =
+            std::fs::read_dir(root.path()).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into()).collect();
+        assert_eq!(names, [POLICY_SUBDIR]);
+        let inside: Vec<String> =
+            std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into()).collect();
+        assert_eq!(inside.len(), 3, "{inside:?}");
     }
 
     #[test]

@@ -17,7 +17,9 @@
 //! - [`owner`]: one owner per run folder, run id and actor id (file locks);
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
 //! - [`report`]: the one-line error report of the binaries;
-//! - [`export`]: the policy export (`policy.safetensors` + `policy.json`), loadable with numpy.
+//! - [`export`]: the policy export (`policy.safetensors` + `policy.json` + `policy.onnx`), loadable
+//!   with numpy;
+//! - [`onnx`]: the export's actor as one ONNX graph (normalizer, MLP and output scaling inside).
 
 pub mod atomic;
 pub mod config;
@@ -30,6 +32,7 @@ pub mod goal;
 pub mod input;
 pub mod ledger;
 pub mod normalizer;
+pub mod onnx;
 pub mod owner;
 pub mod policy;
 pub mod report;

@@ -249,6 +249,48 @@ impl TrainArgs {
     }
 }
 
+/// `erher-learner export`: a run's policy in a format for deployment.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExportArgs {
+    /// The format to write: onnx (one graph from the raw observation and desired_goal to the
+    /// action, the normalizer and max_u inside; check it with deploy/check_onnx.py).
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// A run or checkpoint folder (its policy/ export), or a folder holding policy.safetensors +
+    /// policy.json.
+    #[arg(long, value_name = "PATH")]
+    pub policy: PathBuf,
+    /// The file to write (replaced atomically; only a regular file or a new path).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+}
+
+/// The formats of `erher-learner export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    Onnx,
+}
+
+impl ExportArgs {
+    /// Reads and validates the export `--policy` names and writes it to `--out` in `--format`.
+    pub fn run(&self) -> anyhow::Result<()> {
+        use erher_common::export;
+        let dir = export::find_policy_dir(&self.policy).context("--policy")?;
+        let policy = export::read_policy(&dir)?;
+        match self.format {
+            ExportFormat::Onnx => erher_common::onnx::write_onnx(&self.out, &policy).context("--out")?,
+        }
+        println!(
+            "wrote {} (ONNX, {} policy version {}) from {}",
+            self.out.display(),
+            policy.task.spec().gym_id,
+            policy.policy_version,
+            dir.display()
+        );
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
