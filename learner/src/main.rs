@@ -76,6 +76,9 @@ enum Command {
     /// Distances d(g', g) of HER's future goals under the initial policy, to pick a threshold.
     #[cfg(feature = "env")]
     Calibrate(erher_learner::calibrate::CalibrateArgs),
+    /// Write a run's policy for deployment: --format onnx makes one ONNX graph (raw observation
+    /// and desired_goal in, action out; every export's policy/ folder also holds it as policy.onnx).
+    Export(erher_learner::cli::ExportArgs),
 }
 
 fn main() -> ExitCode {
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Command::RaceReport(args) => erher_learner::race::run(&args).map_err(anyhow::Error::from),
         #[cfg(feature = "env")]
         Command::Calibrate(args) => erher_learner::calibrate::run(&args).map_err(anyhow::Error::from),
+        Command::Export(args) => args.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -238,6 +242,9 @@ fn run_train(
     let remote = match listen {
         Some((endpoint, file)) => {
             let secret = erher_common::transport::zenoh::Secret::load(&file, &run_id).context("--secret")?;
+            endpoint.check_can_listen().with_context(|| {
+                format!("--listen {endpoint}: cannot listen there (a port in use, or an address not of this machine)")
+            })?;
             Some(erher_learner::distributed::Remote { endpoint, secret })
         }
         None => None,

@@ -211,3 +211,29 @@ fn bench_and_calibrate_bound_their_numbers() {
     assert!(line.contains("budget.env_steps"), "{line}");
     assert!(!dir.path().join("run").exists());
 }
+
+/// `--listen` on a port already in use: one error naming the flag, before any run folder is made
+/// (issue 25: the learner wrote its folder, then failed to bind, and launch.sh printed join
+/// instructions for an endpoint no one listened on).
+#[test]
+fn listen_on_a_busy_port_is_refused_before_a_run_folder_exists() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_id = erher_tests::unique_run_id("busy");
+    let secret = dir.path().join("secret");
+    assert!(learner().args(["secret", "--run-id", &run_id, "--out"]).arg(&secret).status().unwrap().success());
+    let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = held.local_addr().unwrap().port();
+    let o = learner()
+        .current_dir(erher_tests::workspace_root())
+        .args(["train", "--progress", "never", "--config", "configs/fetch-reach.toml", "--run-id", &run_id])
+        .arg("--run-dir")
+        .arg(dir.path().join("run"))
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--secret"])
+        .arg(&secret)
+        .output()
+        .unwrap();
+    let line = refused(&o);
+    assert!(line.contains(&format!("--listen tcp/127.0.0.1:{port}")) && line.contains("in use"), "{line}");
+    assert!(!dir.path().join("run").exists(), "a run folder was made before the error");
+    drop(held);
+}

@@ -98,6 +98,14 @@ impl Endpoint {
     pub fn as_str(&self) -> &str {
         &self.0
     }
+
+    /// Whether this machine can listen here now: binds and at once releases a TCP socket on the
+    /// address. The learner asks before it makes a run folder, so a busy port or a foreign
+    /// address is a clear error with nothing left behind (Zenoh binds it for real later).
+    pub fn check_can_listen(&self) -> std::io::Result<()> {
+        let addr = self.0.strip_prefix("tcp/").unwrap_or(&self.0);
+        std::net::TcpListener::bind(addr).map(drop)
+    }
 }
 
 impl std::fmt::Display for Endpoint {
@@ -290,6 +298,18 @@ mod tests {
             let e = Endpoint::parse(bad).unwrap_err();
             assert!(e.contains(says) && e.contains("tcp/HOST:PORT"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn a_busy_port_cannot_be_listened_on_and_a_free_one_can() {
+        let held = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = held.local_addr().unwrap().port();
+        let ep = Endpoint::parse(&format!("tcp/127.0.0.1:{port}")).unwrap();
+        assert_eq!(ep.check_can_listen().unwrap_err().kind(), std::io::ErrorKind::AddrInUse);
+        drop(held);
+        ep.check_can_listen().unwrap();
+        // And the probe leaves the port free for the real listener.
+        std::net::TcpListener::bind(format!("127.0.0.1:{port}")).unwrap();
     }
 }
 
