@@ -369,6 +369,18 @@ fn launch_trains_fetch_reach_with_one_actor_and_cleans_up() {
     // The actor was stopped by the launcher's SIGTERM, not killed.
     let actor_log = run_dir.join("actor-0.log");
     assert!(log_has(&actor_log, "actor finished"), "{}", tail(&actor_log, 20));
+    // The run's export holds the ONNX graph of the final policy (onnxruntime checks the format
+    // in onnx.rs), and nothing else: no staging folder left beside it.
+    let onnx = run_dir.join("policy").join(erher_common::export::ONNX_FILE);
+    let model = erher_common::onnx::read_model(&onnx).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(model.producer_name.as_deref(), Some(erher_common::onnx::PRODUCER));
+    erher_common::export::read_policy(&run_dir.join("policy")).unwrap_or_else(|e| panic!("{e}"));
+    let staged: Vec<_> = std::fs::read_dir(&run_dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".policy.new-"))
+        .collect();
+    assert!(staged.is_empty(), "{staged:?}");
 
     // The launcher cleaned up by itself.
     assert_nothing_left(&run_id);
