@@ -104,6 +104,10 @@ if [ -n "$listen" ]; then
 fi
 
 learner_pid=""; declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); failed=0; stopping=0
+# Sleeps in the background and waits for it: a trapped signal ends `wait` at once and runs the trap.
+# (A foreground `sleep` can miss Ctrl-C: if SIGINT lands between bash's fork and the exec, the child
+# absorbs it, sleep exits 0, and bash, seeing no death by SIGINT, never runs the trap.)
+pause() { sleep "$1" & wait $! || true; }
 stop_all() {
   stopping=1
   for p in "${actor_pid[@]}" $learner_pid; do kill -TERM "$p" 2>/dev/null || true; done
@@ -172,14 +176,12 @@ while kill -0 "$learner_pid" 2>/dev/null; do
       fi
       delay=$(( 1 << (${deaths[$i]} - 1) ))
       echo "launch: actor $i exited ($rc); restarting in ${delay}s (death ${deaths[$i]})" >&2
-      # A signal interrupts sleep and wait with status 130; under `set -e` that would end the
-      # script before its shutdown (Ctrl-C on a terminal), hence `|| true` on each.
-      sleep "$delay" || true
+      pause "$delay"
       ((stopping)) || start_actor "$i"
     fi
   done
   ((${#actor_pid[@]} || actors == 0)) || { echo "launch: no actor left" >&2; failed=1; stop_all; break; }
-  sleep 0.5 || true
+  pause 0.5
 done
 # Wait for the learner's own exit (its final checkpoint): a signal interrupts `wait` early.
 learner_rc=0
@@ -190,7 +192,7 @@ done
 stopping=1
 for p in "${actor_pid[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
 for p in "${actor_pid[@]}"; do
-  for _ in $(seq 1 100); do kill -0 "$p" 2>/dev/null || break; sleep 0.1 || true; done
+  for _ in $(seq 1 100); do kill -0 "$p" 2>/dev/null || break; pause 0.1; done
   kill -KILL "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true
 done
 "$bin/erher-learner" clean-run --run-id "$run_id" >/dev/null 2>&1 || true

@@ -580,7 +580,8 @@ fn malformed_episodes_are_rejected_while_training_goes_on() {
     let log = dir.join("learner.log");
     h.poll_until("the learner to process the raw episodes", Duration::from_secs(60), &[learner], || {
         let text = std::fs::read_to_string(&log).unwrap_or_default();
-        text.matches("rejected an episode").count() >= sent
+        // One line per rejection (the transport's; sparse only past the 10th of a reason).
+        text.matches("episode rejected").count() >= sent
             && text.lines().any(|l| l.contains("new actor incarnation") && l.contains("actor_id=99"))
             && text.contains("episode refused")
             && text.contains("unbelievable sequence number")
