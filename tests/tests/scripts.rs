@@ -1,5 +1,5 @@
-//! The deploy scripts as a user meets them: two setups at once, and Ctrl-C on `launch.sh` in a
-//! terminal (a pseudo-terminal from util-linux `script`, so the interrupt reaches the whole
+//! The deploy scripts as a user meets them: two setups at once, a launch that loses its run folder
+//! to another, a bad join folder for `actors.sh`, and Ctrl-C on `launch.sh` in a terminal (a pseudo-terminal from util-linux `script`, so the interrupt reaches the whole
 //! foreground process group as a real Ctrl-C does).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -150,4 +150,59 @@ fn actors_sh_refuses_a_join_folder_with_a_bad_run_id_before_making_folders() {
     // `mkdir -p runs/remote-../../X/ledger` would have made `runs/remote-..` and `runs/X`.
     let escaped = root.join("runs").join(name.trim_start_matches("../../"));
     assert!(!escaped.exists(), "{}", escaped.display());
+}
+
+/// The loser of two launches on one `--run-dir`: the folder's lock and `config.toml` are another
+/// learner's (the test holds the lock and writes `config.toml` the moment this launch's learner
+/// exists, as a winning launch's learner would). launch.sh says its learner failed to start and
+/// starts no actor there (issue 25: it started its actors in the winner's folder, logging into it).
+#[test]
+fn a_launch_that_loses_its_run_folder_starts_no_actor_there() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let mut lock =
+        std::fs::File::options().create(true).read(true).write(true).truncate(true).open(run.join(".lock")).unwrap();
+    lock.try_lock().unwrap();
+    writeln!(lock, "pid={}", std::process::id()).unwrap();
+    let target = erher_tests::target_dir().expect("target dir");
+    let mut cmd = Command::new("bash");
+    cmd.arg("deploy/launch.sh");
+    if erher_tests::debug_build() {
+        cmd.arg("--debug");
+    }
+    let child = cmd
+        .args(["--task", "fetch-reach", "--actors", "1", "--env-steps", "2000", "--no-render", "--run-dir"])
+        .arg(&run)
+        .current_dir(&root)
+        .env("CARGO_TARGET_DIR", &target)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The winner's config.toml appears as soon as this launch's learner process exists.
+    let needle = format!("--run-dir {}", run.display());
+    let t = Instant::now();
+    while !erher_tests::processes_with(&needle)
+        .iter()
+        .any(|(_, c)| c.contains("erher-learner") && c.contains(" train "))
+    {
+        assert!(t.elapsed() < Duration::from_secs(300), "launch.sh never started its learner");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    std::fs::copy(root.join("configs/fetch-reach.toml"), run.join("config.toml")).unwrap();
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("launch: the learner failed to start") && err.contains("run folder"), "{err}");
+    let logs: Vec<String> = std::fs::read_dir(&run)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("actor-"))
+        .collect();
+    assert!(logs.is_empty(), "actors started in the folder another learner owns: {logs:?}\n{err}");
+    drop(lock);
 }
