@@ -375,7 +375,6 @@ impl PolicyExport {
 /// [`read_policy`] refuses.
 pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError> {
     export.validate()?;
-    let io = io_error;
     if dir.exists() && !dir.is_dir() {
         return Err(ExportError::Io {
             path: dir.to_path_buf(),
@@ -385,7 +384,7 @@ pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError
     }
     let staging = stage_policy(dir, export)?;
     if !dir.exists() {
-        std::fs::rename(&staging, dir).map_err(io(dir, "cannot move the new export into place"))?;
+        std::fs::rename(&staging, dir).map_err(io_error(dir, "cannot move the new export into place"))?;
     } else {
         match exchange(&staging, dir) {
             Ok(()) => {}
@@ -393,24 +392,23 @@ pub fn write_policy(dir: &Path, export: &PolicyExport) -> Result<(), ExportError
                 let _ = std::fs::remove_dir_all(&staging);
                 return write_pair(dir, export);
             }
-            Err(e) => return Err(io(dir, "cannot swap the new export into place")(e)),
+            Err(e) => return Err(io_error(dir, "cannot swap the new export into place")(e)),
         }
         // `staging` now holds the old pair.
         let _ = std::fs::remove_dir_all(&staging);
     }
-    crate::atomic::sync_parent(dir).map_err(io(dir, "cannot sync the directory of"))
+    crate::atomic::sync_parent(dir).map_err(io_error(dir, "cannot sync the directory of"))
 }
 
 /// Writes the export into a fresh staging folder beside `dir` (removing earlier sessions'
 /// leftovers first) and returns it.
 fn stage_policy(dir: &Path, export: &PolicyExport) -> Result<PathBuf, ExportError> {
-    let io = io_error;
     let parent = match dir.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
     let name = dir.file_name().map_or_else(|| "policy".into(), |n| n.to_string_lossy().into_owned());
-    std::fs::create_dir_all(&parent).map_err(io(&parent, "cannot create directory"))?;
+    std::fs::create_dir_all(&parent).map_err(io_error(&parent, "cannot create directory"))?;
     let prefix = format!(".{name}.new-");
     if let Ok(entries) = std::fs::read_dir(&parent) {
         for e in entries.flatten() {
@@ -420,7 +418,7 @@ fn stage_policy(dir: &Path, export: &PolicyExport) -> Result<PathBuf, ExportErro
         }
     }
     let staging = parent.join(format!("{prefix}{}", std::process::id()));
-    std::fs::create_dir(&staging).map_err(io(&staging, "cannot create directory"))?;
+    std::fs::create_dir(&staging).map_err(io_error(&staging, "cannot create directory"))?;
     write_pair(&staging, export)?;
     Ok(staging)
 }

@@ -143,9 +143,11 @@ fn evaluators(book: &ActorBook) -> Vec<u32> {
 /// [`crate::eval_duty`]), so its episodes go to the others.
 fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
     let listed = evaluators(book);
-    let requests = session.eval_requests();
-    let owes =
-        |id| requests.iter().any(|r| erher_common::eval::share(&listed, id, r.episodes, r.done).next().is_some());
+    let owes = |id| {
+        session
+            .eval_work_left()
+            .any(|(episodes, done)| erher_common::eval::share(&listed, id, episodes, done).next().is_some())
+    };
     for id in book.eval_duty.review(&listed, owes, Instant::now()) {
         warn!(
             actor = id,

@@ -136,6 +136,12 @@ impl EvalBook {
             .collect()
     }
 
+    /// `(episodes, done)` of each open evaluation: what [`Self::requests`] says of the work left,
+    /// without copying their policies.
+    pub fn work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+        self.open.iter().map(|e| (self.episodes, e.done))
+    }
+
     pub fn is_empty(&self) -> bool {
         self.open.is_empty()
     }

@@ -232,6 +232,11 @@ impl<'a> Session<'a> {
         self.book.requests()
     }
 
+    /// `(episodes, done)` of each open evaluation (no policy copies).
+    pub fn eval_work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+        self.book.work_left()
+    }
+
     /// Evaluations still running.
     pub fn evals_open(&self) -> usize {
         self.book.len()

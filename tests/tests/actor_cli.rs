@@ -260,31 +260,44 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
     learner.finish();
 }
 
-/// Two SIGTERMs in a row (as Ctrl-C in a terminal plus `launch.sh` forwarding it deliver) are one
-/// stop request: the actor still finishes its flush and summary and exits 0 (issue 25: it exited
-/// at once, with code 1, leaving its shared memory).
-#[test]
-fn two_sigterms_in_a_row_are_one_graceful_stop() {
+/// A FetchReach actor (8 × 1 network) running for a fake learner that has published weights: the
+/// start of the signal tests. The temporary folder holds the config and `log`.
+fn actor_to_signal(tag: &str) -> (tempfile::TempDir, FakeLearner, Child, std::path::PathBuf) {
     let task = TaskId::FetchReach;
     let dir = tempfile::tempdir().unwrap();
     let config = write_config(dir.path(), task, 8, 1);
     let policy = random_policy(task, 8, 1, 1, 4);
-    let mut learner = FakeLearner::new("sig2", task, policy.shape.n_params());
+    let mut learner = FakeLearner::new(tag, task, policy.shape.n_params());
     learner.publisher.publish(&policy.to_weights_msg()).unwrap();
     let log = dir.path().join("actor.log");
-    let mut child = spawn_actor(&learner.run_id, &config, 0, None, &log);
-    learner.receive(1, Duration::from_secs(60), &mut child);
-    for _ in 0..2 {
-        assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
-        std::thread::sleep(Duration::from_millis(30));
-    }
+    let child = spawn_actor(&learner.run_id, &config, 0, None, &log);
+    (dir, learner, child, log)
+}
+
+/// Keeps receiving while the actor shuts down (so its final flush is delivered); its exit status
+/// and log.
+fn drain_until_exit(learner: &mut FakeLearner, child: &mut Child, log: &Path) -> (std::process::ExitStatus, String) {
     let deadline = Instant::now() + Duration::from_secs(30);
     while child.try_wait().unwrap().is_none() && Instant::now() < deadline {
         learner.source.wait(Duration::from_millis(20)).unwrap();
         learner.source.recv(16, &mut |_| {}).unwrap();
     }
-    let status = wait_exit(&mut child, Duration::from_secs(1), &log);
-    let stderr = std::fs::read_to_string(&log).unwrap();
+    let status = wait_exit(child, Duration::from_secs(1), log);
+    (status, std::fs::read_to_string(log).unwrap())
+}
+
+/// Two SIGTERMs in a row (as Ctrl-C in a terminal plus `launch.sh` forwarding it deliver) are one
+/// stop request: the actor still finishes its flush and summary and exits 0 (issue 25: it exited
+/// at once, with code 1, leaving its shared memory).
+#[test]
+fn two_sigterms_in_a_row_are_one_graceful_stop() {
+    let (_dir, mut learner, mut child, log) = actor_to_signal("sig2");
+    learner.receive(1, Duration::from_secs(60), &mut child);
+    for _ in 0..2 {
+        assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let (status, stderr) = drain_until_exit(&mut learner, &mut child, &log);
     assert!(status.success(), "{status}\n{stderr}");
     assert!(stderr.contains("actor finished:") && stderr.contains("stopped by signal"), "{stderr}");
     learner.finish();
@@ -292,26 +305,12 @@ fn two_sigterms_in_a_row_are_one_graceful_stop() {
 
 #[test]
 fn run_stops_on_sigterm_with_exit_code_0() {
-    let task = TaskId::FetchReach;
-    let dir = tempfile::tempdir().unwrap();
-    let config = write_config(dir.path(), task, 8, 1);
-    let policy = random_policy(task, 8, 1, 1, 4);
-    let mut learner = FakeLearner::new("sig", task, policy.shape.n_params());
-    learner.publisher.publish(&policy.to_weights_msg()).unwrap();
-    let log = dir.path().join("actor.log");
-    let mut child = spawn_actor(&learner.run_id, &config, 0, None, &log);
+    let (_dir, mut learner, mut child, log) = actor_to_signal("sig");
     let eps = learner.receive(2, Duration::from_secs(60), &mut child);
     assert_eq!(eps[0].meta.seq, 0);
     let kill = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
     assert!(kill.success());
-    // Keep receiving while it shuts down, so its final flush is delivered.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while child.try_wait().unwrap().is_none() && Instant::now() < deadline {
-        learner.source.wait(Duration::from_millis(20)).unwrap();
-        learner.source.recv(16, &mut |_| {}).unwrap();
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(1), &log);
-    let stderr = std::fs::read_to_string(&log).unwrap();
+    let (status, stderr) = drain_until_exit(&mut learner, &mut child, &log);
     assert!(status.success(), "{status}\n{stderr}");
     assert!(stderr.contains("actor finished:") && stderr.contains("stopped by signal"), "{stderr}");
     assert!(stderr.contains("0 pending lost"), "{stderr}");
