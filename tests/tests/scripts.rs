@@ -52,8 +52,11 @@ fn ctrl_c_on_a_terminal_shuts_launch_down_in_full() {
     let run = tmp.path().join("run");
     let target = erher_tests::target_dir().expect("target dir");
     let debug = if erher_tests::debug_build() { " --debug" } else { "" };
+    // `exec`: util-linux `script` runs the command under `$SHELL -c` (/bin/sh when SHELL is unset,
+    // as under CI); a dash left in between also gets the SIGINT and exits 130 once launch.sh is
+    // done, whatever launch.sh returned.
     let cmd = format!(
-        "bash deploy/launch.sh{debug} --task fetch-reach --actors 1 --env-steps 1000000 --no-render --run-dir {}",
+        "exec bash deploy/launch.sh{debug} --task fetch-reach --actors 1 --env-steps 1000000 --no-render --run-dir {}",
         run.display()
     );
     let mut child = Command::new("script")
