@@ -2,6 +2,10 @@
 # Runs every test of erher: installs what is missing (deploy/setup.sh), builds the workspace
 # (binaries included: the integration tests run them as real processes), then `cargo test`.
 # Extra arguments go to `cargo test` (e.g. `deploy/test.sh -p erher-learner`).
+# Everything is built in the release profile, the one deploy/launch.sh builds, so that the tests
+# after a launch reuse its build of every dependency (the feature pins in common/Cargo.toml and
+# learner/Cargo.toml keep the tests' feature set equal to the binaries'). A plain `cargo test`
+# (debug profile) works too, with a build of its own.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -14,10 +18,11 @@ source "${ERHER_DEPS:-.deps}/env.sh"
 if cargo tree -p erher-learner --no-default-features -e normal --prefix none | grep -q '^erher-actor '; then
   echo "test: erher-learner --no-default-features still depends on erher-actor" >&2; exit 1
 fi
-MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build -p erher-learner --no-default-features --bins --quiet
-if ldd "${CARGO_TARGET_DIR:-target}/debug/erher-learner" | grep -q mujoco; then
+MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --bins --quiet
+if ldd "${CARGO_TARGET_DIR:-target}/release/erher-learner" | grep -q mujoco; then
   echo "test: erher-learner --no-default-features links libmujoco" >&2; exit 1
 fi
 echo "test: erher-learner builds and links without MuJoCo (--no-default-features)"
-cargo build --workspace --bins --quiet
-cargo test --workspace "$@"
+# (This build puts the learner with MuJoCo back in place of the one just checked.)
+cargo build --release --workspace --bins --quiet
+cargo test --release --workspace "$@"
