@@ -14,6 +14,6 @@ cd "$repo"
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo build --quiet --release -p erher-common --example bench_transport
+cargo build --quiet --release -p erher-common -p erher-learner --example bench_transport
 bin="${CARGO_TARGET_DIR:-$repo/target}/release/examples/bench_transport"
 exec "$bin" "$@"

@@ -2,10 +2,9 @@
 //! locating the workspace, the reference data and the workspace binaries.
 //!
 //! The tests that run `erher-actor` as a process need the binary of the same profile next to the
-//! test executable (`target/<profile>/erher-actor`). [`actor_bin`] builds it with
-//! `cargo build -p erher-actor --bin erher-actor` on first use (a no-op when it is up to date), so
-//! `cargo test -p erher-tests` works on its own; building the binaries first
-//! (`cargo build -p erher-actor && cargo test -p erher-tests`) does the same ahead of time.
+//! test executable (`target/<profile>/erher-actor`). [`runtime_bins`] builds them with
+//! `cargo build -p erher-learner -p erher-actor --bins` (launch.sh's command) on first use (a
+//! no-op when they are up to date), so `cargo test -p erher-tests` works on its own.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -59,52 +58,67 @@ pub fn bin_path(name: &str) -> Option<PathBuf> {
 
 /// The `erher-actor` binary, built (once per test process) if needed.
 pub fn actor_bin() -> Result<PathBuf, String> {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BUILT.get_or_init(|| build_bin("erher-actor", "erher-actor")).clone()
+    runtime_bins().map(|(_, actor)| actor)
 }
 
 /// The transport benchmark (the `bench_transport` example of `erher-common`), built (once per
-/// test process) if needed.
+/// test process) if needed, with the learner in the package selection (see [`cargo_build`]).
 pub fn bench_transport_bin() -> Result<PathBuf, String> {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BUILT.get_or_init(|| build_target("erher-common", "--example", "bench_transport")).clone()
+    BUILT
+        .get_or_init(|| {
+            let path = profile_dir().ok_or("cannot locate target/<profile>")?.join("examples").join("bench_transport");
+            cargo_build(&["-p", "erher-common", "-p", "erher-learner", "--example", "bench_transport"])?;
+            if path.is_file() { Ok(path) } else { Err(format!("{} missing after cargo build", path.display())) }
+        })
+        .clone()
 }
 
 /// The `erher-learner` binary, built (once per test process) if needed.
 pub fn learner_bin() -> Result<PathBuf, String> {
-    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    BUILT.get_or_init(|| build_bin("erher-learner", "erher-learner")).clone()
+    runtime_bins().map(|(learner, _)| learner)
 }
 
-fn build_bin(package: &str, bin: &str) -> Result<PathBuf, String> {
-    build_target(package, "--bin", bin)
-}
-
-/// Builds `kind name` (`--bin X` or `--example X`) of `package` for the running test's profile.
-fn build_target(package: &str, kind: &str, bin: &str) -> Result<PathBuf, String> {
-    let path = match kind {
-        "--example" => profile_dir().map(|d| d.join("examples").join(bin)),
-        _ => bin_path(bin),
-    }
-    .ok_or("cannot locate the test executable's target directory")?;
+/// `cargo build --quiet ARGS` for the running test's profile and target directory.
+///
+/// Every build here names `erher-learner` among its packages, as `deploy/launch.sh` and
+/// `deploy/test.sh` do: cargo resolves features over the selected packages, and a selection
+/// without the learner (whose build-dependencies pin the host-side features) would build bindgen
+/// and iceoryx2 again and swap the workspace's binaries for differently-featured ones.
+fn cargo_build(args: &[&str]) -> Result<(), String> {
     let profile_dir = profile_dir().ok_or("cannot locate target/<profile>")?;
     let target_dir = profile_dir.parent().ok_or("target/<profile> has no parent")?;
     let profile = profile_dir.file_name().and_then(|n| n.to_str()).unwrap_or("debug");
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace_root())
-        .args(["build", "--quiet", "-p", package, kind, bin, "--target-dir"])
-        .arg(target_dir);
+    cmd.current_dir(workspace_root()).args(["build", "--quiet"]).args(args).arg("--target-dir").arg(target_dir);
     if profile == "release" {
         cmd.arg("--release");
     } else if profile != "debug" {
         cmd.args(["--profile", profile]);
     }
-    let status = cmd.status().map_err(|e| format!("cannot run cargo build for {bin}: {e}"))?;
-    if !status.success() {
-        return Err(format!("cargo build -p {package} {kind} {bin} failed ({status})"));
-    }
-    if path.is_file() { Ok(path) } else { Err(format!("{} missing after cargo build", path.display())) }
+    let status = cmd.status().map_err(|e| format!("cannot run cargo build {}: {e}", args.join(" ")))?;
+    if status.success() { Ok(()) } else { Err(format!("cargo build {} failed ({status})", args.join(" "))) }
+}
+
+/// `erher-learner` and `erher-actor`, built (once per test process) with the one cargo command
+/// `deploy/launch.sh` uses (`cargo build -p erher-learner -p erher-actor --bins`), so a later
+/// build by the launcher with the same target directory is a no-op.
+pub fn runtime_bins() -> Result<(PathBuf, PathBuf), String> {
+    static BUILT: OnceLock<Result<(PathBuf, PathBuf), String>> = OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let learner = bin_path("erher-learner").ok_or("cannot locate the test executable's target directory")?;
+            let actor = bin_path("erher-actor").ok_or("cannot locate the test executable's target directory")?;
+            cargo_build(&["-p", "erher-learner", "-p", "erher-actor", "--bins"])?;
+            for p in [&learner, &actor] {
+                if !p.is_file() {
+                    return Err(format!("{} missing after cargo build", p.display()));
+                }
+            }
+            Ok((learner, actor))
+        })
+        .clone()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -120,42 +134,6 @@ use std::time::{Duration, Instant};
 /// The target directory of the running test (`target/`, the parent of [`profile_dir`]).
 pub fn target_dir() -> Option<PathBuf> {
     profile_dir()?.parent().map(Path::to_path_buf)
-}
-
-/// `erher-learner` and `erher-actor`, built (once per test process) with the one cargo command
-/// `deploy/launch.sh` uses (`cargo build -p erher-learner -p erher-actor --bins`), so a later
-/// build by the launcher with the same target directory is a no-op.
-pub fn runtime_bins() -> Result<(PathBuf, PathBuf), String> {
-    static BUILT: OnceLock<Result<(PathBuf, PathBuf), String>> = OnceLock::new();
-    BUILT
-        .get_or_init(|| {
-            let learner = bin_path("erher-learner").ok_or("cannot locate the test executable's target directory")?;
-            let actor = bin_path("erher-actor").ok_or("cannot locate the test executable's target directory")?;
-            let profile_dir = profile_dir().ok_or("cannot locate target/<profile>")?;
-            let target_dir = target_dir().ok_or("target/<profile> has no parent")?;
-            let profile = profile_dir.file_name().and_then(|n| n.to_str()).unwrap_or("debug");
-            let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-            let mut cmd = Command::new(cargo);
-            cmd.current_dir(workspace_root())
-                .args(["build", "--quiet", "-p", "erher-learner", "-p", "erher-actor", "--bins", "--target-dir"])
-                .arg(&target_dir);
-            if profile == "release" {
-                cmd.arg("--release");
-            } else if profile != "debug" {
-                cmd.args(["--profile", profile]);
-            }
-            let status = cmd.status().map_err(|e| format!("cannot run cargo build: {e}"))?;
-            if !status.success() {
-                return Err(format!("cargo build -p erher-learner -p erher-actor --bins failed ({status})"));
-            }
-            for p in [&learner, &actor] {
-                if !p.is_file() {
-                    return Err(format!("{} missing after cargo build", p.display()));
-                }
-            }
-            Ok((learner, actor))
-        })
-        .clone()
 }
 
 /// A run id unique on this host (pid, a counter and the clock), valid for the transport
