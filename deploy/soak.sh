@@ -29,7 +29,9 @@ mkdir -p "$(dirname "$run_dir")"
 deploy/launch.sh "${debug[@]}" --task "$task" --actors 2 --wall-secs "$secs" --run-dir "$run_dir" >"$log" 2>&1 &
 launch=$!
 run_id=""
-for _ in $(seq 1 600); do
+# Up to an hour: launch.sh builds first, and a build from scratch (a debug soak after a release
+# build, a fresh machine) takes tens of minutes on 2 cores; a launcher that dies ends the wait.
+for _ in $(seq 1 7200); do
   run_id=$(sed -n 's/^launch: run \([A-Za-z0-9-]*\):.*/\1/p' "$log" | head -n1)
   [ -n "$run_id" ] && break
   kill -0 "$launch" 2>/dev/null || break

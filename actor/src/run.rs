@@ -20,6 +20,7 @@
 //!   episodes, once all of them are delivered (or a signal arrives).
 //! - **No allocation in the step loop**: one [`Episode`] and one rollout [`Scratch`] are reused.
 
+use erher_common::seed::splitmix64;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -196,14 +197,6 @@ pub struct RunSummary {
     pub pending_lost: u64,
     /// Whether the actor stopped because of SIGTERM/SIGINT.
     pub signalled: bool,
-}
-
-/// SplitMix64's output function.
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// The RNG seed of an actor: a SplitMix64 chain over the run seed, the actor id and the

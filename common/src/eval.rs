@@ -18,13 +18,7 @@
 //!   the same whichever actor (or the serial loop) runs it.
 //! - **The learner completes rows in epoch order** (see the learner's `evaluation` module).
 
-/// SplitMix64's output function.
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+use crate::seed::splitmix64;
 
 /// The reset seed of evaluation episode `index` of epoch `epoch` in a run seeded `seed`
 /// (independent of the training streams, which use other chains).

@@ -6,7 +6,8 @@
 //! - [`episode`]: one finished episode as actors produce it and the learner stores it;
 //! - [`eval`]: the evaluation protocol (requests on the weights, shares, seeds);
 //! - [`wire`]: the versioned episode and weights wire format;
-//! - [`transport`]: the actor/learner transport trait with iceoryx2 and in-process implementations;
+//! - [`transport`]: the actor/learner transport traits with iceoryx2, Zenoh and in-process
+//!   implementations;
 //! - [`ledger`]: each actor's produced/delivered counts in a file, to count episodes lost in flight;
 //! - [`input`]: reading a file the user named, regular files only (a FIFO is refused, not waited on);
 //! - [`atomic`]: the one way run files are written (temp file, fsync, rename, fsync folder);
@@ -17,6 +18,7 @@
 //! - [`owner`]: one owner per run folder, run id and actor id (file locks);
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
 //! - [`report`]: the one-line error report of the binaries;
+//! - [`seed`]: seed derivation (SplitMix64) for the actors' and the evaluation's streams;
 //! - [`export`]: the policy export (`policy.safetensors` + `policy.json` + `policy.onnx`), loadable
 //!   with numpy;
 //! - [`onnx`]: the export's actor as one ONNX graph (normalizer, MLP and output scaling inside).
@@ -36,6 +38,7 @@ pub mod onnx;
 pub mod owner;
 pub mod policy;
 pub mod report;
+pub mod seed;
 pub mod task;
 pub mod transport;
 pub mod wire;

@@ -1,5 +1,6 @@
-//! The distributed learner: ingest episodes from actor processes over iceoryx2, insert them with
-//! ranked HER, train at the configured ratio, broadcast actor weights.
+//! The distributed learner: ingest episodes from actor processes over the transport (iceoryx2 on
+//! this host, Zenoh from others), insert them with ranked HER, train at the configured ratio,
+//! broadcast actor weights.
 //!
 //! Rate control (Reverb's samples-per-insert idea): the learner takes new episodes only while it
 //! is at most one cycle of updates behind the data it has; otherwise it trains and leaves episodes
@@ -31,7 +32,7 @@ use tracing::{info, warn};
 
 use crate::admission::{Refusals, admit};
 use crate::checkpoint::{self, Checkpoint};
-use crate::losses::{ActorBook, LossReport};
+use crate::delivery::{ActorBook, LossReport};
 use crate::rundir::Summary;
 use crate::session::{Session, SessionOptions, StopReason};
 use crate::trainer::Trainer;
@@ -86,7 +87,7 @@ fn pid_alive(pid: u32) -> bool {
     })
 }
 
-/// Accounts the run's ledgers against what this learner received (see [`crate::losses`]).
+/// Accounts the run's ledgers against what this learner received (see [`crate::delivery`]).
 fn account_losses(book: &ActorBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
     match erher_common::ledger::read_dir(&ledger_dir(run_dir)) {
         Ok(scan) => {

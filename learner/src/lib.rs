@@ -9,7 +9,9 @@
 //! - [`session`]: what both loops share (metrics, evaluation rows, stop reasons, checkpoints);
 //! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
 //! - [`runs`], [`plot`], [`aggregate`], [`race`], [`stats`]: the tools over run folders;
-//! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing.
+//! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing;
+//! - [`delivery`] and [`eval_duty`]: the distributed loop's book of actors (episodes lost in
+//!   flight against their ledgers; which actors evaluate).
 //!
 //! `serial` and `calibrate` step MuJoCo in-process (through `erher-actor`) and exist only with the
 //! `env` feature (on by default); without it the crate links no MuJoCo.
@@ -24,10 +26,10 @@ pub mod cli;
 pub mod control;
 pub mod curve;
 pub mod ddpg;
+pub mod delivery;
 pub mod distributed;
 pub mod eval_duty;
 pub mod evaluation;
-pub mod losses;
 pub mod metrics;
 pub mod plot;
 pub mod precision;

@@ -106,7 +106,12 @@ pub fn figure_title(prefix: Option<&str>, labels: &[&str], sizes: &[usize], band
         Some(p) => p.to_string(),
         None => cells,
     };
-    format!("{head} — {}, {} and {} over seeds", seeds_phrase(sizes), band.line(), band.legend())
+    match sizes {
+        // A single run (a launch's curve.png): no statistic over seeds to name.
+        [1] => format!("{head} — one run"),
+        [1, rest @ ..] if rest.iter().all(|&n| n == 1) => format!("{head} — one run each"),
+        _ => format!("{head} — {}, {} and {} over seeds", seeds_phrase(sizes), band.line(), band.legend()),
+    }
 }
 
 /// The y axis label: the evaluation's episode count when every run agrees on one.
@@ -385,7 +390,12 @@ fn draw_legend(
         Band::MinMax => "min–max over seeds",
         Band::Std => "±1 standard deviation",
     };
-    for line in [format!("line: {} over seeds", fig.band.line()), format!("band: {band}")] {
+    let header = if sizes.iter().all(|&n| n == 1) {
+        vec!["line: each run's evaluation".to_string()]
+    } else {
+        vec![format!("line: {} over seeds", fig.band.line()), format!("band: {band}")]
+    };
+    for line in header {
         area.draw_text(&line, &text_style(14, &NOTE), (left, y)).map_err(es)?;
         y += 19;
     }
@@ -493,6 +503,10 @@ mod tests {
         let t = figure_title(None, &["HER", "ER_paper_0.2"], &[5, 3], Band::Std);
         assert_eq!(t, "HER vs ER_paper_0.2 — 3–5 seeds per cell (see legend), mean and ±1 std over seeds");
         assert_eq!((seeds_phrase(&[1]), seeds_phrase(&[])), ("1 seed".to_string(), "no runs".to_string()));
+        // One run (a launch's curve.png) is not a median over seeds.
+        assert_eq!(figure_title(Some("FetchReach-v4"), &["HER"], &[1], Band::MinMax), "FetchReach-v4: HER — one run");
+        let t = figure_title(None, &["HER", "ER_paper_0.2"], &[1, 1], Band::Iqr);
+        assert_eq!(t, "HER vs ER_paper_0.2 — one run each");
     }
 
     #[test]

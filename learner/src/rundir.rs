@@ -4,8 +4,14 @@
 //! <run>/config.toml      the resolved config (file + flags), written once at start
 //! <run>/metrics.csv      one row per epoch-equivalent (and metrics.jsonl)
 //! <run>/learner.log      tracing output of the learner
-//! <run>/checkpoint/      the latest checkpoint (see checkpoint.rs)
+//! <run>/checkpoint/      the newest `checkpoint.keep` checkpoints, ckpt-<updates>.erher (see
+//!                        checkpoint.rs)
+//! <run>/policy/          the actor's export: safetensors + JSON + ONNX (common's export.rs)
+//! <run>/tb/              TensorBoard events of the metrics
+//! <run>/ledger/          each actor incarnation's produced/delivered counts (distributed runs)
+//! <run>/transport.json   the transport's counters at the end (distributed runs)
 //! <run>/summary.json     what the run reached, written at the end
+//! <run>/.lock            the owner of the folder (common's owner.rs)
 //! ```
 
 use std::path::{Path, PathBuf};

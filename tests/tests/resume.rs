@@ -60,8 +60,11 @@ fn resume_continues_the_curve_and_the_checkpoint_evaluates() {
     let json = stdout.lines().find(|l| l.starts_with('{')).expect("json line");
     let v: serde_json::Value = serde_json::from_str(json).expect("json");
     assert_eq!(v["episodes"], 10);
-    let rate = v["success_rate"].as_f64().expect("rate");
-    assert!((0.0..=1.0).contains(&rate));
+    // It is the resumed run's final policy, not the one it was resumed from: the version the
+    // last metrics row evaluated.
+    let versions = col(&after, "eval_version");
+    assert_eq!(v["policy_version"].to_string(), versions[2], "export vs metrics eval_version {versions:?}");
+    assert_ne!(versions[2], versions[1], "the resumed epoch evaluated a newer policy");
 
     // A corrupted newest checkpoint is refused with the file named.
     let mut files: Vec<_> =

@@ -11,12 +11,14 @@ use erher_tests::workspace_root;
 fn short_soak_survives_random_actor_kills() {
     let tmp = tempfile::tempdir().expect("tmp");
     let run = tmp.path().join("soak");
-    let out = Command::new("bash")
-        .current_dir(workspace_root())
-        .args(["deploy/soak.sh", "--minutes", "1", "--debug", "--run-dir"])
-        .arg(&run)
-        .output()
-        .expect("run soak.sh");
+    let mut cmd = Command::new("bash");
+    cmd.current_dir(workspace_root()).args(["deploy/soak.sh", "--minutes", "1"]);
+    // The binaries of the running test's profile (a debug soak under a release test run built
+    // every dependency again in the debug profile).
+    if erher_tests::debug_build() {
+        cmd.arg("--debug");
+    }
+    let out = cmd.arg("--run-dir").arg(&run).output().expect("run soak.sh");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "soak failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("soak: passed"), "{stdout}");

@@ -1,4 +1,6 @@
-//! The actor/learner transport: four object-safe traits and their two implementations.
+//! The actor/learner transport: four object-safe traits and their three implementations:
+//! iceoryx2 shared memory on one host ([`ipc`]), Zenoh over TCP from other hosts ([`zenoh`]) and
+//! in-process channels for unit tests ([`inproc`]).
 //!
 //! | Trait | Side | Semantics |
 //! |---|---|---|
