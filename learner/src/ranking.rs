@@ -55,11 +55,6 @@ impl RankStats {
         self.proposed - self.kept
     }
 
-    /// Share of proposals kept (1.0 when nothing was proposed).
-    pub fn keep_rate(&self) -> f64 {
-        if self.proposed == 0 { 1.0 } else { self.kept as f64 / self.proposed as f64 }
-    }
-
     /// Approximate `q`-quantile of the distances (upper edge of the bin that reaches it).
     pub fn quantile(&self, q: f64) -> Option<f64> {
         let total: u64 = self.hist.iter().sum();

@@ -169,11 +169,6 @@ impl ReplayBuffer {
         self.e_len
     }
 
-    /// Episodes ever inserted.
-    pub fn inserted_episodes(&self) -> u64 {
-        self.inserted_episodes
-    }
-
     /// What the ranker did so far.
     pub fn rank_stats(&self) -> &RankStats {
         &self.stats

@@ -167,11 +167,6 @@ impl<'a> Session<'a> {
         }
     }
 
-    /// Whether a signal asked to stop (a loop stops waiting for evaluations then).
-    pub fn signalled(&self) -> bool {
-        self.control.stop_requested()
-    }
-
     /// Moves the progress line (cheap).
     pub fn tick(&self, env_steps: u64) {
         self.progress.tick(env_steps);

@@ -195,20 +195,6 @@ impl Trainer {
         self.g_stats = self.g_norm.stats();
     }
 
-    /// Which budget, if any, is used up after `elapsed` of wall time.
-    pub fn over_budget(&self, elapsed: std::time::Duration) -> Option<&'static str> {
-        let (b, c) = (&self.cfg.budget, &self.counters);
-        if b.env_steps.is_some_and(|n| c.env_steps >= n) {
-            Some("env-steps budget")
-        } else if b.episodes.is_some_and(|n| c.episodes >= n) {
-            Some("episodes budget")
-        } else if b.wall_secs.is_some_and(|s| elapsed.as_secs_f64() >= s) {
-            Some("wall-time budget")
-        } else {
-            None
-        }
-    }
-
     /// Updates the inserted data allows but that have not been done yet.
     pub fn updates_due(&self) -> u64 {
         let t = &self.cfg.train;
