@@ -159,15 +159,14 @@ pub struct ActorSetup {
 
 impl ActorSetup {
     pub fn from_config(cfg: &Config, actor_id: u32, incarnation: u64, max_episodes: Option<u64>) -> Self {
-        let spec = cfg.task.spec();
         let d = &cfg.ddpg;
         ActorSetup {
             task: cfg.task,
             actor_id,
             incarnation,
             rng_seed: actor_seed(cfg.seed, actor_id, incarnation),
-            shape: MlpShape::new(spec.obs_dim + spec.goal_dim, d.hidden, d.layers, spec.act_dim),
-            clip: NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 },
+            shape: cfg.actor_shape(),
+            clip: cfg.norm_clip(),
             max_u: d.max_u as f32,
             explore: Explore { random_eps: cfg.train.random_eps, noise_eps: cfg.train.noise_eps, max_u: d.max_u },
             run_seed: cfg.seed,

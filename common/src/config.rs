@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::normalizer::NormClip;
+use crate::policy::MlpShape;
 use crate::task::TaskId;
 
 /// A configuration problem, naming the file and key.
@@ -359,6 +361,24 @@ impl Config {
         self.ddpg.batch_size * self.train.workers_equivalent
     }
 
+    /// The actor MLP, (observation, goal) → `ddpg.layers` × `ddpg.hidden` → action: the one
+    /// derivation actors, the learner and the weights transport size it by.
+    pub fn actor_shape(&self) -> MlpShape {
+        let s = self.task.spec();
+        MlpShape::new(s.obs_dim + s.goal_dim, self.ddpg.hidden, self.ddpg.layers, s.act_dim)
+    }
+
+    /// The critic MLP, (observation, goal, action) → `ddpg.layers` × `ddpg.hidden` → Q.
+    pub fn critic_shape(&self) -> MlpShape {
+        let s = self.task.spec();
+        MlpShape::new(s.obs_dim + s.goal_dim + s.act_dim, self.ddpg.hidden, self.ddpg.layers, 1)
+    }
+
+    /// The normalizer's clip ranges (`ddpg.clip_obs`, `ddpg.norm_clip`), as the policy applies them.
+    pub fn norm_clip(&self) -> NormClip {
+        NormClip { clip_obs: self.ddpg.clip_obs as f32, clip: self.ddpg.norm_clip as f32 }
+    }
+
     /// Training episodes per cycle: `train.episodes_per_cycle × train.workers_equivalent`.
     pub fn episodes_per_cycle(&self) -> usize {
         self.train.episodes_per_cycle * self.train.workers_equivalent
@@ -618,6 +638,19 @@ mod tests {
         assert!((c.gamma() - 0.98).abs() < 1e-12);
         assert_eq!(c.effective_rule(), RankRule::None);
         assert_eq!(c.train.updates_per_cycle, 40);
+    }
+
+    #[test]
+    fn the_networks_and_the_clip_are_derived_from_task_and_ddpg() {
+        let c = Config::from_toml_str(
+            "task = \"fetch-push\"\n[ddpg]\nhidden = 64\nlayers = 2\nclip_obs = 50.0\nnorm_clip = 3.0\n",
+            "x.toml",
+        )
+        .expect("config");
+        // FetchPush: 25 observation + 3 goal inputs, 4 actions.
+        assert_eq!(c.actor_shape().0, [28, 64, 64, 4]);
+        assert_eq!(c.critic_shape().0, [32, 64, 64, 1]);
+        assert_eq!(c.norm_clip(), NormClip { clip_obs: 50.0, clip: 3.0 });
     }
 
     #[test]

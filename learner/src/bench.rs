@@ -90,14 +90,12 @@ fn synthetic_episode(task: TaskId, rng: &mut ChaCha8Rng) -> Episode {
 /// weight and input backward; actor forward, critic forward and input backward, actor weight and
 /// input backward (first-layer input gradients are not computed).
 pub fn update_flops_per_sample(cfg: &Config) -> f64 {
-    let s = cfg.task.spec();
-    let d = &cfg.ddpg;
     let fwd = |shape: &MlpShape| -> (f64, f64) {
         let f: f64 = shape.0.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
         (f, 2.0 * (shape.0[0] * shape.0[1]) as f64)
     };
-    let (fa, fa1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim, d.hidden, d.layers, s.act_dim));
-    let (fc, fc1) = fwd(&MlpShape::new(s.obs_dim + s.goal_dim + s.act_dim, d.hidden, d.layers, 1));
+    let (fa, fa1) = fwd(&cfg.actor_shape());
+    let (fc, fc1) = fwd(&cfg.critic_shape());
     4.0 * fa - fa1 + 6.0 * fc - fc1
 }
 

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use erher_common::config::Config;
 use erher_common::export::{PolicyExport, write_policy};
-use erher_common::normalizer::{NormClip, Normalizer};
+use erher_common::normalizer::Normalizer;
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
@@ -377,7 +377,7 @@ pub fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, Chec
         params,
         obs_stats: os,
         goal_stats: gs,
-        clip: NormClip { clip_obs: t.cfg.ddpg.clip_obs as f32, clip: t.cfg.ddpg.norm_clip as f32 },
+        clip: t.cfg.norm_clip(),
         max_u: t.cfg.ddpg.max_u as f32,
         policy_version: t.counters.policy_version,
     };

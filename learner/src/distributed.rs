@@ -239,13 +239,7 @@ const HEARTBEAT: Duration = Duration::from_secs(1);
 /// Opens the run's iceoryx2 node and serves it until a budget, the target success, or a signal;
 /// returns the run's summary.
 pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::Result<Summary> {
-    let n_params = erher_common::policy::MlpShape::new(
-        cfg.task.spec().obs_dim + cfg.task.spec().goal_dim,
-        cfg.ddpg.hidden,
-        cfg.ddpg.layers,
-        cfg.task.spec().act_dim,
-    )
-    .n_params();
+    let n_params = cfg.actor_shape().n_params();
     let mut icfg = IpcConfig::new(opts.run_id.clone(), cfg.task, n_params);
     icfg.send_timeout = Duration::from_millis(cfg.actors.send_timeout_ms);
     let node = IpcNode::new(&icfg, "learner").context("cannot open the run's iceoryx2 node")?;

@@ -110,7 +110,7 @@ impl Trainer {
         let spec = cfg.task.spec();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6c65_6172_6e65_7200);
         let d = &cfg.ddpg;
-        let clip = NormClip { clip_obs: d.clip_obs as f32, clip: d.norm_clip as f32 };
+        let clip = cfg.norm_clip();
         let precision = crate::precision::for_config(cfg);
         let params = DdpgParams {
             gamma: cfg.gamma(),

@@ -20,7 +20,6 @@ use std::sync::{Mutex, MutexGuard, PoisonError, mpsc};
 use std::time::{Duration, Instant};
 
 use erher_common::config::Config;
-use erher_common::policy::MlpShape;
 use erher_common::transport::ipc::{IpcConfig, IpcNode, RawEpisodePublisher};
 use erher_common::wire::{self, EpisodeHeader};
 use erher_common::{Episode, EpisodeKind, EpisodeMeta, TaskId};
@@ -508,7 +507,7 @@ fn malformed_episodes_are_rejected_while_training_goes_on() {
     let cfg = Config::from_toml_file(&dir.join("config.toml")).expect("run config");
     let task = cfg.task;
     let s = task.spec();
-    let n_params = MlpShape::new(s.obs_dim + s.goal_dim, cfg.ddpg.hidden, cfg.ddpg.layers, s.act_dim).n_params();
+    let n_params = cfg.actor_shape().n_params();
     let mut icfg = IpcConfig::new(run.as_str(), task, n_params);
     icfg.send_timeout = Duration::from_millis(500);
     let node = IpcNode::new(&icfg, "test-raw").expect("raw node");
