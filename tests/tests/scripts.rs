@@ -113,11 +113,10 @@ fn ctrl_c_on_a_terminal_shuts_launch_down_in_full() {
     let term = reader.join().unwrap();
     // The shutdown ran: the results lines are printed, the final checkpoint and summary written,
     // nothing of the run is left in shared memory, and no process of it lives on.
-    // Not asserted: the trap's own line `launch: stopping (signal)`. In both full `deploy/test.sh`
-    // runs of one session (started with `setsid nohup bash -c ... &`) bash never ran its SIGINT
-    // trap while the learner and the actor got the SIGINT; run alone, or with SIGINT ignored by
-    // its parent, the test always saw it. Cause not found. The shutdown below ran either way (the
-    // learner stopped and launch.sh finished its run), and that outcome is what is held here.
+    // Not asserted: the trap's own line `launch: stopping (signal)`. In two full `deploy/test.sh`
+    // runs of an earlier session bash printed no such line although the learner and the actor got
+    // the SIGINT; that was before the `exec` above, with a shell between the pty and launch.sh,
+    // the likely cause (not proven). The shutdown is what is held here.
     assert!(term.contains("launch: results in"), "the shutdown was skipped:\n{term}");
     let log = std::fs::read_to_string(run.join("learner.log")).unwrap_or_default();
     assert!(log.contains("checkpoint written"), "no final checkpoint:\n{log}");
