@@ -20,7 +20,6 @@
 //!   episodes, once all of them are delivered (or a signal arrives).
 //! - **No allocation in the step loop**: one [`Episode`] and one rollout [`Scratch`] are reused.
 
-use erher_common::seed::splitmix64;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,6 +31,7 @@ use erher_common::ledger::{LedgerError, LedgerWriter};
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
+use erher_common::seed::splitmix64;
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
 use erher_common::transport::{EpisodeSink, TransportError, WeightsSubscriber};
