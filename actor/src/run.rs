@@ -31,6 +31,7 @@ use erher_common::ledger::{LedgerError, LedgerWriter};
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_common::policy::{ActorPolicy, MlpShape, PolicyError};
+use erher_common::quota::Credit;
 use erher_common::seed::splitmix64;
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
@@ -150,7 +151,7 @@ pub struct ActorSetup {
     pub max_episodes: Option<u64>,
     /// Training episodes per weights version before waiting for newer weights (0 = no limit).
     pub max_episodes_per_version: u32,
-    /// Training episodes it may hold beyond one version's share (see [`grant`]).
+    /// Training episodes it may hold beyond one version's share (see [`erher_common::quota`]).
     pub lead_episodes: u32,
     /// The run whose learner (the owner of its run-id lock, see [`erher_common::owner`]) this
     /// actor follows; `None` follows any (tests over the in-process transport).
@@ -477,26 +478,6 @@ fn drain(
     Ok(true)
 }
 
-/// Training episodes this actor may make per weights version: the learner's `quota` (its share
-/// of what the learner consumes) and the config's `max` (0 = no limit), whichever is smaller.
-pub fn per_version_limit(max: u32, quota: u32) -> u32 {
-    match (max, quota) {
-        (0, q) => q,
-        (m, 0) => m,
-        (m, q) => m.min(q),
-    }
-}
-
-/// The training episodes an actor may make before it waits again, after a weights message that
-/// allows `limit` per version (0 = no limit, then this is unused): each message grants `limit`
-/// more on top of what is left (`credit`), and at most `limit + lead` are held (the first weights
-/// give `limit + lead`). With `lead = 0` that is the lockstep of one share per message; with
-/// `lead > 0` the actor keeps up to `lead` episodes in hand, so the learner finds one waiting
-/// when it publishes, while the episodes per message in the long run stay `limit`.
-pub fn grant(credit: u32, limit: u32, lead: u32) -> u32 {
-    credit.saturating_add(limit).min(limit.saturating_add(lead))
-}
-
 /// Updates the ledger; a ledger that cannot be written is dropped with one warning (the counts are
 /// bookkeeping, not a reason to stop producing).
 fn note_ledger(ledger: &mut Option<LedgerWriter>, produced: u64, delivered: u64) {
@@ -522,9 +503,8 @@ struct WeightsState {
     policy: ActorPolicy,
     version: u64,
     learner: u64,
-    quota: u32,
-    /// Training episodes still allowed before waiting for newer weights ([`grant`]).
-    credit: u32,
+    /// Training episodes still allowed before waiting for newer weights.
+    credit: Credit,
     evals: Vec<EvalRequest>,
     eval_actors: Vec<u32>,
     /// `(learner, epoch, index)` of the evaluation episodes this process made for open requests.
@@ -545,44 +525,34 @@ impl WeightsState {
             setup.clip,
             setup.max_u,
         )?;
-        let mut state = WeightsState {
+        Ok(WeightsState {
             eval_policy: policy.clone(),
             eval_policy_of: None,
             policy,
             version: first.version,
             learner: first.learner,
-            quota: first.episode_quota,
-            credit: 0,
+            credit: Credit::first(setup.max_episodes_per_version, setup.lead_episodes, first.episode_quota),
             evals: std::mem::take(&mut first.evals),
             eval_actors: std::mem::take(&mut first.eval_actors),
             ran: Vec::new(),
-        };
-        // The first weights: a share and the lead.
-        state.credit = state.limit(setup).saturating_add(setup.lead_episodes);
-        Ok(state)
-    }
-
-    /// Training episodes per version this actor may make under the held quota.
-    fn limit(&self, setup: &ActorSetup) -> u32 {
-        per_version_limit(setup.max_episodes_per_version, self.quota)
+        })
     }
 
     /// Takes a newer message (every message grants a share, releasing the per-version wait);
     /// returns whether its version differs from the one held.
-    fn apply(&mut self, setup: &ActorSetup, w: &mut WeightsMsg) -> Result<bool, RunError> {
+    fn apply(&mut self, w: &mut WeightsMsg) -> Result<bool, RunError> {
         let (o, g) = stats_of(&mut w.policy);
         self.policy.update(&w.policy.params, o, g)?;
         let changed = w.version != self.version || w.learner != self.learner;
         self.version = w.version;
         self.learner = w.learner;
-        self.quota = w.episode_quota;
-        self.credit = grant(self.credit, self.limit(setup), setup.lead_episodes);
+        self.credit.on_weights(w.episode_quota);
         self.evals = std::mem::take(&mut w.evals);
         self.eval_actors = std::mem::take(&mut w.eval_actors);
         // Forget what was run for requests that are closed.
         let (learner, evals) = (self.learner, &self.evals);
         self.ran.retain(|&(l, e, _)| l == learner && evals.iter().any(|r| r.epoch == e));
-        tracing::debug!(version = self.version, quota = self.quota, evals = self.evals.len(), "new weights");
+        tracing::debug!(version = self.version, quota = self.credit.quota(), evals = self.evals.len(), "new weights");
         Ok(changed)
     }
 
@@ -643,7 +613,7 @@ pub fn actor_loop(
         }
         note_ledger(ledger, seq, summary.delivered);
         if let Some(mut w) = follow.latest(weights, None)? {
-            summary.weights_versions += u64::from(state.apply(setup, &mut w)?);
+            summary.weights_versions += u64::from(state.apply(&mut w)?);
         }
         let kind = match state.next_eval(setup.actor_id)? {
             Some(job) => {
@@ -655,8 +625,8 @@ pub fn actor_loop(
                 EpisodeKind::Eval(EvalTag { epoch: job.epoch, index: job.index })
             }
             None => {
-                let limit = state.limit(setup);
-                if limit > 0 && state.credit == 0 {
+                if !state.credit.allows() {
+                    let limit = state.credit.limit();
                     // Deliver what is queued (the learner needs it to make new weights), then wait.
                     if !drain(sink, 0, stop, &mut summary)? {
                         break;
@@ -668,7 +638,7 @@ pub fn actor_loop(
                         }
                         // Every message is a new publish (a restarted learner may reuse a version number).
                         if let Some(mut w) = follow.latest(weights, Some(WAIT_SLICE))? {
-                            summary.weights_versions += u64::from(state.apply(setup, &mut w)?);
+                            summary.weights_versions += u64::from(state.apply(&mut w)?);
                             continue 'episodes;
                         }
                         if log.due() {
@@ -682,7 +652,7 @@ pub fn actor_loop(
                 }
                 rollout::run_episode(env, &mut state.policy, Some(setup.explore), &mut rng, &mut scratch, &mut ep)?;
                 ep.meta.policy_version = state.version;
-                state.credit = state.credit.saturating_sub(1);
+                state.credit.spend();
                 EpisodeKind::Train
             }
         };
@@ -751,15 +721,6 @@ mod tests {
         assert_ne!(a, actor_seed(1, 0, 8));
         assert_ne!(a, actor_seed(2, 0, 7));
         assert_ne!(draw_incarnation().unwrap(), draw_incarnation().unwrap());
-    }
-
-    #[test]
-    fn the_per_version_limit_is_the_smaller_of_quota_and_config() {
-        assert_eq!(per_version_limit(2, 0), 2, "no quota from the learner");
-        assert_eq!(per_version_limit(2, 1), 1, "two actors share what one would make");
-        assert_eq!(per_version_limit(2, 5), 2, "the config caps a generous quota");
-        assert_eq!(per_version_limit(0, 3), 3);
-        assert_eq!(per_version_limit(0, 0), 0, "no limit at all");
     }
 
     #[test]
@@ -884,11 +845,11 @@ mod tests {
         let jobs: Vec<_> = std::iter::from_fn(|| st.next_eval(1).unwrap()).map(|j| j.index).collect();
         assert_eq!(jobs, [0, 1]);
         // The same request again (the learner has not seen the results yet): nothing new.
-        st.apply(&setup, &mut msg.clone()).unwrap();
+        st.apply(&mut msg.clone()).unwrap();
         assert_eq!(st.next_eval(1).unwrap(), None);
         // The request closed, then a new one: its episodes run.
         msg.evals[0].epoch = 1;
-        st.apply(&setup, &mut msg.clone()).unwrap();
+        st.apply(&mut msg.clone()).unwrap();
         assert_eq!(st.next_eval(1).unwrap().map(|j| (j.epoch, j.index)), Some((1, 0)));
         assert_eq!(st.ran.len(), 1, "closed requests are forgotten");
         assert_eq!(st.next_eval(7).unwrap(), None, "actor 7 is not in the share");
@@ -916,27 +877,6 @@ mod tests {
         assert_eq!(s.episodes, 2, "{s:?}");
         let Some(s) = run_without_learner(2, 0, 3) else { return };
         assert_eq!(s.episodes, 5, "{s:?}");
-    }
-
-    #[test]
-    fn each_message_grants_a_share_and_the_lead_caps_what_is_held() {
-        // Lockstep: every message gives exactly one share, whatever was left.
-        assert_eq!(grant(0, 2, 0), 2);
-        assert_eq!(grant(1, 2, 0), 2);
-        // A lead of 1: one episode in hand at most, however many messages arrive unused.
-        assert_eq!(grant(0, 2, 1), 2);
-        assert_eq!(grant(1, 2, 1), 3);
-        assert_eq!(grant(3, 2, 1), 3);
-        // In the long run one share per message: make 2, get 2, from the first message's 2 + 1.
-        let mut credit = 3;
-        let mut made = 0;
-        for _ in 0..100 {
-            made += credit.min(2);
-            credit -= credit.min(2);
-            credit = grant(credit, 2, 1);
-        }
-        assert_eq!((made, credit), (200, 3));
-        assert_eq!(grant(u32::MAX, u32::MAX, u32::MAX), u32::MAX, "saturates, no overflow");
     }
 
     /// Runs the actor loop for 1.5 s with weights once published and no learner reading.

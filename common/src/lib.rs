@@ -17,6 +17,7 @@
 //! - [`normalizer`]: baselines-style running mean/std for observations and goals;
 //! - [`owner`]: one owner per run folder, run id and actor id (file locks);
 //! - [`policy`]: the actor MLP forward pass in plain Rust over a flat f32 parameter vector;
+//! - [`quota`]: flow control, the training episodes each actor may make per weights version;
 //! - [`report`]: the one-line error report of the binaries;
 //! - [`seed`]: seed derivation (SplitMix64) for the actors' and the evaluation's streams;
 //! - [`export`]: the policy export (`policy.safetensors` + `policy.json` + `policy.onnx`), loadable
@@ -37,6 +38,7 @@ pub mod normalizer;
 pub mod onnx;
 pub mod owner;
 pub mod policy;
+pub mod quota;
 pub mod report;
 pub mod seed;
 pub mod task;

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use erher_common::config::Config;
+use erher_common::quota::broadcast_plan;
 use erher_common::transport::ipc::{IpcConfig, IpcNode};
 use erher_common::transport::merge::{Fanout, MergedSource};
 use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
@@ -115,7 +116,7 @@ pub fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
 }
 
 /// Builds the weights message of the trainer's current policy, with each actor's quota of
-/// training episodes for this version (see [`broadcast_plan`]) and the open evaluations.
+/// training episodes for this version (see [`erher_common::quota`]) and the open evaluations.
 pub fn weights_msg(t: &Trainer, actors: &ActorBook, session: &Session<'_>, learner: u64) -> WeightsMsg {
     WeightsMsg {
         task: t.cfg.task,
@@ -157,34 +158,6 @@ fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
              (it may evaluate again in 5 minutes, or once it sends one)"
         );
     }
-}
-
-/// How often the learner broadcasts and how many training episodes each actor may make per
-/// version.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct BroadcastPlan {
-    /// Updates between two weights versions.
-    pub every_updates: u64,
-    /// Training episodes per actor per version (0: no quota, before any actor is known).
-    pub quota: u32,
-}
-
-/// The actors together make what the learner consumes per version: a version lasts
-/// `actors.weights_every_updates` updates, stretched to one episode's worth of updates per actor
-/// when more actors are known than that (so each may make at least one), and each actor's quota
-/// is its share of the episodes those updates consume, rounded up. Without a quota each actor
-/// would make `actors.max_episodes_per_version`, and with N actors the surplus would queue up as
-/// policy lag.
-pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
-    let t = &cfg.train;
-    let updates_per_episode = t.updates_per_cycle as f64 / cfg.episodes_per_cycle().max(1) as f64;
-    let every_updates = cfg.actors.weights_every_updates.max((n_actors as f64 * updates_per_episode).ceil() as u64);
-    if n_actors == 0 {
-        return BroadcastPlan { every_updates, quota: 0 };
-    }
-    let per_version = every_updates as f64 / updates_per_episode.max(f64::MIN_POSITIVE);
-    let quota = (per_version / n_actors as f64 - 1e-9).ceil().clamp(1.0, f64::from(u32::MAX)) as u32;
-    BroadcastPlan { every_updates, quota }
 }
 
 /// The last weights broadcast and what happened since: updates done and episodes taken in.
@@ -497,54 +470,6 @@ fn log_restart(book: &ActorBook, run_dir: &Path, started_ms: u64, actor: u32, ol
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn plan(cfg: &Config, n: usize) -> (u64, u32) {
-        let p = broadcast_plan(cfg, n);
-        (p.every_updates, p.quota)
-    }
-
-    #[test]
-    fn actors_share_what_the_learner_consumes_per_version() {
-        let mut cfg = Config::default();
-        // Baselines: 2 episodes per 40 updates, weights every 40 updates: 2 episodes per version.
-        let t = (cfg.train.episodes_per_cycle, cfg.train.updates_per_cycle, cfg.actors.weights_every_updates);
-        assert_eq!(t, (2, 40, 40));
-        assert_eq!(plan(&cfg, 0), (40, 0), "no actor known yet: no quota");
-        assert_eq!(plan(&cfg, 1), (40, 2));
-        assert_eq!(plan(&cfg, 2), (40, 1));
-        // More actors than episodes per version: the version lasts one episode per actor.
-        assert_eq!(plan(&cfg, 3), (60, 1));
-        assert_eq!(plan(&cfg, 16), (320, 1));
-        cfg.actors.weights_every_updates = 200; // 10 episodes per version
-        assert_eq!(plan(&cfg, 3), (200, 4), "rounded up");
-        assert_eq!(plan(&cfg, 10), (200, 1));
-        assert_eq!(plan(&cfg, 5), (200, 2), "exact shares are not rounded up");
-    }
-
-    #[test]
-    fn what_the_actors_make_per_version_matches_what_the_learner_consumes() {
-        for (epc, upc, every) in [(2, 40, 40), (2, 40, 200), (4, 10, 10), (1, 50, 50), (4, 2, 3)] {
-            let mut cfg = Config::default();
-            cfg.train.episodes_per_cycle = epc;
-            cfg.train.updates_per_cycle = upc;
-            cfg.actors.weights_every_updates = every;
-            for n in 1..=16usize {
-                let p = broadcast_plan(&cfg, n);
-                let consumed = p.every_updates as f64 * epc as f64 / upc as f64;
-                let made = (n as u64 * u64::from(p.quota)) as f64;
-                // Never short (the learner would starve), never more than one extra per actor.
-                assert!(
-                    made >= consumed - 1e-9 && made < consumed + n as f64,
-                    "{epc}/{upc}/{every}, {n} actors: {p:?}"
-                );
-            }
-        }
-    }
-}
-
 /// The learner loop in one process, over the in-process transport, with fake actors that make
 /// synthetic episodes (no MuJoCo): the update ratio, the quota and the heartbeat that release
 /// them, and the evaluation protocol, end to end.
@@ -555,6 +480,7 @@ mod serve_tests {
     use std::sync::atomic::{AtomicBool, Ordering};
 
     use erher_common::TaskId;
+    use erher_common::quota::Credit;
     use erher_common::transport::inproc::{self, InprocConfig};
     use erher_common::transport::{EpisodeSink, WeightsSubscriber};
     use erher_common::{EpisodeMeta, EvalTag};
@@ -604,11 +530,10 @@ mod serve_tests {
     const OBEDIENT: Quirks = Quirks { obey_quota: true, lose: 0, never_eval: None };
 
     /// Obeys the protocol as `erher-actor run` does: evaluation share first (success on even
-    /// indices), training episodes up to the per-version limit, then waits for newer weights.
+    /// indices), training episodes while its [`Credit`] allows, then waits for newer weights.
     fn fake_actor(
         id: u32,
-        task: TaskId,
-        max_per_version: u32,
+        cfg: &Config,
         quirks: Quirks,
         mut sink: impl EpisodeSink,
         mut sub: impl WeightsSubscriber,
@@ -623,14 +548,17 @@ mod serve_tests {
                 return st;
             }
         };
-        let (mut made, mut seq, mut ran) = (0u32, 0u64, Vec::<(u64, u32)>::new());
-        let take = |w: &mut WeightsMsg, n: WeightsMsg, made: &mut u32, st: &mut FakeStats| {
+        let task = cfg.task;
+        let mut credit = Credit::for_config(cfg, w.episode_quota);
+        let (mut seq, mut ran) = (0u64, Vec::<(u64, u32)>::new());
+        let take = |w: &mut WeightsMsg, n: WeightsMsg, credit: &mut Credit, st: &mut FakeStats| {
             st.resends += u64::from(n.version == w.version);
-            (*w, *made) = (n, 0);
+            credit.on_weights(n.episode_quota);
+            *w = n;
         };
         while !stop.load(Ordering::Relaxed) {
             if let Some(n) = sub.latest().unwrap() {
-                take(&mut w, n, &mut made, &mut st);
+                take(&mut w, n, &mut credit, &mut st);
             }
             let job = w.evals.iter().filter(|_| quirks.never_eval != Some(id)).find_map(|r| {
                 erher_common::eval::share(&w.eval_actors, id, r.episodes, r.done)
@@ -651,16 +579,16 @@ mod serve_tests {
                     st.eval += 1;
                     episode(task, meta(EpisodeKind::Eval(EvalTag { epoch, index }), version), index % 2 == 0)
                 }
-                None if quirks.obey_quota && made >= limit(max_per_version, w.episode_quota) => {
+                None if quirks.obey_quota && !credit.allows() => {
                     st.quota_waits += 1;
                     if let Some(n) = sub.wait_latest(Duration::from_millis(20)).unwrap() {
-                        take(&mut w, n, &mut made, &mut st);
+                        take(&mut w, n, &mut credit, &mut st);
                     }
                     continue;
                 }
                 None => {
-                    made += 1;
-                    st.over_quota += u64::from(made > limit(max_per_version, w.episode_quota));
+                    st.over_quota += u64::from(!credit.allows());
+                    credit.spend();
                     st.train += 1;
                     if w.version >= 2 && st.lost < quirks.lose {
                         st.lost += 1;
@@ -677,15 +605,6 @@ mod serve_tests {
         }
         let _ = sink.flush(Duration::from_millis(100));
         st
-    }
-
-    /// `erher-actor run`'s per-version limit: the smaller of the config's and the quota.
-    fn limit(max: u32, quota: u32) -> u32 {
-        match (max, quota) {
-            (0, q) => q,
-            (m, 0) => m,
-            (m, q) => m.min(q),
-        }
     }
 
     fn small_config() -> Config {
@@ -722,9 +641,8 @@ mod serve_tests {
         let handles: Vec<_> = actors
             .iter()
             .map(|&id| {
-                let (sink, sub, stop) = (sink.clone(), sub.clone(), stop.clone());
-                let (task, max) = (cfg.task, cfg.max_episodes_per_version());
-                std::thread::spawn(move || fake_actor(id, task, max, quirks, sink, sub, &stop))
+                let (sink, sub, stop, cfg) = (sink.clone(), sub.clone(), stop.clone(), cfg.clone());
+                std::thread::spawn(move || fake_actor(id, &cfg, quirks, sink, sub, &stop))
             })
             .collect();
         drop(sink);
@@ -813,7 +731,9 @@ mod serve_tests {
     /// version re-sent after a second idle) releases it, and the run completes.
     #[test]
     fn the_heartbeat_releases_an_actor_whose_episodes_were_lost() {
-        let cfg = small_config();
+        // No lead: an episode held in hand would reach the learner and release the actor itself.
+        let mut cfg = small_config();
+        cfg.actors.lead_episodes = 0;
         let quota = cfg.max_episodes_per_version();
         let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: true, lose: quota, never_eval: None });
         assert_eq!(stats[0].lost, quota, "{stats:?}");
