@@ -41,7 +41,8 @@ pub enum Recorded {
 #[derive(Debug)]
 struct OpenEval {
     version: u64,
-    policy: PolicySnapshot,
+    /// The evaluated weights, for actors to run (none when the loop evaluates in-process).
+    policy: Option<PolicySnapshot>,
     results: Vec<Option<EvalResult>>,
     done: u64,
     row: MetricsRow,
@@ -82,9 +83,9 @@ impl EvalBook {
         EvalBook { episodes: episodes.max(1), open: VecDeque::new() }
     }
 
-    /// Opens the evaluation of `row.epoch`'s final weights (`version`, `policy`). Returns the
-    /// oldest row, given up incomplete, if [`MAX_EVALS`] were already open.
-    pub fn open(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) -> Option<MetricsRow> {
+    /// Opens the evaluation of `row.epoch`'s final weights (`version`; `policy`, when actors run
+    /// it). Returns the oldest row, given up incomplete, if [`MAX_EVALS`] were already open.
+    pub fn open(&mut self, row: MetricsRow, version: u64, policy: Option<PolicySnapshot>) -> Option<MetricsRow> {
         let given_up = (self.open.len() >= MAX_EVALS).then(|| self.open.pop_front()).flatten().map(OpenEval::into_row);
         self.open.push_back(OpenEval { version, policy, results: vec![None; self.episodes as usize], done: 0, row });
         given_up
@@ -122,16 +123,19 @@ impl EvalBook {
         self.open.drain(..).map(OpenEval::into_row).collect()
     }
 
-    /// The open evaluations, as the weights message carries them.
+    /// The open evaluations actors run, as the weights message carries them.
     pub fn requests(&self) -> Vec<EvalRequest> {
         self.open
             .iter()
-            .map(|e| EvalRequest {
-                epoch: e.row.epoch,
-                version: e.version,
-                episodes: self.episodes,
-                done: e.done,
-                policy: e.policy.clone(),
+            .filter_map(|e| {
+                let policy = e.policy.clone()?;
+                Some(EvalRequest {
+                    epoch: e.row.epoch,
+                    version: e.version,
+                    episodes: self.episodes,
+                    done: e.done,
+                    policy,
+                })
             })
             .collect()
     }
@@ -139,7 +143,7 @@ impl EvalBook {
     /// `(episodes, done)` of each open evaluation: what [`Self::requests`] says of the work left,
     /// without copying their policies.
     pub fn work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
-        self.open.iter().map(|e| (self.episodes, e.done))
+        self.open.iter().filter(|e| e.policy.is_some()).map(|e| (self.episodes, e.done))
     }
 
     pub fn is_empty(&self) -> bool {
@@ -171,8 +175,8 @@ mod tests {
     #[test]
     fn rows_are_released_in_epoch_order_once_complete() {
         let mut b = EvalBook::new(2);
-        assert!(b.open(row(0), 10, PolicySnapshot::default()).is_none());
-        assert!(b.open(row(1), 11, PolicySnapshot::default()).is_none());
+        assert!(b.open(row(0), 10, Some(PolicySnapshot::default())).is_none());
+        assert!(b.open(row(1), 11, Some(PolicySnapshot::default())).is_none());
         // Epoch 1 completes first: it waits behind epoch 0.
         assert_eq!(b.record(tag(1, 0), 11, ok(true)), Recorded::Accepted { complete: false });
         assert_eq!(b.record(tag(1, 1), 11, ok(true)), Recorded::Accepted { complete: true });
@@ -190,7 +194,7 @@ mod tests {
     #[test]
     fn wrong_duplicate_unknown_and_out_of_range_episodes_are_not_counted() {
         let mut b = EvalBook::new(3);
-        b.open(row(4), 7, PolicySnapshot::default());
+        b.open(row(4), 7, Some(PolicySnapshot::default()));
         assert_eq!(b.record(tag(4, 0), 6, ok(true)), Recorded::WrongVersion { expected: 7 });
         assert_eq!(b.record(tag(5, 0), 7, ok(true)), Recorded::Unknown);
         assert_eq!(b.record(tag(4, 3), 7, ok(true)), Recorded::OutOfRange);
@@ -207,14 +211,28 @@ mod tests {
     fn beyond_the_limit_the_oldest_evaluation_is_given_up_incomplete() {
         let mut b = EvalBook::new(1);
         for e in 0..MAX_EVALS as u64 {
-            assert!(b.open(row(e), e, PolicySnapshot::default()).is_none());
+            assert!(b.open(row(e), e, Some(PolicySnapshot::default())).is_none());
         }
-        let given_up = b.open(row(99), 99, PolicySnapshot::default()).expect("oldest given up");
+        let given_up = b.open(row(99), 99, Some(PolicySnapshot::default())).expect("oldest given up");
         assert_eq!(
             (given_up.epoch, given_up.eval_episodes, given_up.eval_complete, given_up.eval_success),
             (0, 0, false, None)
         );
         assert_eq!(b.len(), MAX_EVALS);
         assert_eq!(b.record(tag(0, 0), 0, ok(true)), Recorded::Unknown);
+    }
+
+    #[test]
+    fn an_in_process_evaluation_is_not_asked_of_actors() {
+        let mut b = EvalBook::new(2);
+        b.open(row(0), 3, None);
+        assert_eq!((b.len(), b.requests().len(), b.work_left().count()), (1, 0, 0));
+        b.open(row(1), 4, Some(PolicySnapshot::default()));
+        let asked: Vec<_> = b.requests().iter().map(|r| (r.epoch, r.version)).collect();
+        assert_eq!((asked, b.work_left().count()), (vec![(1, 4)], 1));
+        assert_eq!(
+            b.record(EvalTag { epoch: 0, index: 1 }, 3, EvalResult { success: true, final_distance: 0.0 }),
+            Recorded::Accepted { complete: false }
+        );
     }
 }

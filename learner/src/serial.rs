@@ -19,7 +19,6 @@ use erher_actor::tasks;
 use erher_common::config::Config;
 use erher_common::eval::eval_seed;
 use erher_common::policy::ActorPolicy;
-use erher_common::wire::PolicySnapshot;
 use erher_common::{Episode, EpisodeKind, EvalTag};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -96,7 +95,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         let epoch = session.epoch;
         let version = trainer.counters.policy_version;
         let row = session.end_epoch(&mut trainer, Some(0.0));
-        session.open_eval(row, version, PolicySnapshot::default());
+        session.open_eval(row, version);
         for index in 0..cfg.train.eval_episodes as u32 {
             let mut rng = ChaCha8Rng::seed_from_u64(eval_seed(cfg.seed, epoch, index));
             run_episode(eval_env.as_mut(), &mut policy, None, &mut rng, &mut scratch, &mut eval_ep)?;

@@ -182,9 +182,19 @@ impl<'a> Session<'a> {
         row
     }
 
-    /// Opens the evaluation of `row`'s epoch: `version` is the weights version published at its
-    /// end, `policy` those weights (what the actors evaluate).
-    pub fn open_eval(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) {
+    /// Opens the evaluation of `row`'s epoch, of the weights version `version` published at its
+    /// end, run in this process (the serial loop).
+    pub fn open_eval(&mut self, row: MetricsRow, version: u64) {
+        self.open(row, version, None);
+    }
+
+    /// Opens the evaluation of `row`'s epoch for actors to run: `policy` is the weights of
+    /// `version`, which the weights messages carry until the evaluation is complete.
+    pub fn open_eval_for_actors(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) {
+        self.open(row, version, Some(policy));
+    }
+
+    fn open(&mut self, row: MetricsRow, version: u64, policy: Option<PolicySnapshot>) {
         if let Some(given_up) = self.book.open(row, version, policy) {
             warn!(
                 epoch = given_up.epoch,

@@ -306,6 +306,15 @@ fn free_bytes(dir: &std::path::Path) -> Option<u64> {
     (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
 }
 
+/// Removes the resources of the run's dead nodes, logging what it did.
+fn cleanup_dead(node: &RunNode) -> CleanupReport {
+    let s = node.try_cleanup_dead_nodes();
+    if s.cleanups > 0 || s.failed_cleanups > 0 {
+        tracing::info!(cleaned = s.cleanups, failed = s.failed_cleanups, "cleaned up dead iceoryx2 nodes");
+    }
+    CleanupReport { cleaned: s.cleanups, failed: s.failed_cleanups }
+}
+
 impl IpcNode {
     /// Creates the node `name` (e.g. `actor-3`, `learner`) in run `cfg.run_id`, after removing
     /// the stale resources of dead nodes of the run.
@@ -335,11 +344,7 @@ impl IpcNode {
 
     /// Removes the resources of dead nodes of this run (call periodically, e.g. each second).
     pub fn cleanup_dead(&self) -> CleanupReport {
-        let s = self.node.try_cleanup_dead_nodes();
-        if s.cleanups > 0 || s.failed_cleanups > 0 {
-            tracing::info!(cleaned = s.cleanups, failed = s.failed_cleanups, "cleaned up dead iceoryx2 nodes");
-        }
-        CleanupReport { cleaned: s.cleanups, failed: s.failed_cleanups }
+        cleanup_dead(&self.node)
     }
 
     fn episodes_service(
@@ -456,7 +461,7 @@ impl IpcNode {
             core: SourceCore::new(self.cfg.task),
             _service: service,
             _ready: ready,
-            _node: self.node.clone(),
+            node: self.node.clone(),
         })
     }
 
@@ -705,7 +710,7 @@ pub struct IpcEpisodeSource {
     core: SourceCore,
     _service: pubsub_factory::PortFactory<ipc::Service, [f32], EpisodeHeader>,
     _ready: event_factory::PortFactory<ipc::Service>,
-    _node: Rc<RunNode>,
+    node: Rc<RunNode>,
 }
 
 impl std::fmt::Debug for IpcEpisodeSource {
@@ -763,6 +768,10 @@ impl EpisodeSource for IpcEpisodeSource {
 
     fn stats(&self) -> &SourceStats {
         self.core.stats()
+    }
+
+    fn housekeeping(&mut self) {
+        cleanup_dead(&self.node);
     }
 }
 

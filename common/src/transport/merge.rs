@@ -94,6 +94,11 @@ impl<A: EpisodeSource, B: EpisodeSource> EpisodeSource for MergedSource<A, B> {
         self.b.close();
     }
 
+    fn housekeeping(&mut self) {
+        self.a.housekeeping();
+        self.b.housekeeping();
+    }
+
     /// `B`'s extra counters, else `A`'s.
     fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
         self.b.extra_report().or_else(|| self.a.extra_report())

@@ -177,6 +177,10 @@ pub trait EpisodeSource {
     /// to do by default (no acknowledgements).
     fn close(&mut self) {}
 
+    /// Periodic upkeep, every few seconds: iceoryx2 removes what dead actor processes left
+    /// behind (their nodes, ports and queues). Nothing to do by default.
+    fn housekeeping(&mut self) {}
+
     /// Counters particular to this transport, for the run's `transport.json` (e.g. the Zenoh
     /// side's), as `(key, value)`; none by default.
     fn extra_report(&self) -> Option<(&'static str, serde_json::Value)> {
