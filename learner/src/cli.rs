@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use crate::progress::ProgressMode;
+use crate::run::progress::ProgressMode;
 use anyhow::{Context, bail};
 use erher_common::TaskId;
 use erher_common::config::{Config, HerMode, Precision, RankRule, check_threshold};
@@ -211,7 +211,10 @@ impl TrainArgs {
     }
 
     /// For `--resume DIR`: the checkpoint, its config with budget/thread flags applied, and DIR.
-    pub fn resolve_resume(&self, dir: &std::path::Path) -> anyhow::Result<(Config, crate::checkpoint::Checkpoint)> {
+    pub fn resolve_resume(
+        &self,
+        dir: &std::path::Path,
+    ) -> anyhow::Result<(Config, crate::run::checkpoint::Checkpoint)> {
         let changing = [
             ("--config", self.config.is_some()),
             ("--task", self.task.is_some()),
@@ -230,7 +233,7 @@ impl TrainArgs {
                 dir.display()
             );
         }
-        let ck = crate::checkpoint::load_latest(dir)?;
+        let ck = crate::run::checkpoint::load_latest(dir)?;
         let mut cfg = erher_common::config_set::apply_all(&ck.config()?, &self.sets)?;
         self.apply_budget(&mut cfg);
         cfg.validate().context("invalid configuration")?;

@@ -1,48 +1,28 @@
 //! erher-learner: the replay buffer with ranked hindsight relabelling, DDPG on libtorch, the
 //! training loops (single process and distributed), checkpoints and the weight broadcast.
 //!
-//! - [`admission`]: what a received episode must be (length, action range) to be used;
-//! - [`replay`] and [`ranking`]: storage, HER relabelling (insert or sample time), both ER rules;
-//! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update in fp32 or bf16;
-//! - [`precision`]: `ddpg.precision` resolved against this CPU;
-//! - [`trainer`]: the learner state and the update-ratio bookkeeping both loops use;
-//! - [`session`]: what both loops share (metrics, evaluation rows, stop reasons, checkpoints);
-//! - [`evaluation`] and [`curve`]: the per-epoch evaluation and the statistics of its curve;
-//! - [`runs`], [`plot`], [`aggregate`], [`race`], [`stats`]: the tools over run folders;
-//! - [`serial`] and [`distributed`]: the two loops; [`cli`], [`rundir`], [`metrics`]: run plumbing;
-//! - [`delivery`] and [`eval_duty`]: the distributed loop's book of actors (episodes lost in
-//!   flight against their ledgers; which actors evaluate).
+//! The folders are the layers, each importing only from those above it in this list:
+//! - [`batch`]: the minibatch, what [`her`] samples and [`ddpg`] consumes;
+//! - [`her`]: the replay buffer, hindsight relabelling (insert or sample time), both ER rules;
+//! - [`ddpg`]: networks over flat parameter tensors, hand-written Adam, the update in fp32 or bf16,
+//!   and the precision resolved against this CPU;
+//! - [`trainer`]: the learner state (buffer, normalizers, DDPG, counters) and the update ratio;
+//! - [`run`]: the run folder: resolved config, metrics rows, TensorBoard, the progress line,
+//!   checkpoints and the statistics of the curve;
+//! - [`cli`]: the command line of `erher-learner` (its flags and their parsers);
+//! - [`loops`]: the serial and the distributed loop, the session they share (signals,
+//!   evaluations, stop reasons), and the distributed loop's book of actors;
+//! - [`tools`]: offline commands over run folders (runs, plot, summarize, race, calibrate) and
+//!   the benchmark.
 //!
-//! `serial` and `calibrate` step MuJoCo in-process (through `erher-actor`) and exist only with the
-//! `env` feature (on by default); without it the crate links no MuJoCo.
+//! `loops::serial` and `tools::calibrate` step MuJoCo in-process (through `erher-actor`) and exist
+//! only with the `env` feature (on by default); without it the crate links no MuJoCo.
 
-pub mod admission;
-pub mod aggregate;
-pub mod bench;
-#[cfg(feature = "env")]
-pub mod calibrate;
-pub mod checkpoint;
+pub mod batch;
 pub mod cli;
-pub mod control;
-pub mod curve;
 pub mod ddpg;
-pub mod delivery;
-pub mod distributed;
-pub mod eval_duty;
-pub mod evaluation;
-pub mod metrics;
-pub mod plot;
-pub mod precision;
-pub mod progress;
-pub mod race;
-pub mod ranking;
-pub mod replay;
-pub mod row;
-pub mod rundir;
-pub mod runs;
-#[cfg(feature = "env")]
-pub mod serial;
-pub mod session;
-pub mod stats;
-pub mod tensorboard;
+pub mod her;
+pub mod loops;
+pub mod run;
+pub mod tools;
 pub mod trainer;

@@ -11,8 +11,8 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use erher_common::config::Config;
 use erher_common::owner::{self, OwnerLock, OwnerRecord};
-use erher_learner::checkpoint::Checkpoint;
-use erher_learner::rundir;
+use erher_learner::run::checkpoint::Checkpoint;
+use erher_learner::run::rundir;
 
 #[derive(Parser)]
 #[command(name = "erher-learner", version, about = "DDPG + HER with Experience Ranking: the learner")]
@@ -64,18 +64,18 @@ enum Command {
         run_id: String,
     },
     /// Benchmark DDPG updates, HER insertion and sampling, against PyTorch where available.
-    Bench(erher_learner::bench::BenchArgs),
+    Bench(erher_learner::tools::bench::BenchArgs),
     /// Plot eval success vs env steps of run folders: median (mean with --band std) and band over seeds, PNG + CSV.
-    Plot(erher_learner::plot::PlotArgs),
+    Plot(erher_learner::tools::plot::PlotArgs),
     /// Summarize run folders per group: steps to 0.5 / 0.9 (median, range), success at 25/50/100 %
     /// of the budget, area under the curve, each group against --baseline (bootstrap interval,
     /// Mann-Whitney), with a Fig. 3-style comparison plot.
-    Summarize(erher_learner::aggregate::SummarizeArgs),
+    Summarize(erher_learner::tools::aggregate::SummarizeArgs),
     /// Wall seconds and env steps to a target success per seed (what deploy/race.sh prints).
-    RaceReport(erher_learner::race::RaceArgs),
+    RaceReport(erher_learner::tools::race::RaceArgs),
     /// Distances d(g', g) of HER's future goals under the initial policy, to pick a threshold.
     #[cfg(feature = "env")]
-    Calibrate(erher_learner::calibrate::CalibrateArgs),
+    Calibrate(erher_learner::tools::calibrate::CalibrateArgs),
     /// Write a run's policy for deployment: --format onnx makes one ONNX graph (raw observation
     /// and desired_goal in, action out; every export's policy/ folder also holds it as policy.onnx).
     Export(erher_learner::cli::ExportArgs),
@@ -97,12 +97,12 @@ fn main() -> ExitCode {
         }
         Command::CleanRun { run_id } => clean_run(&run_id),
         Command::Secret { run_id, out } => make_secret(&run_id, &out),
-        Command::Bench(args) => erher_learner::bench::run(&args),
-        Command::Plot(args) => erher_learner::plot::run(&args).map_err(anyhow::Error::from),
-        Command::Summarize(args) => erher_learner::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
-        Command::RaceReport(args) => erher_learner::race::run(&args).map_err(anyhow::Error::from),
+        Command::Bench(args) => erher_learner::tools::bench::run(&args),
+        Command::Plot(args) => erher_learner::tools::plot::run(&args).map_err(anyhow::Error::from),
+        Command::Summarize(args) => erher_learner::tools::aggregate::run_summarize(&args).map_err(anyhow::Error::from),
+        Command::RaceReport(args) => erher_learner::tools::race::run(&args).map_err(anyhow::Error::from),
         #[cfg(feature = "env")]
-        Command::Calibrate(args) => erher_learner::calibrate::run(&args).map_err(anyhow::Error::from),
+        Command::Calibrate(args) => erher_learner::tools::calibrate::run(&args).map_err(anyhow::Error::from),
         Command::Export(args) => args.run(),
     };
     match result {
@@ -220,10 +220,10 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
 
 #[cfg(feature = "env")]
 fn run_serial(args: &TrainArgs, target_success: Option<f64>) -> anyhow::Result<()> {
-    use erher_learner::serial;
+    use erher_learner::loops::serial;
     check_target(target_success)?;
     let (cfg, dir, ck, _lock) = prepare(args)?;
-    let session = erher_learner::session::SessionOptions { target_success, progress: args.progress };
+    let session = erher_learner::loops::session::SessionOptions { target_success, progress: args.progress };
     let s = serial::run(&cfg, &dir, serial::SerialOptions { session, resume: ck.as_ref() })?;
     print_summary(&dir, &s);
     Ok(())
@@ -236,7 +236,7 @@ fn run_train(
     listen: Option<(erher_common::transport::zenoh::Endpoint, PathBuf)>,
 ) -> anyhow::Result<()> {
     // Before the run folder exists: actors start when its config.toml appears.
-    let started_ms = erher_learner::distributed::unix_ms();
+    let started_ms = erher_learner::loops::distributed::unix_ms();
     check_target(target_success)?;
     erher_common::transport::ipc::validate_run_id(&run_id)?;
     let remote = match listen {
@@ -245,7 +245,7 @@ fn run_train(
             endpoint.check_can_listen().with_context(|| {
                 format!("--listen {endpoint}: cannot listen there (a port in use, or an address not of this machine)")
             })?;
-            Some(erher_learner::distributed::Remote { endpoint, secret })
+            Some(erher_learner::loops::distributed::Remote { endpoint, secret })
         }
         None => None,
     };
@@ -261,15 +261,15 @@ fn run_train(
         "; or use another --run-id",
     )?;
     let (cfg, dir, ck, _dir_lock) = prepare(args)?;
-    let opts = erher_learner::distributed::LearnerOptions {
+    let opts = erher_learner::loops::distributed::LearnerOptions {
         run_id,
-        session: erher_learner::session::SessionOptions { target_success, progress: args.progress },
+        session: erher_learner::loops::session::SessionOptions { target_success, progress: args.progress },
         resume: ck.as_ref(),
         started_ms,
         learner,
         remote,
     };
-    let s = erher_learner::distributed::run(&cfg, &dir, &opts)?;
+    let s = erher_learner::loops::distributed::run(&cfg, &dir, &opts)?;
     print_summary(&dir, &s);
     Ok(())
 }

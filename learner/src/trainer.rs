@@ -13,10 +13,11 @@ use erher_common::{Episode, EpisodeKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::batch::Batch;
+use crate::ddpg::precision::PrecisionChoice;
 use crate::ddpg::{Ddpg, DdpgParams, UpdateStats};
-use crate::precision::PrecisionChoice;
-use crate::ranking::RankStats;
-use crate::replay::{Batch, ReplayBuffer, ReplayConfig, ReplayError};
+use crate::her::ranking::RankStats;
+use crate::her::replay::{ReplayBuffer, ReplayConfig, ReplayError};
 
 /// Monotonic counters of a run (saved in checkpoints).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -35,7 +36,7 @@ pub struct Counters {
 
 /// Losses and counts accumulated since the last metrics row (saved in checkpoints, so a resumed
 /// run's first row covers its whole epoch; the ranker's counts travel separately, see
-/// [`crate::replay::ReplayBuffer::add_rank_counts`]).
+/// [`crate::her::replay::ReplayBuffer::add_rank_counts`]).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     pub updates: u64,
@@ -111,7 +112,7 @@ impl Trainer {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6c65_6172_6e65_7200);
         let d = &cfg.ddpg;
         let clip = cfg.norm_clip();
-        let precision = crate::precision::for_config(cfg);
+        let precision = crate::ddpg::precision::for_config(cfg);
         let params = DdpgParams {
             gamma: cfg.gamma(),
             polyak: d.polyak,
@@ -161,7 +162,7 @@ impl Trainer {
 
     /// Takes finished training episodes: into the buffer, and through the HER sampler into the
     /// normalizer (as baselines does). Evaluation episodes are not the trainer's (the loops give
-    /// them to [`crate::evaluation::EvalBook`]) and are skipped.
+    /// them to [`crate::loops::evaluation::EvalBook`]) and are skipped.
     pub fn ingest(&mut self, episodes: &[Episode]) -> Result<(), TrainerError> {
         let mut new_train = 0;
         for ep in episodes {

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use erher_learner::control::Control;
+use erher_learner::loops::control::Control;
 
 #[test]
 fn a_sigterm_right_after_start_is_a_stop_request_not_the_default_death() {

@@ -30,7 +30,7 @@ use rand::{Rng, SeedableRng};
 static SERIAL: Mutex<()> = Mutex::new(());
 /// Upper bound of one test.
 const LIMIT: Duration = Duration::from_secs(240);
-/// The columns every metrics row has (learner/src/metrics.rs).
+/// The columns every metrics row has (learner/src/run/row.rs).
 const METRICS_COLUMNS: [&str; 21] = [
     "epoch",
     "wall_secs",

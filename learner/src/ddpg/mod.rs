@@ -20,6 +20,7 @@
 pub mod adam;
 pub mod engine;
 pub mod mlp;
+pub mod precision;
 
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::MlpShape;
@@ -31,7 +32,7 @@ pub use engine::ResolvedPrecision;
 use engine::{Coefs, Losses, Masters, Workspace};
 pub use mlp::Mlp;
 
-use crate::replay::Batch;
+use crate::batch::Batch;
 
 /// DDPG hyperparameters.
 #[derive(Debug, Clone, Copy, PartialEq)]

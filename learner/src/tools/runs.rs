@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use erher_common::TaskId;
 use erher_common::config::{Config, RankRule};
 
-use crate::curve::{Band, EvalPoint, SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
+use crate::run::curve::{Band, EvalPoint, SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
 
 /// A problem with the tools' inputs or outputs; every message names the file (and line).
 #[derive(Debug, thiserror::Error)]
@@ -150,7 +150,7 @@ impl RunData {
         first_at_or_above(&self.points, level).map(|p| p.env_steps)
     }
 
-    /// Env steps at the first epoch from which success stays ≥ `level` (see [`crate::curve`]).
+    /// Env steps at the first epoch from which success stays ≥ `level` (see [`crate::run::curve`]).
     pub fn sustained_steps_to(&self, level: f64) -> Option<u64> {
         sustained_at_or_above(&self.points, level, SUSTAIN_EPOCHS).map(|p| p.env_steps)
     }
@@ -169,7 +169,7 @@ pub struct Group {
 }
 
 impl Group {
-    /// Every run's complete evaluations, for [`crate::curve::aggregate_curve`].
+    /// Every run's complete evaluations, for [`crate::run::curve::aggregate_curve`].
     pub fn curves(&self) -> Vec<&[EvalPoint]> {
         self.runs.iter().map(|r| r.points.as_slice()).collect()
     }

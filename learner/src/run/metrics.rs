@@ -1,12 +1,12 @@
-//! Metrics of a run: one row per epoch ([`crate::row`]), appended to `metrics.csv`,
+//! Metrics of a run: one row per epoch ([`crate::run::row`]), appended to `metrics.csv`,
 //! `metrics.jsonl` and a TensorBoard event file in the run folder.
 
 use std::fs::File;
 use std::io::Write;
 use std::path::Path;
 
-pub use crate::row::{COLUMNS, MetricsRow};
-use crate::tensorboard;
+pub use crate::run::row::{COLUMNS, MetricsRow};
+use crate::run::tensorboard;
 
 /// Appends rows to `metrics.csv` and `metrics.jsonl`, one whole line at a time.
 ///
@@ -18,7 +18,7 @@ use crate::tensorboard;
 pub struct MetricsWriter {
     csv: AppendFile,
     jsonl: AppendFile,
-    /// TensorBoard scalars (see [`crate::tensorboard`]), same all-or-nothing appends.
+    /// TensorBoard scalars (see [`crate::run::tensorboard`]), same all-or-nothing appends.
     tb: AppendFile,
 }
 

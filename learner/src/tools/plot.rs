@@ -20,8 +20,8 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{FontStyle, register_font};
 
-use crate::curve::{Band, CurvePoint, aggregate_curve};
-use crate::runs::{self, Group, ToolError, csv_field};
+use crate::run::curve::{Band, CurvePoint, aggregate_curve};
+use crate::tools::runs::{self, Group, ToolError, csv_field};
 
 /// Environment variable naming the TTF font to render text with.
 pub const FONT_ENV: &str = "ERHER_FONT";

@@ -7,8 +7,8 @@ use erher_common::quota::broadcast_plan;
 use erher_common::wire::{MAX_EVAL_ACTORS, PolicySnapshot, WeightsMsg};
 use tracing::warn;
 
-use crate::delivery::ActorBook;
-use crate::session::Session;
+use crate::loops::delivery::ActorBook;
+use crate::loops::session::Session;
 use crate::trainer::Trainer;
 
 /// Actors heard from this recently count for the quota.
@@ -49,7 +49,7 @@ fn evaluators(book: &ActorBook) -> Vec<u32> {
 }
 
 /// Leaves out of the evaluators an actor that owes its share for too long (see
-/// [`crate::eval_duty`]), so its episodes go to the others.
+/// [`crate::loops::eval_duty`]), so its episodes go to the others.
 pub(super) fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
     let listed = evaluators(book);
     let owes = |id| {
@@ -60,7 +60,7 @@ pub(super) fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
     for id in book.eval_duty.review(&listed, owes, Instant::now()) {
         warn!(
             actor = id,
-            secs = crate::eval_duty::SILENCE.as_secs(),
+            secs = crate::loops::eval_duty::SILENCE.as_secs(),
             "an actor sent none of its evaluation episodes in time: its share goes to the others \
              (it may evaluate again in 5 minutes, or once it sends one)"
         );

@@ -14,7 +14,7 @@ use erher_common::EvalTag;
 use erher_common::eval::mark;
 use erher_common::wire::{EvalRequest, MAX_EVALS, PolicySnapshot};
 
-use crate::row::MetricsRow;
+use crate::run::row::MetricsRow;
 
 /// What one evaluation episode showed.
 #[derive(Debug, Clone, Copy, PartialEq)]

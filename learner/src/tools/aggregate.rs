@@ -1,23 +1,25 @@
-//! `erher-learner summarize`: per group of runs (a cell of the grid, see [`crate::runs`]) the
+//! `erher-learner summarize`: per group of runs (a cell of the grid, see [`crate::tools::runs`]) the
 //! statistics over its seeds, as `summary.md` (printed too), `summary.csv` and `comparison.png`
-//! (+ `.csv`, via [`crate::plot`], median and IQR by default):
+//! (+ `.csv`, via [`crate::tools::plot`], median and IQR by default):
 //!
-//! - env steps to the first and to the sustained eval success 0.5 and 0.9 ([`crate::curve`]):
+//! - env steps to the first and to the sustained eval success 0.5 and 0.9 ([`crate::run::curve`]):
 //!   median and range, a run that never got there counting as "not by the budget" (+∞);
 //! - eval success at 25 %, 50 % and 100 % of each run's budget ([`RunData::budget`]);
-//! - the area under the eval curve ([`crate::curve::auc`]), and with `--baseline` the difference of
+//! - the area under the eval curve ([`crate::run::curve::auc`]), and with `--baseline` the difference of
 //!   mean AUC against that group with a bootstrap interval, a Mann–Whitney p-value and a verdict
-//!   ([`crate::stats`]);
+//!   ([`crate::run::stats`]);
 //! - the ranker's kept share of proposed relabels;
 //! - the final success (last complete evaluation), mean ± std, as before.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use crate::curve::{Band, SUSTAIN_EPOCHS, auc, mean_std, success_at_fraction};
-use crate::plot::{self, format_steps};
-use crate::runs::{Group, RunData, RunSelection, ToolError, collect_groups, csv_field, task_title, write_file};
-use crate::stats::{self, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, Interval, MANN_WHITNEY_EXACT_MAX, MannWhitney, Spread};
+use crate::run::curve::{Band, SUSTAIN_EPOCHS, auc, mean_std, success_at_fraction};
+use crate::run::stats::{
+    self, BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, Interval, MANN_WHITNEY_EXACT_MAX, MannWhitney, Spread,
+};
+use crate::tools::plot::{self, format_steps};
+use crate::tools::runs::{Group, RunData, RunSelection, ToolError, collect_groups, csv_field, task_title, write_file};
 
 /// The success levels whose env steps are reported.
 pub const LEVELS: [f64; 2] = [0.5, 0.9];
@@ -35,7 +37,7 @@ pub struct Reach {
     /// Mean env steps over the runs that reached the level (first evaluation at or above it).
     pub mean_steps: Option<f64>,
     pub reached: usize,
-    /// The same for the sustained definition (see [`crate::curve`]).
+    /// The same for the sustained definition (see [`crate::run::curve`]).
     pub sustained_mean_steps: Option<f64>,
     pub sustained: usize,
     pub runs: usize,
@@ -70,7 +72,7 @@ pub struct GroupStats {
     pub to_0_9: Reach,
     /// Success at each of [`FRACTIONS`] of the budget over the runs that have a value.
     pub at_fraction: [Option<Spread>; 3],
-    /// Per-run AUC (see [`crate::curve::auc`]), in run order.
+    /// Per-run AUC (see [`crate::run::curve::auc`]), in run order.
     pub aucs: Vec<f64>,
     pub auc_mean: Option<f64>,
     pub auc: Option<Spread>,
@@ -590,8 +592,8 @@ pub fn run_summarize(args: &SummarizeArgs) -> Result<(), ToolError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::curve::EvalPoint;
-    use crate::runs::{RankTotals, parse_metrics};
+    use crate::run::curve::EvalPoint;
+    use crate::tools::runs::{RankTotals, parse_metrics};
     use std::path::Path;
 
     fn run(points: &[(u64, f64)]) -> RunData {

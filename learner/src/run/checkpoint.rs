@@ -20,8 +20,8 @@ use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
 use crate::ddpg::to_vec;
-use crate::replay::ReplayState;
-use crate::rundir::Summary;
+use crate::her::replay::ReplayState;
+use crate::run::rundir::Summary;
 use crate::trainer::{Counters, Trainer, Window};
 
 const TRAILER: &[u8; 4] = b"CRC1";

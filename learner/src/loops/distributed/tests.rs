@@ -14,7 +14,7 @@ use erher_common::wire::WeightsMsg;
 use erher_common::{Episode, EpisodeKind, EpisodeMeta, EvalTag};
 
 use super::*;
-use crate::row::COLUMNS;
+use crate::run::row::COLUMNS;
 
 /// A synthetic episode: `success` decides the last step's flag.
 fn episode(task: TaskId, meta: EpisodeMeta, success: bool) -> Episode {
@@ -244,7 +244,7 @@ fn two_actors_share_each_evaluation_without_running_an_episode_twice() {
 
 /// An actor id that sends training episodes but never its evaluation share (issue 25: the
 /// epoch rows stayed incomplete for good) is left out of the evaluators after
-/// [`crate::eval_duty::SILENCE`]; the other actor runs its share and every row completes.
+/// [`crate::loops::eval_duty::SILENCE`]; the other actor runs its share and every row completes.
 #[test]
 fn an_actor_that_never_evaluates_loses_its_share_and_the_rows_complete() {
     let cfg = small_config();

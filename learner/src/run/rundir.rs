@@ -20,7 +20,7 @@ use anyhow::{Context, bail};
 use erher_common::config::{Config, HerMode, RankRule};
 use serde::Serialize;
 
-use crate::curve::{EvalPoint, LevelReached};
+use crate::run::curve::{EvalPoint, LevelReached};
 
 /// Creates a fresh run folder (refusing one that already holds a run) and saves the config.
 pub fn create(dir: &Path, cfg: &Config) -> anyhow::Result<PathBuf> {
@@ -38,7 +38,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// What a run reached, written to `summary.json`. Levels are read off the complete
-/// evaluations (see [`crate::curve`]); `evals` is that curve.
+/// evaluations (see [`crate::run::curve`]); `evals` is that curve.
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Summary {
     pub task: String,
@@ -68,7 +68,7 @@ pub struct Summary {
     #[serde(default)]
     pub secs_to_0_9: Option<f64>,
     /// The same for the first epoch from which the success stays at or above the level for
-    /// [`crate::curve::SUSTAIN_EPOCHS`] consecutive epochs.
+    /// [`crate::run::curve::SUSTAIN_EPOCHS`] consecutive epochs.
     #[serde(default)]
     pub sustained_steps_to_0_5: Option<u64>,
     #[serde(default)]
@@ -151,7 +151,7 @@ impl Summary {
 
     /// Folds one written metrics row in: a complete evaluation is a point of the curve; an
     /// incomplete one is only counted.
-    pub fn observe_row(&mut self, row: &crate::metrics::MetricsRow) {
+    pub fn observe_row(&mut self, row: &crate::run::metrics::MetricsRow) {
         match row.eval_success {
             Some(success) if row.eval_complete => self.observe_eval(EvalPoint {
                 epoch: row.epoch,
@@ -182,7 +182,7 @@ pub fn init_tracing(dir: Option<&Path>, name: &str) {
     use tracing_subscriber::prelude::*;
     let filter = || EnvFilter::try_from_env("ERHER_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
     let stderr = tracing_subscriber::fmt::layer()
-        .with_writer(crate::progress::progress_stderr)
+        .with_writer(crate::run::progress::progress_stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)
         .with_filter(filter());

@@ -17,13 +17,13 @@ use erher_common::wire::PolicySnapshot;
 use erher_common::{Episode, EvalTag};
 use tracing::{info, warn};
 
-use crate::checkpoint::{self, LoopState, RngState};
-use crate::control::Control;
-use crate::evaluation::{EvalBook, EvalResult, Recorded};
-use crate::metrics::{MetricsWriter, RateClock};
-use crate::progress::{Progress, ProgressMode};
-use crate::row::MetricsRow;
-use crate::rundir::Summary;
+use crate::loops::control::Control;
+use crate::loops::evaluation::{EvalBook, EvalResult, Recorded};
+use crate::run::checkpoint::{self, LoopState, RngState};
+use crate::run::metrics::{MetricsWriter, RateClock};
+use crate::run::progress::{Progress, ProgressMode};
+use crate::run::row::MetricsRow;
+use crate::run::rundir::Summary;
 use crate::trainer::Trainer;
 
 /// Why a run stopped; serialized (in `summary.json`) with the stable names of [`Self::as_str`].

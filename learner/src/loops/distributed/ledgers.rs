@@ -1,11 +1,11 @@
 //! The actors' episode ledgers, read against what this learner received (see
-//! [`crate::delivery`]): the losses at the stop, and what a restarted actor's previous process lost.
+//! [`crate::loops::delivery`]): the losses at the stop, and what a restarted actor's previous process lost.
 
 use std::path::{Path, PathBuf};
 
 use tracing::{info, warn};
 
-use crate::delivery::{ActorBook, LossReport};
+use crate::loops::delivery::{ActorBook, LossReport};
 
 /// Where actors keep their episode ledgers (`erher-actor run --ledger`).
 pub fn ledger_dir(run_dir: &Path) -> PathBuf {
@@ -22,7 +22,7 @@ fn pid_alive(pid: u32) -> bool {
     })
 }
 
-/// Accounts the run's ledgers against what this learner received (see [`crate::delivery`]).
+/// Accounts the run's ledgers against what this learner received (see [`crate::loops::delivery`]).
 pub(super) fn account_losses(book: &ActorBook, run_dir: &Path, started_ms: u64) -> Option<LossReport> {
     match erher_common::ledger::read_dir(&ledger_dir(run_dir)) {
         Ok(scan) => {

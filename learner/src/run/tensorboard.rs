@@ -11,9 +11,9 @@
 //! Value   { 1: string tag, 2: float simple_value }
 //! ```
 //!
-//! The encoders are pure; [`crate::metrics::MetricsWriter`] does the file I/O.
+//! The encoders are pure; [`crate::run::metrics::MetricsWriter`] does the file I/O.
 
-use crate::row::MetricsRow;
+use crate::run::row::MetricsRow;
 
 /// The first event of every file.
 pub const FILE_VERSION: &str = "brain.Event:2";

@@ -18,7 +18,8 @@ use erher_common::goal::{goal_distance, sparse_reward};
 use erher_common::{Episode, TaskId};
 use rand::Rng;
 
-use crate::ranking::{RankRule, RankStats, keeps};
+use crate::batch::Batch;
+use crate::her::ranking::{RankRule, RankStats, keeps};
 
 /// `goal_t` value of an entry that keeps the episode's original goal.
 const ORIGINAL: u8 = u8::MAX;
@@ -60,27 +61,6 @@ pub enum ReplayError {
     Shape(String),
     #[error("episode length {0} is above the supported maximum of 254 steps")]
     TooLong(usize),
-}
-
-/// A sampled minibatch of raw (unnormalized) transitions; `n` rows are valid.
-#[derive(Debug, Clone, Default)]
-pub struct Batch {
-    pub n: usize,
-    pub o: Vec<f32>,
-    pub o2: Vec<f32>,
-    pub g: Vec<f32>,
-    pub u: Vec<f32>,
-    pub r: Vec<f32>,
-}
-
-impl Batch {
-    fn reset(&mut self, rows: usize, od: usize, gd: usize, ad: usize) {
-        self.n = 0;
-        for (v, d) in [(&mut self.o, od), (&mut self.o2, od), (&mut self.g, gd), (&mut self.u, ad), (&mut self.r, 1)] {
-            v.clear();
-            v.reserve(rows * d);
-        }
-    }
 }
 
 /// The replay buffer.

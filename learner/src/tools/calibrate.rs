@@ -2,7 +2,7 @@
 //! under the initial, mostly random policy, as the paper computes Table I's "distance range".
 //!
 //! Episodes are run with a fresh [`Trainer`]'s initial actor and the baselines exploration noise
-//! (as in [`crate::serial`]); at every time step, k future goals are proposed exactly as the
+//! (as in [`crate::loops::serial`]); at every time step, k future goals are proposed exactly as the
 //! insert path of the replay buffer does (t' uniform in t+1..=T) and `‖ag[t'] − g‖` is recorded.
 //! Quantiles are exact (linear interpolation between order statistics, numpy's default).
 
@@ -20,7 +20,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::ranking::RankStats;
+use crate::her::ranking::RankStats;
 use crate::trainer::{Trainer, TrainerError};
 
 /// Errors of a calibration run.

@@ -14,8 +14,8 @@ use erher_common::cpu::{CpuInfo, this_cpu};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::batch::Batch;
 use crate::ddpg::{Ddpg, DdpgParams, ResolvedPrecision};
-use crate::replay::Batch;
 
 /// A resolved precision and why it was chosen.
 #[derive(Debug, Clone, PartialEq)]

@@ -22,9 +22,10 @@ use erher_common::{Episode, TaskId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::batch::Batch;
 use crate::ddpg::ResolvedPrecision;
-use crate::precision::{bench_batch, bench_ddpg};
-use crate::replay::{Batch, ReplayBuffer, ReplayConfig};
+use crate::ddpg::precision::{bench_batch, bench_ddpg};
+use crate::her::replay::{ReplayBuffer, ReplayConfig};
 
 /// `erher-learner bench` flags.
 #[derive(Debug, Clone, clap::Args)]

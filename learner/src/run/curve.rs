@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::stats;
+use crate::run::stats;
 
 /// Consecutive epochs a level must hold to count as sustained.
 pub const SUSTAIN_EPOCHS: usize = 3;
@@ -116,7 +116,7 @@ pub struct CurvePoint {
     pub max: f64,
     pub n_runs: usize,
     pub median: f64,
-    /// First and third quartile (linear interpolation, see [`crate::stats::quantile`]).
+    /// First and third quartile (linear interpolation, see [`crate::run::stats::quantile`]).
     pub q1: f64,
     pub q3: f64,
 }

@@ -93,7 +93,7 @@ impl MetricsRow {
 
 impl MetricsRow {
     /// A row from the trainer's counters and the window of statistics since the last row (its
-    /// evaluation is filled in by [`crate::evaluation::EvalBook`]).
+    /// evaluation is filled in by [`crate::loops::evaluation::EvalBook`]).
     pub fn from_window(
         epoch: u64,
         wall_secs: f64,

@@ -24,9 +24,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tracing::info;
 
-use crate::checkpoint::{self, Checkpoint, RngState};
-use crate::rundir::Summary;
-use crate::session::{Session, SessionOptions, StopReason};
+use crate::loops::session::{Session, SessionOptions, StopReason};
+use crate::run::checkpoint::{self, Checkpoint, RngState};
+use crate::run::rundir::Summary;
 use crate::trainer::Trainer;
 
 /// Options of a serial run beyond the config.

@@ -1,14 +1,14 @@
 //! `erher-learner race-report`: how long runs took to a target success, seed by seed, as
 //! `deploy/race.sh` prints it: wall seconds and env steps at the first complete evaluation at or
-//! above the target (and at the sustained point, see [`crate::curve`]), the precision, the CPU,
+//! above the target (and at the sustained point, see [`crate::run::curve`]), the precision, the CPU,
 //! the median over seeds per group and, with a second group (e.g. `--label baseline=...`), the
 //! env-steps ratio on the same seeds.
 
 use std::fmt::Write as _;
 
-use crate::curve::{SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
-use crate::rundir::Summary;
-use crate::runs::{RunData, RunSelection, ToolError, collect_groups};
+use crate::run::curve::{SUSTAIN_EPOCHS, first_at_or_above, sustained_at_or_above};
+use crate::run::rundir::Summary;
+use crate::tools::runs::{RunData, RunSelection, ToolError, collect_groups};
 
 /// `erher-learner race-report` flags.
 #[derive(Debug, Clone, clap::Args)]

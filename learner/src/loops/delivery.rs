@@ -43,7 +43,7 @@ pub struct ActorBook {
     current: BTreeMap<u32, u64>,
     heard: BTreeMap<u32, Instant>,
     /// Which actors the evaluations may count on.
-    pub eval_duty: crate::eval_duty::EvalDuty,
+    pub eval_duty: crate::loops::eval_duty::EvalDuty,
 }
 
 /// The accounting of one incarnation.

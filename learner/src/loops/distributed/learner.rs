@@ -21,11 +21,11 @@ use tracing::{info, warn};
 use super::ledgers::{self, account_losses, log_restart};
 use super::weights::{active, policy_snapshot, review_eval_duty, weights_msg};
 use super::{EVAL_DRAIN, HEARTBEAT, LearnerOptions, unix_ms};
-use crate::admission::{Refusals, admit};
-use crate::checkpoint;
-use crate::delivery::ActorBook;
-use crate::rundir::Summary;
-use crate::session::{Session, StopReason};
+use crate::loops::admission::{Refusals, admit};
+use crate::loops::delivery::ActorBook;
+use crate::loops::session::{Session, StopReason};
+use crate::run::checkpoint;
+use crate::run::rundir::Summary;
 use crate::trainer::Trainer;
 
 /// The learner loop's state over an episode source `S` and a weights publisher `P`.
@@ -420,7 +420,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
             report[key] = value;
         }
         let finished = self.session.finish(&self.trainer, reason, &[])?;
-        crate::rundir::write_atomic(
+        crate::run::rundir::write_atomic(
             &self.run_dir.join("transport.json"),
             serde_json::to_string_pretty(&report)?.as_bytes(),
         )?;

@@ -9,7 +9,7 @@
 //!
 //! Evaluation (see [`erher_common::eval`]): at every epoch's end the learner publishes a new
 //! version and opens its evaluation; the weights messages carry the request until its
-//! `train.eval_episodes` episodes have arrived, and the row is written then ([`crate::session::Session`]). The
+//! `train.eval_episodes` episodes have arrived, and the row is written then ([`crate::loops::session::Session`]). The
 //! learner keeps training meanwhile. At a budget or target stop it takes no more training data,
 //! does the updates the data it has allows, and waits (up to [`EVAL_DRAIN`]) for the evaluations
 //! still open; at a signal it stops at once.
@@ -32,9 +32,9 @@ use erher_common::transport::merge::{Fanout, MergedSource};
 use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
 use tracing::info;
 
-use crate::checkpoint::Checkpoint;
-use crate::rundir::Summary;
-use crate::session::SessionOptions;
+use crate::loops::session::SessionOptions;
+use crate::run::checkpoint::Checkpoint;
+use crate::run::rundir::Summary;
 
 mod learner;
 mod ledgers;
