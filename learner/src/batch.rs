@@ -3,13 +3,13 @@
 
 /// A sampled minibatch of raw (unnormalized) transitions; `n` rows are valid.
 #[derive(Debug, Clone, Default)]
-pub struct Batch {
-    pub n: usize,
-    pub o: Vec<f32>,
-    pub o2: Vec<f32>,
-    pub g: Vec<f32>,
-    pub u: Vec<f32>,
-    pub r: Vec<f32>,
+pub(crate) struct Batch {
+    pub(crate) n: usize,
+    pub(crate) o: Vec<f32>,
+    pub(crate) o2: Vec<f32>,
+    pub(crate) g: Vec<f32>,
+    pub(crate) u: Vec<f32>,
+    pub(crate) r: Vec<f32>,
 }
 
 impl Batch {

@@ -12,7 +12,7 @@ use erher_common::config::{Config, HerMode, Precision, RankRule, check_threshold
 
 /// A ranking threshold flag: a distance, or `none` for plain HER.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ThresholdArg {
+pub(crate) enum ThresholdArg {
     None,
     Distance(f64),
 }
@@ -34,44 +34,44 @@ impl std::str::FromStr for ThresholdArg {
 pub struct TrainArgs {
     /// TOML config file (see configs/); flags below override it.
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Task: fetch-reach, fetch-push, fetch-pick-and-place, fetch-slide, hand-reach (or gym ids).
     #[arg(long)]
-    pub task: Option<TaskId>,
+    pub(crate) task: Option<TaskId>,
     /// Experience Ranking threshold as a distance in goal units (the paper's -0.3 is 0.3), or
     /// `none` for plain HER.
     #[arg(long, allow_hyphen_values = true)]
-    pub threshold: Option<ThresholdArg>,
+    pub(crate) threshold: Option<ThresholdArg>,
     /// Ranking rule: paper (insertion-time, d(g', g)) or released-code (sample-time mask).
     #[arg(long, value_parser = parse_rule)]
-    pub rule: Option<RankRule>,
+    pub(crate) rule: Option<RankRule>,
     /// Relabelling mode: insert (Algorithm 1) or sample (baselines).
     #[arg(long, value_parser = parse_mode)]
-    pub her_mode: Option<HerMode>,
+    pub(crate) her_mode: Option<HerMode>,
     #[arg(long)]
-    pub seed: Option<u64>,
+    pub(crate) seed: Option<u64>,
     /// Stop after this many training environment steps.
     #[arg(long)]
-    pub env_steps: Option<u64>,
+    pub(crate) env_steps: Option<u64>,
     /// Stop after this many training episodes.
     #[arg(long)]
-    pub episodes: Option<u64>,
+    pub(crate) episodes: Option<u64>,
     /// Stop after this many seconds of wall time.
     #[arg(long)]
-    pub wall_secs: Option<f64>,
+    pub(crate) wall_secs: Option<f64>,
     /// Threads of the update (fp32: lanes over the batch's chunks; bf16: libtorch threads).
     #[arg(long)]
-    pub threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
     /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16), fp32 or bf16.
     #[arg(long)]
-    pub precision: Option<Precision>,
+    pub(crate) precision: Option<Precision>,
     /// How many baselines MPI workers the learner stands in for (batch and rollouts per cycle
     /// pooled; see `train.workers_equivalent`).
     #[arg(long)]
-    pub workers_equivalent: Option<usize>,
+    pub(crate) workers_equivalent: Option<usize>,
     /// Run folder (default: runs/<task>-s<seed>-<unix time>).
     #[arg(long, conflicts_with = "resume")]
-    pub run_dir: Option<PathBuf>,
+    pub(crate) run_dir: Option<PathBuf>,
     /// Continue the run in this folder from its newest checkpoint (same config; budget and
     /// thread flags may be given to extend it).
     #[arg(long)]
@@ -83,7 +83,7 @@ pub struct TrainArgs {
     /// (repeatable): `--set train.updates_per_cycle=20 --set her.schedule.kind=linear`. A
     /// resumed run takes only `checkpoint.*` and `budget.*` keys.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_set)]
-    pub sets: Vec<(String, String)>,
+    pub(crate) sets: Vec<(String, String)>,
 }
 
 fn parse_set(s: &str) -> Result<(String, String), String> {
@@ -94,7 +94,7 @@ fn parse_set(s: &str) -> Result<(String, String), String> {
 const RESUMABLE_SET_PREFIXES: [&str; 2] = ["checkpoint.", "budget."];
 
 /// A whole number in `lo..=hi` for a flag (clap names the flag in its error).
-pub fn count_in(s: &str, lo: usize, hi: usize) -> Result<usize, String> {
+pub(crate) fn count_in(s: &str, lo: usize, hi: usize) -> Result<usize, String> {
     let v: usize = s.trim().parse().map_err(|_| format!("`{s}` is not a whole number"))?;
     if !(lo..=hi).contains(&v) {
         return Err(format!("{v} is out of range {lo}..={hi}"));
@@ -103,7 +103,7 @@ pub fn count_in(s: &str, lo: usize, hi: usize) -> Result<usize, String> {
 }
 
 /// A finite number of seconds in `lo..=hi`.
-pub fn seconds_in(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
+pub(crate) fn seconds_in(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
     let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number"))?;
     if !(v >= lo && v <= hi) {
         return Err(format!("{v} must be a number of seconds in [{lo}, {hi}]"));
@@ -258,19 +258,19 @@ pub struct ExportArgs {
     /// The format to write: onnx (one graph from the raw observation and desired_goal to the
     /// action, the normalizer and max_u inside; check it with deploy/check_onnx.py).
     #[arg(long, value_enum)]
-    pub format: ExportFormat,
+    pub(crate) format: ExportFormat,
     /// A run or checkpoint folder (its policy/ export), or a folder holding policy.safetensors +
     /// policy.json.
     #[arg(long, value_name = "PATH")]
-    pub policy: PathBuf,
+    pub(crate) policy: PathBuf,
     /// The file to write (replaced atomically; only a regular file or a new path).
     #[arg(long, value_name = "FILE")]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
 }
 
 /// The formats of `erher-learner export`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ExportFormat {
+pub(crate) enum ExportFormat {
     Onnx,
 }
 

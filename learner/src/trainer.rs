@@ -25,29 +25,29 @@ pub struct Counters {
     /// Training environment steps inserted.
     pub env_steps: u64,
     /// Training episodes inserted.
-    pub episodes: u64,
+    pub(crate) episodes: u64,
     /// Evaluation episodes counted (never inserted, never env steps).
-    pub eval_episodes: u64,
+    pub(crate) eval_episodes: u64,
     /// Gradient updates done.
     pub updates: u64,
     /// Version of the actor weights (bumped at every broadcast / policy sync).
-    pub policy_version: u64,
+    pub(crate) policy_version: u64,
 }
 
 /// Losses and counts accumulated since the last metrics row (saved in checkpoints, so a resumed
 /// run's first row covers its whole epoch; the ranker's counts travel separately, see
 /// [`crate::her::replay::ReplayBuffer::add_rank_counts`]).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Window {
-    pub updates: u64,
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub mean_q: f64,
-    pub rows: u64,
-    pub train_episodes: u64,
-    pub train_success: f64,
+pub(crate) struct Window {
+    pub(crate) updates: u64,
+    pub(crate) critic_loss: f64,
+    pub(crate) actor_loss: f64,
+    pub(crate) mean_q: f64,
+    pub(crate) rows: u64,
+    pub(crate) train_episodes: u64,
+    pub(crate) train_success: f64,
     #[serde(skip)]
-    pub rank: RankStats,
+    pub(crate) rank: RankStats,
 }
 
 impl Window {
@@ -63,16 +63,16 @@ impl Window {
         (n > 0).then(|| total / n as f64)
     }
 
-    pub fn critic_loss(&self) -> Option<f64> {
+    pub(crate) fn critic_loss(&self) -> Option<f64> {
         Self::mean(self.critic_loss, self.updates)
     }
-    pub fn actor_loss(&self) -> Option<f64> {
+    pub(crate) fn actor_loss(&self) -> Option<f64> {
         Self::mean(self.actor_loss, self.updates)
     }
-    pub fn mean_q(&self) -> Option<f64> {
+    pub(crate) fn mean_q(&self) -> Option<f64> {
         Self::mean(self.mean_q, self.updates)
     }
-    pub fn train_success(&self) -> Option<f64> {
+    pub(crate) fn train_success(&self) -> Option<f64> {
         Self::mean(self.train_success, self.train_episodes)
     }
 }
@@ -88,17 +88,17 @@ pub enum TrainerError {
 
 /// The learner.
 #[derive(Debug)]
-pub struct Trainer {
-    pub cfg: Config,
+pub(crate) struct Trainer {
+    pub(crate) cfg: Config,
     /// The precision the updates run in, and why.
-    pub precision: PrecisionChoice,
-    pub buffer: ReplayBuffer,
-    pub ddpg: Ddpg,
-    pub o_norm: Normalizer,
-    pub g_norm: Normalizer,
-    pub rng: ChaCha8Rng,
-    pub counters: Counters,
-    pub window: Window,
+    pub(crate) precision: PrecisionChoice,
+    pub(crate) buffer: ReplayBuffer,
+    pub(crate) ddpg: Ddpg,
+    pub(crate) o_norm: Normalizer,
+    pub(crate) g_norm: Normalizer,
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) counters: Counters,
+    pub(crate) window: Window,
     batch: Batch,
     clip: NormClip,
     o_stats: NormStats,
@@ -107,7 +107,7 @@ pub struct Trainer {
 
 impl Trainer {
     /// A fresh learner for a validated config.
-    pub fn new(cfg: &Config) -> Result<Self, TrainerError> {
+    pub(crate) fn new(cfg: &Config) -> Result<Self, TrainerError> {
         let spec = cfg.task.spec();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x6c65_6172_6e65_7200);
         let d = &cfg.ddpg;
@@ -156,14 +156,14 @@ impl Trainer {
     }
 
     /// The ranking threshold in force now.
-    pub fn threshold(&self) -> Option<f64> {
+    pub(crate) fn threshold(&self) -> Option<f64> {
         self.cfg.threshold_at(self.counters.env_steps)
     }
 
     /// Takes finished training episodes: into the buffer, and through the HER sampler into the
     /// normalizer (as baselines does). Evaluation episodes are not the trainer's (the loops give
     /// them to [`crate::loops::evaluation::EvalBook`]) and are skipped.
-    pub fn ingest(&mut self, episodes: &[Episode]) -> Result<(), TrainerError> {
+    pub(crate) fn ingest(&mut self, episodes: &[Episode]) -> Result<(), TrainerError> {
         let mut new_train = 0;
         for ep in episodes {
             match ep.meta.kind {
@@ -191,20 +191,20 @@ impl Trainer {
     }
 
     /// Recomputes the normalizer statistics the updates and the policy use.
-    pub fn refresh_stats(&mut self) {
+    pub(crate) fn refresh_stats(&mut self) {
         self.o_stats = self.o_norm.stats();
         self.g_stats = self.g_norm.stats();
     }
 
     /// Updates the inserted data allows but that have not been done yet.
-    pub fn updates_due(&self) -> u64 {
+    pub(crate) fn updates_due(&self) -> u64 {
         let t = &self.cfg.train;
         let allowed = self.counters.episodes * t.updates_per_cycle as u64 / self.cfg.episodes_per_cycle() as u64;
         allowed.saturating_sub(self.counters.updates)
     }
 
     /// One gradient step (and a target update at the end of each cycle of updates).
-    pub fn train_step(&mut self) -> Option<UpdateStats> {
+    pub(crate) fn train_step(&mut self) -> Option<UpdateStats> {
         let thr = self.threshold();
         self.buffer.sample(self.cfg.batch_size(), thr, &mut self.rng, &mut self.batch);
         let stats = self.ddpg.update(&self.batch, &self.o_stats, &self.g_stats);
@@ -220,18 +220,18 @@ impl Trainer {
     }
 
     /// The actor's weights and normalizer statistics, for actors and exports.
-    pub fn policy_snapshot(&self) -> (Vec<f32>, NormStats, NormStats) {
+    pub(crate) fn policy_snapshot(&self) -> (Vec<f32>, NormStats, NormStats) {
         (self.ddpg.actor_params(), self.o_stats.clone(), self.g_stats.clone())
     }
 
     /// A plain-Rust policy with the current weights.
-    pub fn make_policy(&self) -> Result<ActorPolicy, PolicyError> {
+    pub(crate) fn make_policy(&self) -> Result<ActorPolicy, PolicyError> {
         let (p, o, g) = self.policy_snapshot();
         ActorPolicy::new(self.ddpg.actor.shape.clone(), p, o, g, self.clip, self.cfg.ddpg.max_u as f32)
     }
 
     /// Refreshes `policy` with the current weights.
-    pub fn sync_policy(&mut self, policy: &mut ActorPolicy) -> Result<(), PolicyError> {
+    pub(crate) fn sync_policy(&mut self, policy: &mut ActorPolicy) -> Result<(), PolicyError> {
         let (p, o, g) = self.policy_snapshot();
         policy.update(&p, o, g)?;
         self.counters.policy_version += 1;
@@ -239,7 +239,7 @@ impl Trainer {
     }
 
     /// Takes the window (losses, successes, ranker counts) for a metrics row and starts a new one.
-    pub fn take_window(&mut self) -> Window {
+    pub(crate) fn take_window(&mut self) -> Window {
         let mut w = std::mem::take(&mut self.window);
         w.rank = self.buffer.take_rank_stats();
         w

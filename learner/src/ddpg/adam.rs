@@ -5,26 +5,26 @@ use tch::{Kind, Tensor};
 
 /// Adam state of one network.
 #[derive(Debug)]
-pub struct Adam {
-    pub lr: f64,
-    pub beta1: f64,
-    pub beta2: f64,
-    pub eps: f64,
-    pub m: Tensor,
-    pub v: Tensor,
-    pub t: u64,
+pub(crate) struct Adam {
+    pub(crate) lr: f64,
+    pub(crate) beta1: f64,
+    pub(crate) beta2: f64,
+    pub(crate) eps: f64,
+    pub(crate) m: Tensor,
+    pub(crate) v: Tensor,
+    pub(crate) t: u64,
     scratch: [Tensor; 2],
 }
 
 impl Adam {
-    pub fn new(n: usize, lr: f64) -> Self {
+    pub(crate) fn new(n: usize, lr: f64) -> Self {
         let z = || Tensor::zeros([n as i64], (Kind::Float, tch::Device::Cpu));
         Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, m: z(), v: z(), t: 0, scratch: [z(), z()] }
     }
 
     /// One step on `p` with gradient `g`: `m ← β1·m + (1−β1)·g`, `v ← β2·v + (1−β2)·g²`,
     /// `p ← p − lr·√(1−β2ᵗ)/(1−β1ᵗ) · m/(√v + ε)`.
-    pub fn step(&mut self, p: &mut Tensor, g: &Tensor) {
+    pub(crate) fn step(&mut self, p: &mut Tensor, g: &Tensor) {
         self.t += 1;
         let t = self.t as f64;
         let a = self.lr * (1.0 - self.beta2.powf(t)).sqrt() / (1.0 - self.beta1.powf(t));

@@ -24,13 +24,13 @@ use super::mlp::Mlp;
 /// The precision an update actually runs in (the config's `auto` resolved).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum ResolvedPrecision {
+pub(crate) enum ResolvedPrecision {
     Fp32,
     Bf16,
 }
 
 impl ResolvedPrecision {
-    pub fn kind(self) -> Kind {
+    pub(crate) fn kind(self) -> Kind {
         match self {
             ResolvedPrecision::Fp32 => Kind::Float,
             ResolvedPrecision::Bf16 => Kind::BFloat16,
@@ -67,10 +67,10 @@ fn linears(flat: &Tensor, mlp: &Mlp) -> Vec<Linear> {
 
 /// The fp32 master tensors an update reads and writes.
 pub(crate) struct Masters<'a> {
-    pub actor: &'a Tensor,
-    pub critic: &'a Tensor,
-    pub actor_t: &'a Tensor,
-    pub critic_t: &'a Tensor,
+    pub(crate) actor: &'a Tensor,
+    pub(crate) critic: &'a Tensor,
+    pub(crate) actor_t: &'a Tensor,
+    pub(crate) critic_t: &'a Tensor,
 }
 
 impl Masters<'_> {
@@ -128,7 +128,7 @@ struct Rows {
 /// Preallocated state of the update for one batch capacity, precision and lane count.
 pub(crate) struct Workspace {
     precision: ResolvedPrecision,
-    pub cap: usize,
+    pub(crate) cap: usize,
     actor: Mlp,
     critic: Mlp,
     /// Pointers of the masters the views below were made from (rebuilt if they move).
@@ -139,8 +139,8 @@ pub(crate) struct Workspace {
     actor_tk: Tensor,
     critic_tk: Tensor,
     /// A batch's gradients, fp32: the sum of its chunks' slots, in chunk order.
-    pub actor_g: Tensor,
-    pub critic_g: Tensor,
+    pub(crate) actor_g: Tensor,
+    pub(crate) critic_g: Tensor,
     /// fp32 view of the critic's last-layer gradient inside `critic_g`.
     c_glast: Linear,
     lanes: Vec<Lane>,
@@ -200,18 +200,18 @@ impl Slot {
 }
 /// What one update measured.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Losses {
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub mean_q: f64,
+pub(crate) struct Losses {
+    pub(crate) critic_loss: f64,
+    pub(crate) actor_loss: f64,
+    pub(crate) mean_q: f64,
 }
 
 /// Constants of the update.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Coefs {
-    pub gamma: f64,
-    pub clip_return: f64,
-    pub action_l2: f64,
+    pub(crate) gamma: f64,
+    pub(crate) clip_return: f64,
+    pub(crate) action_l2: f64,
 }
 
 fn zeros(shape: &[i64], kind: Kind) -> Tensor {
@@ -369,7 +369,7 @@ fn backward_hidden(
 impl Workspace {
     /// `lanes` threads share a batch's chunks (fp32; bf16 runs one chunk on one lane).
     #[allow(clippy::too_many_arguments)]
-    pub fn new(
+    pub(crate) fn new(
         precision: ResolvedPrecision,
         cap: usize,
         lanes: usize,
@@ -423,12 +423,12 @@ impl Workspace {
     }
 
     /// How many lanes share a batch's chunks.
-    pub fn lanes(&self) -> usize {
+    pub(crate) fn lanes(&self) -> usize {
         self.lanes.len()
     }
 
     /// Whether this workspace serves `precision`, `n` rows, `lanes` lanes and these masters.
-    pub fn fits(&self, precision: ResolvedPrecision, n: usize, lanes: usize, m: &Masters<'_>) -> bool {
+    pub(crate) fn fits(&self, precision: ResolvedPrecision, n: usize, lanes: usize, m: &Masters<'_>) -> bool {
         let fp32 = precision == ResolvedPrecision::Fp32;
         self.precision == precision
             && rows_per_chunk(precision, n) <= self.cap
@@ -446,7 +446,15 @@ impl Workspace {
     /// into its own slot, and the slots are summed in chunk order, so the result is the same for
     /// any number of lanes. bf16 runs the whole batch at once on one lane (its gradients are
     /// summed by the matmul in fp32, not across chunks in bf16), with libtorch's own threads.
-    pub fn gradients(&mut self, m: &Masters<'_>, c: Coefs, x: &[f32], x2: &[f32], u: &[f32], r: &[f32]) -> Losses {
+    pub(crate) fn gradients(
+        &mut self,
+        m: &Masters<'_>,
+        c: Coefs,
+        x: &[f32],
+        x2: &[f32],
+        u: &[f32],
+        r: &[f32],
+    ) -> Losses {
         let n = r.len();
         let (d, a) = (self.lanes[0].d_in, self.lanes[0].act);
         if self.precision == ResolvedPrecision::Bf16 {
@@ -635,7 +643,7 @@ impl Lane {
 
 /// Rows of one fp32 chunk (see [`Workspace::gradients`]), measured on a Xeon with AMX: 512 rows
 /// keep a chunk's activations in the core's L2 cache.
-pub const FP32_CHUNK: usize = 512;
+pub(crate) const FP32_CHUNK: usize = 512;
 
 /// The smallest half [`chunk_rows`] splits a batch into.
 const MIN_HALF: usize = 64;
@@ -646,7 +654,7 @@ const MIN_HALF: usize = 64;
 /// (AVX2), batch 256 (FetchReach's), alternating the two builds: 2 lanes 39-47k samples/s with
 /// two 128-row chunks against 24-27k with one; 1 lane 22.0-25.9k against 24.0-25.4k (the price
 /// of the smaller matmuls).
-pub fn chunk_rows(n: usize) -> usize {
+pub(crate) fn chunk_rows(n: usize) -> usize {
     if n > FP32_CHUNK {
         FP32_CHUNK
     } else if n >= 2 * MIN_HALF {
@@ -658,7 +666,7 @@ pub fn chunk_rows(n: usize) -> usize {
 
 /// Rows per chunk of a batch of `n` in `precision`: [`chunk_rows`] in fp32, the whole batch in
 /// bf16. The workspace's capacity is the largest this has been.
-pub fn rows_per_chunk(precision: ResolvedPrecision, n: usize) -> usize {
+pub(crate) fn rows_per_chunk(precision: ResolvedPrecision, n: usize) -> usize {
     if precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { n }
 }
 

@@ -3,24 +3,25 @@
 
 use erher_common::policy::MlpShape;
 use rand::Rng;
+#[cfg(test)]
 use tch::Tensor;
 
 /// An MLP over a flat parameter tensor in the layout of [`MlpShape`].
 #[derive(Debug, Clone)]
-pub struct Mlp {
-    pub shape: MlpShape,
+pub(crate) struct Mlp {
+    pub(crate) shape: MlpShape,
     /// `(weight offset, bias offset, n_in, n_out)` per linear layer.
     pub(crate) layers: Vec<(usize, usize, usize, usize)>,
 }
 
 impl Mlp {
-    pub fn new(shape: MlpShape) -> Self {
+    pub(crate) fn new(shape: MlpShape) -> Self {
         let layers = shape.layers();
         Mlp { shape, layers }
     }
 
     /// Glorot-uniform weights and zero biases (baselines' xavier initializer).
-    pub fn init_params<R: Rng>(&self, rng: &mut R) -> Vec<f32> {
+    pub(crate) fn init_params<R: Rng>(&self, rng: &mut R) -> Vec<f32> {
         let mut p = vec![0.0f32; self.shape.n_params()];
         for &(w, _, i, o) in &self.layers {
             let lim = (6.0 / (i + o) as f64).sqrt();
@@ -31,8 +32,9 @@ impl Mlp {
         p
     }
 
+    #[cfg(test)]
     /// Forward pass; ReLU between layers; the output is `max_u·tanh` when `tanh_scale` is set.
-    pub fn forward(&self, p: &Tensor, x: &Tensor, tanh_scale: Option<f64>) -> Tensor {
+    pub(crate) fn forward(&self, p: &Tensor, x: &Tensor, tanh_scale: Option<f64>) -> Tensor {
         let last = self.layers.len() - 1;
         let mut h = x.shallow_clone();
         for (li, &(w, b, i, o)) in self.layers.iter().enumerate() {

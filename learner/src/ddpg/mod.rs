@@ -17,68 +17,68 @@
 //! Tensor shapes are fixed by the validated config, so the panicking tch calls here cannot be
 //! reached by bad input.
 
-pub mod adam;
-pub mod engine;
-pub mod mlp;
-pub mod precision;
+pub(crate) mod adam;
+pub(crate) mod engine;
+pub(crate) mod mlp;
+pub(crate) mod precision;
 
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::MlpShape;
 use rand::Rng;
 use tch::Tensor;
 
-pub use adam::Adam;
-pub use engine::ResolvedPrecision;
+pub(crate) use adam::Adam;
+pub(crate) use engine::ResolvedPrecision;
 use engine::{Coefs, Losses, Masters, Workspace};
-pub use mlp::Mlp;
+pub(crate) use mlp::Mlp;
 
 use crate::batch::Batch;
 
 /// DDPG hyperparameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DdpgParams {
-    pub gamma: f64,
-    pub polyak: f64,
-    pub action_l2: f64,
-    pub actor_lr: f64,
-    pub critic_lr: f64,
-    pub max_u: f64,
-    pub clip: NormClip,
-    pub precision: ResolvedPrecision,
+pub(crate) struct DdpgParams {
+    pub(crate) gamma: f64,
+    pub(crate) polyak: f64,
+    pub(crate) action_l2: f64,
+    pub(crate) actor_lr: f64,
+    pub(crate) critic_lr: f64,
+    pub(crate) max_u: f64,
+    pub(crate) clip: NormClip,
+    pub(crate) precision: ResolvedPrecision,
     /// Threads of an update: in fp32 that many lanes share the batch's chunks, each on one
     /// libtorch thread, and with two or more the actor's and the critic's Adam steps run side
     /// by side; in bf16 libtorch's own threads over the whole batch
     /// ([`Ddpg::intra_op_threads`]).
-    pub threads: usize,
+    pub(crate) threads: usize,
 }
 
 /// Losses and statistics of one update.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct UpdateStats {
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub mean_q: f64,
-    pub rows: usize,
+pub(crate) struct UpdateStats {
+    pub(crate) critic_loss: f64,
+    pub(crate) actor_loss: f64,
+    pub(crate) mean_q: f64,
+    pub(crate) rows: usize,
 }
 
 /// Everything DDPG learns: networks, targets and optimizer state.
 #[derive(Debug)]
-pub struct Ddpg {
-    pub params: DdpgParams,
-    pub obs_dim: usize,
-    pub goal_dim: usize,
-    pub act_dim: usize,
-    pub actor: Mlp,
-    pub critic: Mlp,
+pub(crate) struct Ddpg {
+    pub(crate) params: DdpgParams,
+    pub(crate) obs_dim: usize,
+    pub(crate) goal_dim: usize,
+    pub(crate) act_dim: usize,
+    pub(crate) actor: Mlp,
+    pub(crate) critic: Mlp,
     /// fp32 masters. Replace their contents only in place (`copy_`): the update's buffers view
     /// them (a tensor moved elsewhere is noticed and the buffers rebuilt).
-    pub actor_p: Tensor,
-    pub critic_p: Tensor,
-    pub actor_t: Tensor,
-    pub critic_t: Tensor,
-    pub actor_opt: Adam,
-    pub critic_opt: Adam,
-    pub updates: u64,
+    pub(crate) actor_p: Tensor,
+    pub(crate) critic_p: Tensor,
+    pub(crate) actor_t: Tensor,
+    pub(crate) critic_t: Tensor,
+    pub(crate) actor_opt: Adam,
+    pub(crate) critic_opt: Adam,
+    pub(crate) updates: u64,
     ws: Option<Workspace>,
     // Reused host buffers for normalized inputs, scaled actions and rewards.
     x: Vec<f32>,
@@ -87,7 +87,7 @@ pub struct Ddpg {
 }
 
 impl Ddpg {
-    pub fn new<R: Rng>(
+    pub(crate) fn new<R: Rng>(
         obs_dim: usize,
         goal_dim: usize,
         act_dim: usize,
@@ -123,7 +123,7 @@ impl Ddpg {
 
     /// The libtorch thread count the caller should set (`tch::set_num_threads`) for this
     /// learner's updates: 1 in fp32 (the parallelism is across lanes), `threads` in bf16.
-    pub fn intra_op_threads(&self) -> i32 {
+    pub(crate) fn intra_op_threads(&self) -> i32 {
         match self.params.precision {
             ResolvedPrecision::Fp32 => 1,
             ResolvedPrecision::Bf16 => self.params.threads.max(1) as i32,
@@ -171,7 +171,7 @@ impl Ddpg {
     }
 
     /// One gradient step on both networks from a raw batch. Returns `None` for an empty batch.
-    pub fn update(&mut self, b: &Batch, os: &NormStats, gs: &NormStats) -> Option<UpdateStats> {
+    pub(crate) fn update(&mut self, b: &Batch, os: &NormStats, gs: &NormStats) -> Option<UpdateStats> {
         let l = self.gradients(b, os, gs)?;
         let ws = self.ws.as_ref()?;
         if ws.lanes() >= 2 {
@@ -194,19 +194,20 @@ impl Ddpg {
     }
 
     /// `target ← polyak·target + (1 − polyak)·main` for both networks.
-    pub fn update_targets(&mut self) {
+    pub(crate) fn update_targets(&mut self) {
         let w = 1.0 - self.params.polyak;
         let _ = self.actor_t.lerp_(&self.actor_p, w);
         let _ = self.critic_t.lerp_(&self.critic_p, w);
     }
 
     /// Copies the actor's parameters out (the weight broadcast payload).
-    pub fn actor_params(&self) -> Vec<f32> {
+    pub(crate) fn actor_params(&self) -> Vec<f32> {
         to_vec(&self.actor_p)
     }
 
+    #[cfg(test)]
     /// Deterministic actions `π(o, g)` for a batch of raw rows (used by tests and evaluation).
-    pub fn act_batch(&self, o: &[f32], g: &[f32], os: &NormStats, gs: &NormStats) -> Vec<f32> {
+    pub(crate) fn act_batch(&self, o: &[f32], g: &[f32], os: &NormStats, gs: &NormStats) -> Vec<f32> {
         let n = o.len() / self.obs_dim;
         let mut x = Vec::new();
         Self::normalize_inputs(o, g, (os, gs), self.params.clip, &mut x);
@@ -217,7 +218,7 @@ impl Ddpg {
 }
 
 /// Copies a float tensor into a Vec.
-pub fn to_vec(t: &Tensor) -> Vec<f32> {
+pub(crate) fn to_vec(t: &Tensor) -> Vec<f32> {
     let t = t.to_kind(tch::Kind::Float);
     let n = t.numel();
     let mut v = vec![0.0f32; n];

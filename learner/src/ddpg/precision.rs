@@ -19,14 +19,14 @@ use crate::ddpg::{Ddpg, DdpgParams, ResolvedPrecision};
 
 /// A resolved precision and why it was chosen.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PrecisionChoice {
-    pub precision: ResolvedPrecision,
-    pub reason: String,
+pub(crate) struct PrecisionChoice {
+    pub(crate) precision: ResolvedPrecision,
+    pub(crate) reason: String,
 }
 
 /// Resolves `setting` for `cpu`. `measure` times the update in (fp32, bf16) on this machine (in
 /// samples/s); it is called only when `auto` cannot decide from the flags alone.
-pub fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() -> (f64, f64)) -> PrecisionChoice {
+pub(crate) fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() -> (f64, f64)) -> PrecisionChoice {
     let choice = |precision, reason: String| PrecisionChoice { precision, reason };
     match setting {
         Precision::Fp32 => choice(ResolvedPrecision::Fp32, "ddpg.precision = fp32".into()),
@@ -57,7 +57,7 @@ pub fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() -> (f64
 }
 
 /// The precision of a run with `cfg` on this machine, logged once per process.
-pub fn for_config(cfg: &Config) -> PrecisionChoice {
+pub(crate) fn for_config(cfg: &Config) -> PrecisionChoice {
     static LOGGED: OnceLock<()> = OnceLock::new();
     let cpu = this_cpu();
     let c = resolve(cfg.ddpg.precision, cpu, || measure_both(cfg));
@@ -76,7 +76,7 @@ fn measure_both(cfg: &Config) -> (f64, f64) {
 }
 
 /// A DDPG learner with `cfg`'s networks, for benchmarks (random weights).
-pub fn bench_ddpg(cfg: &Config, precision: ResolvedPrecision, seed: u64) -> Ddpg {
+pub(crate) fn bench_ddpg(cfg: &Config, precision: ResolvedPrecision, seed: u64) -> Ddpg {
     let s = cfg.task.spec();
     let d = &cfg.ddpg;
     let params = DdpgParams {
@@ -94,7 +94,7 @@ pub fn bench_ddpg(cfg: &Config, precision: ResolvedPrecision, seed: u64) -> Ddpg
 }
 
 /// A random batch of `n` rows with `cfg`'s dimensions (about one reward in five is 0).
-pub fn bench_batch(cfg: &Config, n: usize, seed: u64) -> Batch {
+pub(crate) fn bench_batch(cfg: &Config, n: usize, seed: u64) -> Batch {
     use rand::Rng;
     let s = cfg.task.spec();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -111,7 +111,7 @@ pub fn bench_batch(cfg: &Config, n: usize, seed: u64) -> Batch {
 
 /// Samples/s of `timed` updates at the run's batch after `warmup` ones (targets updated
 /// every `updates_per_cycle`, as in training).
-pub fn samples_per_sec(cfg: &Config, precision: ResolvedPrecision, warmup: usize, timed: usize) -> f64 {
+pub(crate) fn samples_per_sec(cfg: &Config, precision: ResolvedPrecision, warmup: usize, timed: usize) -> f64 {
     use erher_common::normalizer::NormStats;
     let s = cfg.task.spec();
     let mut d = bench_ddpg(cfg, precision, 7);

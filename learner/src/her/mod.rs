@@ -4,5 +4,5 @@
 //! - [`replay`]: storage, relabelling at insert time (the paper) or at sample time (baselines);
 //! - [`ranking`]: the paper's rule and the released code's, and the counts behind them.
 
-pub mod ranking;
-pub mod replay;
+pub(crate) mod ranking;
+pub(crate) mod replay;

@@ -9,28 +9,28 @@
 //! [`RankStats`] counts what was proposed, kept and rejected, and keeps a histogram of the
 //! distances (Table I's "distance range" is its support).
 
-pub use erher_common::config::RankRule;
+pub(crate) use erher_common::config::RankRule;
 
 /// Width of one histogram bin, in goal units.
-pub const HIST_BIN: f64 = 0.01;
+pub(crate) const HIST_BIN: f64 = 0.01;
 /// Number of regular bins; distances ≥ `HIST_BINS · HIST_BIN` go to the overflow bin.
-pub const HIST_BINS: usize = 200;
+pub(crate) const HIST_BINS: usize = 200;
 
 /// Whether a candidate at distance `d` passes a threshold (`None` keeps everything).
 #[inline]
-pub fn keeps(d: f64, threshold: Option<f64>) -> bool {
+pub(crate) fn keeps(d: f64, threshold: Option<f64>) -> bool {
     threshold.is_none_or(|t| d < t)
 }
 
 /// Counts of the ranker's decisions and a histogram of the distances it saw.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RankStats {
-    pub proposed: u64,
-    pub kept: u64,
+pub(crate) struct RankStats {
+    pub(crate) proposed: u64,
+    pub(crate) kept: u64,
     /// `HIST_BINS` regular bins plus one overflow bin.
-    pub hist: Vec<u64>,
-    pub min: f64,
-    pub max: f64,
+    pub(crate) hist: Vec<u64>,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
 }
 
 impl Default for RankStats {
@@ -42,7 +42,7 @@ impl Default for RankStats {
 impl RankStats {
     /// Records one decision on a candidate at distance `d`.
     #[inline]
-    pub fn record(&mut self, d: f64, kept: bool) {
+    pub(crate) fn record(&mut self, d: f64, kept: bool) {
         self.proposed += 1;
         self.kept += u64::from(kept);
         let bin = ((d / HIST_BIN) as usize).min(HIST_BINS);
@@ -51,12 +51,14 @@ impl RankStats {
         self.max = self.max.max(d);
     }
 
-    pub fn rejected(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn rejected(&self) -> u64 {
         self.proposed - self.kept
     }
 
+    #[cfg(test)]
     /// Approximate `q`-quantile of the distances (upper edge of the bin that reaches it).
-    pub fn quantile(&self, q: f64) -> Option<f64> {
+    pub(crate) fn quantile(&self, q: f64) -> Option<f64> {
         let total: u64 = self.hist.iter().sum();
         if total == 0 {
             return None;
@@ -72,8 +74,9 @@ impl RankStats {
         Some(self.max)
     }
 
+    #[cfg(test)]
     /// Adds another set of counts into this one.
-    pub fn merge(&mut self, other: &RankStats) {
+    pub(crate) fn merge(&mut self, other: &RankStats) {
         self.proposed += other.proposed;
         self.kept += other.kept;
         for (a, b) in self.hist.iter_mut().zip(&other.hist) {

@@ -29,25 +29,25 @@ const MAX_DRAWS: usize = 1024;
 /// One stored transition in insert mode: an index into the episode ring.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 #[repr(C)]
-pub struct Entry {
-    pub slot: u32,
-    pub t: u8,
+pub(crate) struct Entry {
+    pub(crate) slot: u32,
+    pub(crate) t: u8,
     /// Index into the episode's achieved goals of the hindsight goal, or [`ORIGINAL`].
-    pub goal_t: u8,
+    pub(crate) goal_t: u8,
     /// Sparse reward (−1 or 0) recomputed at insertion.
-    pub reward: i8,
+    pub(crate) reward: i8,
     _pad: u8,
 }
 
 /// What to build a buffer for.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ReplayConfig {
-    pub task: TaskId,
+pub(crate) struct ReplayConfig {
+    pub(crate) task: TaskId,
     /// Capacity in environment transitions (episodes × T).
-    pub capacity: usize,
-    pub mode: HerMode,
-    pub k: usize,
-    pub rule: RankRule,
+    pub(crate) capacity: usize,
+    pub(crate) mode: HerMode,
+    pub(crate) k: usize,
+    pub(crate) rule: RankRule,
 }
 
 /// Errors inserting an episode.
@@ -65,7 +65,7 @@ pub enum ReplayError {
 
 /// The replay buffer.
 #[derive(Debug)]
-pub struct ReplayBuffer {
+pub(crate) struct ReplayBuffer {
     cfg: ReplayConfig,
     steps: usize,
     od: usize,
@@ -89,7 +89,7 @@ pub struct ReplayBuffer {
 
 impl ReplayBuffer {
     /// Preallocates a buffer for episodes of `steps` steps.
-    pub fn new(cfg: ReplayConfig, steps: usize) -> Result<Self, ReplayError> {
+    pub(crate) fn new(cfg: ReplayConfig, steps: usize) -> Result<Self, ReplayError> {
         if steps > 254 {
             return Err(ReplayError::TooLong(steps));
         }
@@ -118,49 +118,49 @@ impl ReplayBuffer {
         })
     }
 
+    #[cfg(test)]
     /// Bytes of preallocated storage per environment transition.
-    pub fn bytes_per_transition(&self) -> f64 {
+    pub(crate) fn bytes_per_transition(&self) -> f64 {
         self.memory_bytes() as f64 / (self.slots * self.steps) as f64
     }
 
+    #[cfg(test)]
     /// Total preallocated bytes.
-    pub fn memory_bytes(&self) -> usize {
+    pub(crate) fn memory_bytes(&self) -> usize {
         4 * (self.obs.len() + self.ag.len() + self.goal.len() + self.act.len())
             + std::mem::size_of::<Entry>() * self.entries.len()
             + 4 * self.slot_entries.len()
     }
 
-    pub fn config(&self) -> &ReplayConfig {
-        &self.cfg
-    }
-
+    #[cfg(test)]
     /// Stored episodes.
-    pub fn episodes(&self) -> usize {
+    pub(crate) fn episodes(&self) -> usize {
         self.n_episodes
     }
 
     /// Stored environment transitions.
-    pub fn transitions(&self) -> usize {
+    pub(crate) fn transitions(&self) -> usize {
         self.n_episodes * self.steps
     }
 
+    #[cfg(test)]
     /// Stored insert-mode entries (original plus kept relabelled transitions).
-    pub fn entries(&self) -> usize {
+    pub(crate) fn entries(&self) -> usize {
         self.e_len
     }
 
     /// What the ranker did so far.
-    pub fn rank_stats(&self) -> &RankStats {
+    pub(crate) fn rank_stats(&self) -> &RankStats {
         &self.stats
     }
 
     /// Adds ranker counts (a checkpoint's, taken before the row they belong to was written).
-    pub fn add_rank_counts(&mut self, proposed: u64, kept: u64) {
+    pub(crate) fn add_rank_counts(&mut self, proposed: u64, kept: u64) {
         self.stats.proposed += proposed;
         self.stats.kept += kept;
     }
 
-    pub fn take_rank_stats(&mut self) -> RankStats {
+    pub(crate) fn take_rank_stats(&mut self) -> RankStats {
         std::mem::take(&mut self.stats)
     }
 
@@ -185,7 +185,12 @@ impl ReplayBuffer {
 
     /// Inserts an episode, evicting the oldest when full. In insert mode, relabels and ranks with
     /// `threshold` (the current one, if a schedule is used). Returns the number of entries added.
-    pub fn insert<R: Rng>(&mut self, ep: &Episode, threshold: Option<f64>, rng: &mut R) -> Result<usize, ReplayError> {
+    pub(crate) fn insert<R: Rng>(
+        &mut self,
+        ep: &Episode,
+        threshold: Option<f64>,
+        rng: &mut R,
+    ) -> Result<usize, ReplayError> {
         if ep.task != self.cfg.task {
             return Err(ReplayError::Task { got: ep.task, expected: self.cfg.task });
         }
@@ -245,8 +250,9 @@ impl ReplayBuffer {
         self.e_len - before
     }
 
+    #[cfg(test)]
     /// The entries currently stored for the newest episode (insert mode), oldest first.
-    pub fn newest_entries(&self) -> Vec<Entry> {
+    pub(crate) fn newest_entries(&self) -> Vec<Entry> {
         if self.n_episodes == 0 || self.entries.is_empty() {
             return Vec::new();
         }
@@ -257,13 +263,13 @@ impl ReplayBuffer {
     }
 
     /// Samples up to `n` transitions uniformly from the whole buffer into `batch`.
-    pub fn sample<R: Rng>(&mut self, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
+    pub(crate) fn sample<R: Rng>(&mut self, n: usize, threshold: Option<f64>, rng: &mut R, batch: &mut Batch) {
         self.sample_from(self.n_episodes, n, threshold, rng, batch);
     }
 
     /// Samples up to `n` transitions from the newest `episodes` episodes only (used to feed the
     /// normalizer with what the sampler produces for new data, as baselines does).
-    pub fn sample_recent<R: Rng>(
+    pub(crate) fn sample_recent<R: Rng>(
         &mut self,
         episodes: usize,
         n: usize,
@@ -368,22 +374,22 @@ impl ReplayBuffer {
 /// The stored contents of a buffer, for checkpoints: the used slots' arrays and the live entries
 /// in order (oldest first).
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct ReplayState {
-    pub obs: Vec<f32>,
-    pub ag: Vec<f32>,
-    pub goal: Vec<f32>,
-    pub act: Vec<f32>,
+pub(crate) struct ReplayState {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) ag: Vec<f32>,
+    pub(crate) goal: Vec<f32>,
+    pub(crate) act: Vec<f32>,
     /// Live entries as 8-byte records (slot u32 LE, t, goal_t, reward as u8, 0).
-    pub entries: Vec<u8>,
-    pub slot_entries: Vec<u32>,
-    pub next: usize,
-    pub n_episodes: usize,
-    pub inserted_episodes: u64,
+    pub(crate) entries: Vec<u8>,
+    pub(crate) slot_entries: Vec<u32>,
+    pub(crate) next: usize,
+    pub(crate) n_episodes: usize,
+    pub(crate) inserted_episodes: u64,
 }
 
 impl ReplayBuffer {
     /// Copies out what is stored.
-    pub fn save_state(&self) -> ReplayState {
+    pub(crate) fn save_state(&self) -> ReplayState {
         let used = self.n_episodes; // slots 0..used when not yet wrapped, all slots once full
         let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
         let mut entries = Vec::with_capacity(self.e_len * 8);
@@ -406,7 +412,7 @@ impl ReplayBuffer {
     }
 
     /// Restores a state saved by [`ReplayBuffer::save_state`] of a buffer with the same config.
-    pub fn restore_state(&mut self, st: &ReplayState) -> Result<(), StateError> {
+    pub(crate) fn restore_state(&mut self, st: &ReplayState) -> Result<(), StateError> {
         let used = st.n_episodes;
         let (t1, od, gd, ad) = (self.steps + 1, self.od, self.gd, self.ad);
         let checks = [
@@ -462,7 +468,7 @@ impl ReplayBuffer {
 
 /// Why a saved replay state does not fit a buffer.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum StateError {
+pub(crate) enum StateError {
     #[error("replay state does not fit this buffer: {0}")]
     Shape(&'static str),
     #[error(

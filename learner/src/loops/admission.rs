@@ -10,7 +10,7 @@ use erher_common::config::Config;
 
 /// Why an episode is not admitted.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum Inadmissible {
+pub(crate) enum Inadmissible {
     #[error("{got} steps, the task's episodes have {expected}")]
     Length { got: usize, expected: usize },
     #[error("action {value} at index {index} is outside ±{max_u}")]
@@ -19,7 +19,7 @@ pub enum Inadmissible {
 
 impl Inadmissible {
     /// A short stable name, for counters (beside the wire's reasons).
-    pub fn reason(&self) -> &'static str {
+    pub(crate) fn reason(&self) -> &'static str {
         match self {
             Inadmissible::Length { .. } => "length",
             Inadmissible::ActionRange { .. } => "action_range",
@@ -28,7 +28,7 @@ impl Inadmissible {
 }
 
 /// Checks an episode (already wire-valid) against the run.
-pub fn admit(ep: &Episode, cfg: &Config) -> Result<(), Inadmissible> {
+pub(crate) fn admit(ep: &Episode, cfg: &Config) -> Result<(), Inadmissible> {
     let expected = cfg.task.spec().max_episode_steps;
     if ep.steps() != expected {
         return Err(Inadmissible::Length { got: ep.steps(), expected });
@@ -44,14 +44,14 @@ pub fn admit(ep: &Episode, cfg: &Config) -> Result<(), Inadmissible> {
 
 /// Refusals by reason, and when the last warning was logged (one warning per reason and 10 s).
 #[derive(Debug, Default)]
-pub struct Refusals {
-    pub by_reason: BTreeMap<&'static str, u64>,
+pub(crate) struct Refusals {
+    pub(crate) by_reason: BTreeMap<&'static str, u64>,
     last_warned: BTreeMap<&'static str, std::time::Instant>,
 }
 
 impl Refusals {
     /// Counts a refusal; logs it at warn unless the same reason was logged in the last 10 s.
-    pub fn count(&mut self, reason: &'static str, actor_id: u32, detail: &dyn std::fmt::Display) {
+    pub(crate) fn count(&mut self, reason: &'static str, actor_id: u32, detail: &dyn std::fmt::Display) {
         let n = self.by_reason.entry(reason).or_insert(0);
         *n += 1;
         let due = self.last_warned.get(reason).is_none_or(|t| t.elapsed() > std::time::Duration::from_secs(10));
@@ -61,7 +61,8 @@ impl Refusals {
         }
     }
 
-    pub fn total(&self) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn total(&self) -> u64 {
         self.by_reason.values().sum()
     }
 }

@@ -11,15 +11,15 @@ use std::time::Duration;
 /// Flags the data plane polls.
 #[derive(Debug, Default)]
 pub struct Flags {
-    /// Set on SIGINT/SIGTERM or by [`Control::request_stop`].
-    pub stop: AtomicBool,
+    /// Set on SIGINT/SIGTERM (or by a test's stop request).
+    pub(crate) stop: AtomicBool,
     /// Which signal asked to stop (0 = none).
     pub signal: AtomicU32,
     /// Set by the checkpoint timer; the data plane clears it after checkpointing.
-    pub checkpoint_due: AtomicBool,
+    pub(crate) checkpoint_due: AtomicBool,
     /// Set if the control thread ended before it was asked to (it cannot see signals any more,
     /// so it asks the data plane to stop too: a checkpoint rather than a learner deaf to SIGTERM).
-    pub died: AtomicBool,
+    pub(crate) died: AtomicBool,
 }
 
 /// Raises `stop` (and `died`, unless shut down on purpose) when the control thread ends.
@@ -89,12 +89,13 @@ impl Control {
         self.flags.stop.load(Ordering::SeqCst)
     }
 
-    pub fn request_stop(&self) {
+    #[cfg(test)]
+    pub(crate) fn request_stop(&self) {
         self.flags.stop.store(true, Ordering::SeqCst);
     }
 
     /// True once per timer period.
-    pub fn take_checkpoint_due(&self) -> bool {
+    pub(crate) fn take_checkpoint_due(&self) -> bool {
         self.flags.checkpoint_due.swap(false, Ordering::SeqCst)
     }
 }

@@ -37,57 +37,57 @@ struct Seen {
 /// What this learner received, per `(actor_id, incarnation)`, and when each actor id was last
 /// heard from.
 #[derive(Debug, Clone, Default)]
-pub struct ActorBook {
+pub(crate) struct ActorBook {
     seen: BTreeMap<(u32, u64), Seen>,
     /// The newest incarnation seen per actor id.
     current: BTreeMap<u32, u64>,
     heard: BTreeMap<u32, Instant>,
     /// Which actors the evaluations may count on.
-    pub eval_duty: crate::loops::eval_duty::EvalDuty,
+    pub(crate) eval_duty: crate::loops::eval_duty::EvalDuty,
 }
 
 /// The accounting of one incarnation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub struct IncarnationCount {
-    pub actor_id: u32,
-    pub incarnation: u64,
-    pub ended: bool,
-    pub produced: u64,
-    pub delivered: u64,
-    pub before: u64,
-    pub received: u64,
+pub(crate) struct IncarnationCount {
+    pub(crate) actor_id: u32,
+    pub(crate) incarnation: u64,
+    pub(crate) ended: bool,
+    pub(crate) produced: u64,
+    pub(crate) delivered: u64,
+    pub(crate) before: u64,
+    pub(crate) received: u64,
     /// Ended incarnations: lost in the actor's outbox / in flight.
-    pub lost_in_outbox: u64,
-    pub lost_in_flight: u64,
+    pub(crate) lost_in_outbox: u64,
+    pub(crate) lost_in_flight: u64,
     /// Live incarnations: produced but not (yet) received.
-    pub unconsumed: u64,
+    pub(crate) unconsumed: u64,
 }
 
 /// Totals over all incarnations.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
-pub struct LossReport {
-    pub produced: u64,
-    pub before: u64,
-    pub received: u64,
-    pub lost: u64,
-    pub lost_in_outbox: u64,
-    pub lost_in_flight: u64,
-    pub unconsumed: u64,
+pub(crate) struct LossReport {
+    pub(crate) produced: u64,
+    pub(crate) before: u64,
+    pub(crate) received: u64,
+    pub(crate) lost: u64,
+    pub(crate) lost_in_outbox: u64,
+    pub(crate) lost_in_flight: u64,
+    pub(crate) unconsumed: u64,
     /// Received from incarnations without a ledger file (actors run without `--ledger`, or
     /// foreign publishers).
-    pub received_without_ledger: u64,
-    pub incarnations: Vec<IncarnationCount>,
+    pub(crate) received_without_ledger: u64,
+    pub(crate) incarnations: Vec<IncarnationCount>,
 }
 
 impl ActorBook {
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self::default()
     }
 
     /// Records one received (non-duplicate) episode. Returns the incarnation it replaces when it
     /// is the first of a newer incarnation of a known actor id (a restart); an older process's
     /// episode arriving late replaces nothing.
-    pub fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> Option<u64> {
+    pub(crate) fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> Option<u64> {
         self.heard.insert(actor_id, Instant::now());
         let s = self.seen.entry((actor_id, incarnation)).or_insert(Seen { first_seq: seq, received: 0 });
         s.first_seq = s.first_seq.min(seq);
@@ -106,13 +106,18 @@ impl ActorBook {
     }
 
     /// Actor ids heard from within `window`.
-    pub fn heard_within(&self, window: Duration) -> impl Iterator<Item = u32> + '_ {
+    pub(crate) fn heard_within(&self, window: Duration) -> impl Iterator<Item = u32> + '_ {
         self.heard.iter().filter(move |(_, t)| t.elapsed() < window).map(|(&id, _)| id)
     }
 
     /// Accounts every ledger entry. `alive(pid)` says whether an actor process still runs;
     /// `learner_started_ms` is when this learner started (Unix ms).
-    pub fn account(&self, ledger: &[LedgerEntry], alive: impl Fn(u32) -> bool, learner_started_ms: u64) -> LossReport {
+    pub(crate) fn account(
+        &self,
+        ledger: &[LedgerEntry],
+        alive: impl Fn(u32) -> bool,
+        learner_started_ms: u64,
+    ) -> LossReport {
         let mut r = LossReport::default();
         let mut with_ledger = 0;
         for e in ledger {

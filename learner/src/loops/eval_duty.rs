@@ -10,25 +10,25 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 /// How long an actor may owe evaluation episodes before it is left out.
-pub const SILENCE: Duration = Duration::from_secs(30);
+pub(crate) const SILENCE: Duration = Duration::from_secs(30);
 /// How long an actor that owed too long is left out.
-pub const BENCH: Duration = Duration::from_secs(300);
+pub(crate) const BENCH: Duration = Duration::from_secs(300);
 
 /// Per actor id: since when it owes evaluation episodes, and since when it is left out.
 #[derive(Debug, Clone, Default)]
-pub struct EvalDuty {
+pub(crate) struct EvalDuty {
     owing: BTreeMap<u32, Instant>,
     benched: BTreeMap<u32, Instant>,
 }
 
 impl EvalDuty {
     /// Whether `actor_id` is left out of the evaluators now.
-    pub fn is_benched(&self, actor_id: u32) -> bool {
+    pub(crate) fn is_benched(&self, actor_id: u32) -> bool {
         self.benched.contains_key(&actor_id)
     }
 
     /// An evaluation episode arrived from `actor_id`: it owes nothing and may evaluate again.
-    pub fn delivered(&mut self, actor_id: u32) {
+    pub(crate) fn delivered(&mut self, actor_id: u32) {
         self.owing.remove(&actor_id);
         self.benched.remove(&actor_id);
     }
@@ -38,7 +38,7 @@ impl EvalDuty {
     /// nothing is cleared. An actor that has owed for longer than [`SILENCE`] is left out, unless
     /// no other listed actor would be left to evaluate. Returns the actors left out by this call
     /// (to be logged); those left out for longer than [`BENCH`] are let back in.
-    pub fn review(&mut self, listed: &[u32], owes: impl Fn(u32) -> bool, now: Instant) -> Vec<u32> {
+    pub(crate) fn review(&mut self, listed: &[u32], owes: impl Fn(u32) -> bool, now: Instant) -> Vec<u32> {
         self.benched.retain(|_, since| now.saturating_duration_since(*since) < BENCH);
         self.owing.retain(|id, _| listed.contains(id) && owes(*id));
         for &id in listed {

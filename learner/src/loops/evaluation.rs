@@ -18,14 +18,14 @@ use crate::run::row::MetricsRow;
 
 /// What one evaluation episode showed.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EvalResult {
-    pub success: bool,
-    pub final_distance: f64,
+pub(crate) struct EvalResult {
+    pub(crate) success: bool,
+    pub(crate) final_distance: f64,
 }
 
 /// What became of a recorded evaluation episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Recorded {
+pub(crate) enum Recorded {
     /// Counted; `complete` if it was the evaluation's last missing episode.
     Accepted { complete: bool },
     /// That index already arrived (two actors ran it, or a restarted one ran it again).
@@ -72,27 +72,27 @@ impl OpenEval {
 
 /// Open evaluations and the rows waiting for them, oldest first.
 #[derive(Debug)]
-pub struct EvalBook {
+pub(crate) struct EvalBook {
     episodes: u32,
     open: VecDeque<OpenEval>,
 }
 
 impl EvalBook {
     /// A book for evaluations of `episodes` episodes (1..=64, validated with the config).
-    pub fn new(episodes: u32) -> Self {
+    pub(crate) fn new(episodes: u32) -> Self {
         EvalBook { episodes: episodes.max(1), open: VecDeque::new() }
     }
 
     /// Opens the evaluation of `row.epoch`'s final weights (`version`; `policy`, when actors run
     /// it). Returns the oldest row, given up incomplete, if [`MAX_EVALS`] were already open.
-    pub fn open(&mut self, row: MetricsRow, version: u64, policy: Option<PolicySnapshot>) -> Option<MetricsRow> {
+    pub(crate) fn open(&mut self, row: MetricsRow, version: u64, policy: Option<PolicySnapshot>) -> Option<MetricsRow> {
         let given_up = (self.open.len() >= MAX_EVALS).then(|| self.open.pop_front()).flatten().map(OpenEval::into_row);
         self.open.push_back(OpenEval { version, policy, results: vec![None; self.episodes as usize], done: 0, row });
         given_up
     }
 
     /// Counts one evaluation episode of `version`'s weights.
-    pub fn record(&mut self, tag: EvalTag, version: u64, result: EvalResult) -> Recorded {
+    pub(crate) fn record(&mut self, tag: EvalTag, version: u64, result: EvalResult) -> Recorded {
         let Some(e) = self.open.iter_mut().find(|e| e.row.epoch == tag.epoch) else { return Recorded::Unknown };
         if e.version != version {
             return Recorded::WrongVersion { expected: e.version };
@@ -108,7 +108,7 @@ impl EvalBook {
 
     /// The rows at the front whose evaluations are complete, in epoch order (a complete
     /// evaluation behind an incomplete one waits).
-    pub fn pop_complete(&mut self) -> Vec<MetricsRow> {
+    pub(crate) fn pop_complete(&mut self) -> Vec<MetricsRow> {
         let mut rows = Vec::new();
         while self.open.front().is_some_and(OpenEval::complete) {
             if let Some(e) = self.open.pop_front() {
@@ -119,12 +119,12 @@ impl EvalBook {
     }
 
     /// Every remaining row, in order, with what arrived (`eval_complete = false` unless complete).
-    pub fn drain(&mut self) -> Vec<MetricsRow> {
+    pub(crate) fn drain(&mut self) -> Vec<MetricsRow> {
         self.open.drain(..).map(OpenEval::into_row).collect()
     }
 
     /// The open evaluations actors run, as the weights message carries them.
-    pub fn requests(&self) -> Vec<EvalRequest> {
+    pub(crate) fn requests(&self) -> Vec<EvalRequest> {
         self.open
             .iter()
             .filter_map(|e| {
@@ -142,16 +142,16 @@ impl EvalBook {
 
     /// `(episodes, done)` of each open evaluation: what [`Self::requests`] says of the work left,
     /// without copying their policies.
-    pub fn work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+    pub(crate) fn work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
         self.open.iter().filter(|e| e.policy.is_some()).map(|e| (self.episodes, e.done))
     }
 
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.open.is_empty()
     }
 
     /// Open evaluations.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.open.len()
     }
 }

@@ -8,12 +8,12 @@
 //! - [`admission`], [`delivery`] and [`eval_duty`]: the distributed loop's checks and book of
 //!   actors (what an episode must be; episodes lost in flight; which actors evaluate).
 
-pub mod admission;
+pub(crate) mod admission;
 pub mod control;
-pub mod delivery;
+pub(crate) mod delivery;
 pub mod distributed;
-pub mod eval_duty;
-pub mod evaluation;
+pub(crate) mod eval_duty;
+pub(crate) mod evaluation;
 #[cfg(feature = "env")]
 pub mod serial;
 pub mod session;

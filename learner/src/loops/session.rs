@@ -28,7 +28,7 @@ use crate::trainer::Trainer;
 
 /// Why a run stopped; serialized (in `summary.json`) with the stable names of [`Self::as_str`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum StopReason {
+pub(crate) enum StopReason {
     /// SIGTERM or SIGINT.
     Signal,
     EnvStepsBudget,
@@ -41,7 +41,7 @@ pub enum StopReason {
 }
 
 impl StopReason {
-    pub fn as_str(self) -> &'static str {
+    pub(crate) fn as_str(self) -> &'static str {
         match self {
             StopReason::Signal => "signal",
             StopReason::EnvStepsBudget => "env-steps-budget",
@@ -69,12 +69,12 @@ pub struct SessionOptions {
 
 /// What a session holds while a loop trains.
 #[derive(Debug)]
-pub struct Session<'a> {
+pub(crate) struct Session<'a> {
     cfg: &'a Config,
     run_dir: &'a Path,
     control: Control,
     metrics: MetricsWriter,
-    pub summary: Summary,
+    pub(crate) summary: Summary,
     start: Instant,
     wall_offset: f64,
     clock: RateClock,
@@ -84,18 +84,18 @@ pub struct Session<'a> {
     target_reached: bool,
     solved: Solved,
     /// The next epoch (rows of all earlier ones are written or waiting in the book).
-    pub epoch: u64,
+    pub(crate) epoch: u64,
     checkpoint_pending: bool,
     /// Cycles of `epoch` done when the run stops mid-epoch (see [`Session::pause_mid_epoch`]).
     cycle: u32,
     /// Evaluation episodes not counted (see [`Recorded`]), by what was wrong.
-    pub eval_refused: u64,
+    pub(crate) eval_refused: u64,
 }
 
 impl<'a> Session<'a> {
     /// Starts the control thread and opens the run's metrics (dropping rows a crash left after
     /// the checkpoint being resumed).
-    pub fn start(
+    pub(crate) fn start(
         cfg: &'a Config,
         run_dir: &'a Path,
         trainer: &Trainer,
@@ -131,24 +131,24 @@ impl<'a> Session<'a> {
     }
 
     /// A signal arrived: true as soon as it has (the loops check it between updates too).
-    pub fn stop_requested(&self) -> bool {
+    pub(crate) fn stop_requested(&self) -> bool {
         self.control.stop_requested()
     }
 
     /// The run stops after `cycle` cycles of the current epoch, without ending it: the final
     /// checkpoint records the position and a resumed run finishes the same epoch (the serial
     /// loop on a signal), so the curve does not get a partial epoch.
-    pub fn pause_mid_epoch(&mut self, cycle: u32) {
+    pub(crate) fn pause_mid_epoch(&mut self, cycle: u32) {
         self.cycle = cycle;
     }
 
     /// Wall seconds of the run (a resumed run continues from its checkpoint's).
-    pub fn wall(&self) -> f64 {
+    pub(crate) fn wall(&self) -> f64 {
         self.wall_offset + self.start.elapsed().as_secs_f64()
     }
 
     /// Why the run should stop now, if it should: a signal, a used-up budget, or the target.
-    pub fn stop_reason(&self, t: &Trainer) -> Option<StopReason> {
+    pub(crate) fn stop_reason(&self, t: &Trainer) -> Option<StopReason> {
         let (b, c) = (&self.cfg.budget, &t.counters);
         if self.control.stop_requested() {
             Some(StopReason::Signal)
@@ -168,13 +168,13 @@ impl<'a> Session<'a> {
     }
 
     /// Moves the progress line (cheap).
-    pub fn tick(&self, env_steps: u64) {
+    pub(crate) fn tick(&self, env_steps: u64) {
         self.progress.tick(env_steps);
     }
 
     /// Ends the current epoch: its row (training figures, no evaluation yet). The caller opens
     /// its evaluation next.
-    pub fn end_epoch(&mut self, t: &mut Trainer, policy_lag: Option<f64>) -> MetricsRow {
+    pub(crate) fn end_epoch(&mut self, t: &mut Trainer, policy_lag: Option<f64>) -> MetricsRow {
         let w = t.take_window();
         let rates = self.clock.lap(t.counters.episodes, t.counters.updates);
         let row = MetricsRow::from_window(self.epoch, self.wall(), t, &w, rates, policy_lag);
@@ -184,13 +184,13 @@ impl<'a> Session<'a> {
 
     /// Opens the evaluation of `row`'s epoch, of the weights version `version` published at its
     /// end, run in this process (the serial loop).
-    pub fn open_eval(&mut self, row: MetricsRow, version: u64) {
+    pub(crate) fn open_eval(&mut self, row: MetricsRow, version: u64) {
         self.open(row, version, None);
     }
 
     /// Opens the evaluation of `row`'s epoch for actors to run: `policy` is the weights of
     /// `version`, which the weights messages carry until the evaluation is complete.
-    pub fn open_eval_for_actors(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) {
+    pub(crate) fn open_eval_for_actors(&mut self, row: MetricsRow, version: u64, policy: PolicySnapshot) {
         self.open(row, version, Some(policy));
     }
 
@@ -206,7 +206,7 @@ impl<'a> Session<'a> {
     }
 
     /// Counts a finished evaluation episode and writes the rows it completes.
-    pub fn record_eval(&mut self, t: &mut Trainer, ep: &Episode, tag: EvalTag) -> Recorded {
+    pub(crate) fn record_eval(&mut self, t: &mut Trainer, ep: &Episode, tag: EvalTag) -> Recorded {
         let result = EvalResult { success: ep.final_success(), final_distance: ep.final_distance() };
         let r = self.book.record(tag, ep.meta.policy_version, result);
         match r {
@@ -233,17 +233,17 @@ impl<'a> Session<'a> {
     }
 
     /// The open evaluation requests, for the weights message.
-    pub fn eval_requests(&self) -> Vec<erher_common::wire::EvalRequest> {
+    pub(crate) fn eval_requests(&self) -> Vec<erher_common::wire::EvalRequest> {
         self.book.requests()
     }
 
     /// `(episodes, done)` of each open evaluation (no policy copies).
-    pub fn eval_work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
+    pub(crate) fn eval_work_left(&self) -> impl Iterator<Item = (u32, u64)> + '_ {
         self.book.work_left()
     }
 
     /// Evaluations still running.
-    pub fn evals_open(&self) -> usize {
+    pub(crate) fn evals_open(&self) -> usize {
         self.book.len()
     }
 
@@ -284,7 +284,7 @@ impl<'a> Session<'a> {
 
     /// Writes a checkpoint when the timer asked for one and no evaluation is waiting for its
     /// episodes (a checkpoint holds whole epochs: every row before it is written).
-    pub fn checkpoint_if_due(&mut self, t: &Trainer, extra_rngs: &[RngState]) {
+    pub(crate) fn checkpoint_if_due(&mut self, t: &Trainer, extra_rngs: &[RngState]) {
         self.checkpoint_pending |= self.control.take_checkpoint_due();
         if self.checkpoint_pending && self.book.is_empty() {
             self.checkpoint_pending = false;
@@ -306,7 +306,12 @@ impl<'a> Session<'a> {
     /// Writes the rows still waiting (marked incomplete), the final checkpoint and
     /// `summary.json`; returns the summary and whether the final checkpoint (with the policy
     /// export) was written.
-    pub fn finish(mut self, t: &Trainer, reason: StopReason, extra_rngs: &[RngState]) -> anyhow::Result<Finished> {
+    pub(crate) fn finish(
+        mut self,
+        t: &Trainer,
+        reason: StopReason,
+        extra_rngs: &[RngState],
+    ) -> anyhow::Result<Finished> {
         for row in self.book.drain() {
             if !row.eval_complete {
                 warn!(epoch = row.epoch, arrived = row.eval_episodes, "run stopped before this evaluation completed");
@@ -355,11 +360,11 @@ impl Solved {
 
 /// What [`Session::finish`] leaves: the summary, and whether the final checkpoint was written.
 #[derive(Debug)]
-pub struct Finished {
-    pub summary: Summary,
-    pub final_checkpoint_written: bool,
+pub(crate) struct Finished {
+    pub(crate) summary: Summary,
+    pub(crate) final_checkpoint_written: bool,
     /// Why `summary.json` could not be written, if it could not.
-    pub summary_error: Option<anyhow::Error>,
+    pub(crate) summary_error: Option<anyhow::Error>,
 }
 
 impl Finished {
@@ -367,7 +372,7 @@ impl Finished {
     /// could not be written: the run then exits non-zero with that as its last line, since what
     /// it learned since its last good checkpoint is not on disk (the log names the cause, e.g. a
     /// full disk).
-    pub fn into_result(self, run_dir: &Path) -> anyhow::Result<Summary> {
+    pub(crate) fn into_result(self, run_dir: &Path) -> anyhow::Result<Summary> {
         let also = self.summary_error.as_ref().map_or_else(String::new, |e| format!("; summary.json neither: {e:#}"));
         if !self.final_checkpoint_written {
             anyhow::bail!(

@@ -30,7 +30,7 @@ const VERSION: u32 = 1;
 
 /// Checkpoint errors, each naming the file.
 #[derive(Debug, thiserror::Error)]
-pub enum CheckpointError {
+pub(crate) enum CheckpointError {
     #[error("{path}: {op}: {source}")]
     Io { path: PathBuf, op: &'static str, source: std::io::Error },
     #[error("{path}: corrupted or truncated checkpoint ({reason}); {hint}")]
@@ -43,7 +43,7 @@ pub enum CheckpointError {
 
 /// Why a trainer could not be serialized (a bug, not bad input: every size comes from the config).
 #[derive(Debug, thiserror::Error)]
-pub enum EncodeError {
+pub(crate) enum EncodeError {
     #[error("checkpoint metadata: {0}")]
     Meta(#[from] serde_json::Error),
     #[error("checkpoint tensor {name}: {source}")]
@@ -54,18 +54,18 @@ pub enum EncodeError {
 
 /// Serializable ChaCha8 state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct RngState {
-    pub seed: [u8; 32],
-    pub stream: u64,
-    pub word_pos: u128,
+pub(crate) struct RngState {
+    pub(crate) seed: [u8; 32],
+    pub(crate) stream: u64,
+    pub(crate) word_pos: u128,
 }
 
 impl RngState {
-    pub fn of(r: &ChaCha8Rng) -> Self {
+    pub(crate) fn of(r: &ChaCha8Rng) -> Self {
         RngState { seed: r.get_seed(), stream: r.get_stream(), word_pos: r.get_word_pos() }
     }
 
-    pub fn restore(&self) -> ChaCha8Rng {
+    pub(crate) fn restore(&self) -> ChaCha8Rng {
         use rand::SeedableRng;
         let mut r = ChaCha8Rng::from_seed(self.seed);
         r.set_stream(self.stream);
@@ -77,49 +77,49 @@ impl RngState {
 /// The metadata part of a checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Meta {
-    pub format: String,
-    pub version: u32,
-    pub config_toml: String,
+    pub(crate) format: String,
+    pub(crate) version: u32,
+    pub(crate) config_toml: String,
     pub counters: Counters,
-    pub rng: RngState,
+    pub(crate) rng: RngState,
     /// Loop-owned RNGs (e.g. the serial loop's env RNG).
-    pub extra_rngs: Vec<RngState>,
-    pub actor_adam_t: u64,
-    pub critic_adam_t: u64,
-    pub o_count: f64,
-    pub g_count: f64,
-    pub epoch: u64,
+    pub(crate) extra_rngs: Vec<RngState>,
+    pub(crate) actor_adam_t: u64,
+    pub(crate) critic_adam_t: u64,
+    pub(crate) o_count: f64,
+    pub(crate) g_count: f64,
+    pub(crate) epoch: u64,
     /// Cycles of `epoch` already done (a serial run stopped by a signal mid-epoch); 0 at an
     /// epoch's start.
     #[serde(default)]
-    pub cycle: u32,
-    pub summary: Summary,
-    pub replay: Option<ReplayMeta>,
+    pub(crate) cycle: u32,
+    pub(crate) summary: Summary,
+    pub(crate) replay: Option<ReplayMeta>,
     /// The current epoch's training figures so far, and the ranker's counts.
     #[serde(default)]
-    pub window: Window,
+    pub(crate) window: Window,
     #[serde(default)]
-    pub window_rank: (u64, u64),
+    pub(crate) window_rank: (u64, u64),
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
-pub struct ReplayMeta {
-    pub next: usize,
-    pub n_episodes: usize,
-    pub inserted_episodes: u64,
+pub(crate) struct ReplayMeta {
+    pub(crate) next: usize,
+    pub(crate) n_episodes: usize,
+    pub(crate) inserted_episodes: u64,
 }
 
 /// What a loop saves beside the trainer.
 #[derive(Debug, Clone)]
-pub struct LoopState {
+pub(crate) struct LoopState {
     /// Epochs whose metrics rows are written: the next row's epoch. A resumed run continues
     /// from it, and drops rows at or past it (written after this checkpoint, before a crash).
-    pub epoch: u64,
+    pub(crate) epoch: u64,
     /// Cycles of `epoch` already done: 0 at an epoch's start; more when a serial run stopped by
     /// a signal mid-epoch (it resumes in the same epoch, so the curve is the uninterrupted one).
-    pub cycle: u32,
-    pub summary: Summary,
-    pub extra_rngs: Vec<RngState>,
+    pub(crate) cycle: u32,
+    pub(crate) summary: Summary,
+    pub(crate) extra_rngs: Vec<RngState>,
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {
@@ -133,7 +133,7 @@ fn u32_bytes(v: &[u32]) -> Vec<u8> {
 }
 
 /// Serializes the trainer (and loop state) into checkpoint bytes.
-pub fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u8>, EncodeError> {
+pub(crate) fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Result<Vec<u8>, EncodeError> {
     let (o_sum, o_sq, o_n) = t.o_norm.state();
     let (g_sum, g_sq, g_n) = t.g_norm.state();
     let d = &t.ddpg;
@@ -204,7 +204,7 @@ pub struct Checkpoint {
 }
 
 /// Verifies the trailer and decodes checkpoint bytes read from `path`.
-pub fn decode(path: &Path, bytes: &[u8], hint: &str) -> Result<Checkpoint, CheckpointError> {
+pub(crate) fn decode(path: &Path, bytes: &[u8], hint: &str) -> Result<Checkpoint, CheckpointError> {
     let corrupt =
         |reason: String| CheckpointError::Corrupt { path: path.to_path_buf(), reason, hint: hint.to_string() };
     if bytes.len() < 8 || &bytes[bytes.len() - 8..bytes.len() - 4] != TRAILER {
@@ -255,13 +255,13 @@ impl Checkpoint {
     }
 
     /// The config the checkpointed run used.
-    pub fn config(&self) -> Result<Config, CheckpointError> {
+    pub(crate) fn config(&self) -> Result<Config, CheckpointError> {
         Config::from_toml_str(&self.meta.config_toml, &self.path.display().to_string())
             .map_err(|e| CheckpointError::Invalid { path: self.path.clone(), message: e.to_string() })
     }
 
     /// Overwrites a trainer (built from the same config) with the checkpointed state.
-    pub fn restore_into(&self, t: &mut Trainer) -> Result<LoopState, CheckpointError> {
+    pub(crate) fn restore_into(&self, t: &mut Trainer) -> Result<LoopState, CheckpointError> {
         let invalid = |m: String| CheckpointError::Invalid { path: self.path.clone(), message: m };
         let (na, nc) = (t.ddpg.actor.shape.n_params(), t.ddpg.critic.shape.n_params());
         let set = |dst: &mut Tensor, v: Vec<f32>| tch::no_grad(|| dst.copy_(&Tensor::from_slice(&v)));
@@ -313,7 +313,7 @@ impl Checkpoint {
 }
 
 /// A trainer for `cfg`, restored from `resume` when given, with the loop state to continue from.
-pub fn start(cfg: &Config, resume: Option<&Checkpoint>) -> anyhow::Result<(Trainer, Option<LoopState>)> {
+pub(crate) fn start(cfg: &Config, resume: Option<&Checkpoint>) -> anyhow::Result<(Trainer, Option<LoopState>)> {
     let mut t = Trainer::new(cfg)?;
     let ls = match resume {
         Some(ck) => Some(ck.restore_into(&mut t)?),
@@ -323,7 +323,7 @@ pub fn start(cfg: &Config, resume: Option<&Checkpoint>) -> anyhow::Result<(Train
 }
 
 /// Saves a checkpoint, logging (not propagating) a failure: training goes on with its state intact.
-pub fn save_logged(t: &Trainer, ls: &LoopState, run_dir: &Path) -> bool {
+pub(crate) fn save_logged(t: &Trainer, ls: &LoopState, run_dir: &Path) -> bool {
     match save(t, ls, run_dir) {
         Ok(p) => {
             tracing::info!(path = %p.display(), updates = t.counters.updates, "checkpoint written");
@@ -337,12 +337,12 @@ pub fn save_logged(t: &Trainer, ls: &LoopState, run_dir: &Path) -> bool {
 }
 
 /// The checkpoint folder of a run.
-pub fn dir_of(run_dir: &Path) -> PathBuf {
+pub(crate) fn dir_of(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoint")
 }
 
 /// Checkpoint files of a run, newest (most updates) first.
-pub fn list(run_dir: &Path) -> Vec<PathBuf> {
+pub(crate) fn list(run_dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<(u64, PathBuf)> = std::fs::read_dir(dir_of(run_dir))
         .into_iter()
         .flatten()
@@ -359,7 +359,7 @@ pub fn list(run_dir: &Path) -> Vec<PathBuf> {
 
 /// Writes a checkpoint and the policy export, then prunes old checkpoints. Training state is only
 /// read, so a failure (e.g. a full disk) leaves it intact; the error names the file.
-pub fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, CheckpointError> {
+pub(crate) fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, CheckpointError> {
     let dir = dir_of(run_dir);
     std::fs::create_dir_all(&dir).map_err(|source| CheckpointError::Io { path: dir.clone(), op: "create", source })?;
     let path = dir.join(format!("ckpt-{:012}.erher", t.counters.updates));
@@ -394,7 +394,7 @@ pub fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, Chec
 }
 
 /// Loads the newest checkpoint of a run, refusing a corrupted one with a clear error.
-pub fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError> {
+pub(crate) fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError> {
     let files = list(run_dir);
     let newest = files.first().ok_or_else(|| CheckpointError::Missing(run_dir.to_path_buf()))?;
     let hint = match files.get(1) {

@@ -16,27 +16,27 @@ use serde::{Deserialize, Serialize};
 use crate::run::stats;
 
 /// Consecutive epochs a level must hold to count as sustained.
-pub const SUSTAIN_EPOCHS: usize = 3;
+pub(crate) const SUSTAIN_EPOCHS: usize = 3;
 
 /// One complete evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct EvalPoint {
-    pub epoch: u64,
+pub(crate) struct EvalPoint {
+    pub(crate) epoch: u64,
     /// Training env steps at the end of the epoch.
-    pub env_steps: u64,
+    pub(crate) env_steps: u64,
     /// Wall seconds since the run started, at the end of the epoch.
-    pub wall_secs: f64,
-    pub success: f64,
+    pub(crate) wall_secs: f64,
+    pub(crate) success: f64,
 }
 
 /// The first point at or above `level` (points in epoch order).
-pub fn first_at_or_above(points: &[EvalPoint], level: f64) -> Option<&EvalPoint> {
+pub(crate) fn first_at_or_above(points: &[EvalPoint], level: f64) -> Option<&EvalPoint> {
     points.iter().find(|p| p.success >= level)
 }
 
 /// The first point from which the success stays at or above `level` for `run` consecutive
 /// epochs (points in epoch order).
-pub fn sustained_at_or_above(points: &[EvalPoint], level: f64, run: usize) -> Option<&EvalPoint> {
+pub(crate) fn sustained_at_or_above(points: &[EvalPoint], level: f64, run: usize) -> Option<&EvalPoint> {
     let run = run.max(1);
     points.windows(run).find_map(|w| {
         let consecutive = w.iter().enumerate().all(|(k, p)| p.epoch == w[0].epoch + k as u64);
@@ -46,15 +46,15 @@ pub fn sustained_at_or_above(points: &[EvalPoint], level: f64, run: usize) -> Op
 
 /// Both statistics for one level, as the summary reports them.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct LevelReached {
-    pub first_steps: Option<u64>,
-    pub first_secs: Option<f64>,
-    pub sustained_steps: Option<u64>,
-    pub sustained_secs: Option<f64>,
+pub(crate) struct LevelReached {
+    pub(crate) first_steps: Option<u64>,
+    pub(crate) first_secs: Option<f64>,
+    pub(crate) sustained_steps: Option<u64>,
+    pub(crate) sustained_secs: Option<f64>,
 }
 
 impl LevelReached {
-    pub fn of(points: &[EvalPoint], level: f64) -> Self {
+    pub(crate) fn of(points: &[EvalPoint], level: f64) -> Self {
         let first = first_at_or_above(points, level);
         let sustained = sustained_at_or_above(points, level, SUSTAIN_EPOCHS);
         LevelReached {
@@ -68,7 +68,7 @@ impl LevelReached {
 
 /// The success of the last point at or before `env_steps` (`None` before the first point): the
 /// step-wise hold every statistic here uses between evaluations.
-pub fn success_at(points: &[EvalPoint], env_steps: f64) -> Option<f64> {
+pub(crate) fn success_at(points: &[EvalPoint], env_steps: f64) -> Option<f64> {
     let i = points.partition_point(|p| p.env_steps as f64 <= env_steps);
     i.checked_sub(1).map(|i| points[i].success)
 }
@@ -76,7 +76,7 @@ pub fn success_at(points: &[EvalPoint], env_steps: f64) -> Option<f64> {
 /// The success at `fraction` of `budget` env steps: that of the last complete evaluation at
 /// env steps ≤ `fraction · budget`, `None` if there is none (points sorted by env steps, as a
 /// run's are).
-pub fn success_at_fraction(points: &[EvalPoint], budget: u64, fraction: f64) -> Option<f64> {
+pub(crate) fn success_at_fraction(points: &[EvalPoint], budget: u64, fraction: f64) -> Option<f64> {
     success_at(points, fraction * budget as f64)
 }
 
@@ -89,7 +89,7 @@ pub fn success_at_fraction(points: &[EvalPoint], budget: u64, fraction: f64) -> 
 /// of this step function (exact, the trapezoids of a step function are its rectangles) never
 /// credits a run with success before it was measured. Points past the budget are ignored; the
 /// last one at or before it holds to the budget. `None` for a zero budget.
-pub fn auc(points: &[EvalPoint], budget: u64) -> Option<f64> {
+pub(crate) fn auc(points: &[EvalPoint], budget: u64) -> Option<f64> {
     if budget == 0 {
         return None;
     }
@@ -108,21 +108,21 @@ pub fn auc(points: &[EvalPoint], budget: u64) -> Option<f64> {
 
 /// One point of an aggregated curve: over the runs that have started by `env_steps`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct CurvePoint {
-    pub env_steps: u64,
-    pub mean: f64,
-    pub std: f64,
-    pub min: f64,
-    pub max: f64,
-    pub n_runs: usize,
-    pub median: f64,
+pub(crate) struct CurvePoint {
+    pub(crate) env_steps: u64,
+    pub(crate) mean: f64,
+    pub(crate) std: f64,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
+    pub(crate) n_runs: usize,
+    pub(crate) median: f64,
     /// First and third quartile (linear interpolation, see [`crate::run::stats::quantile`]).
-    pub q1: f64,
-    pub q3: f64,
+    pub(crate) q1: f64,
+    pub(crate) q3: f64,
 }
 
 /// Mean and population standard deviation.
-pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
+pub(crate) fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
     if v.is_empty() {
         return None;
     }
@@ -136,7 +136,7 @@ pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 /// step x a run contributes its last evaluation at or before x; a run contributes from its first
 /// evaluation on (so `n_runs` can be smaller at the start) and, once it has ended, holds its final
 /// value. Standard deviations are population ones (ddof 0), quartiles numpy's default (linear).
-pub fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
+pub(crate) fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
     let mut grid: Vec<u64> = runs.iter().flat_map(|r| r.iter().map(|p| p.env_steps)).collect();
     grid.sort_unstable();
     grid.dedup();
@@ -172,7 +172,7 @@ pub fn aggregate_curve(runs: &[&[EvalPoint]]) -> Vec<CurvePoint> {
 /// The line and the spread drawn per group: order statistics around the median, or the mean
 /// with its standard deviation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Band {
+pub(crate) enum Band {
     /// Median line, band from the minimum to the maximum over the runs.
     MinMax,
     /// Mean line, band mean ± one (population) standard deviation, clipped to [0, 1].
@@ -183,7 +183,7 @@ pub enum Band {
 
 impl Band {
     /// What the line is, for the legend and the title.
-    pub fn line(self) -> &'static str {
+    pub(crate) fn line(self) -> &'static str {
         match self {
             Band::MinMax | Band::Iqr => "median",
             Band::Std => "mean",
@@ -191,7 +191,7 @@ impl Band {
     }
 
     /// What the band is, for the legend and the title.
-    pub fn legend(self) -> &'static str {
+    pub(crate) fn legend(self) -> &'static str {
         match self {
             Band::MinMax => "min–max",
             Band::Std => "±1 std",
@@ -200,14 +200,14 @@ impl Band {
     }
 
     /// The line's value at a point.
-    pub fn center(self, p: &CurvePoint) -> f64 {
+    pub(crate) fn center(self, p: &CurvePoint) -> f64 {
         match self {
             Band::MinMax | Band::Iqr => p.median,
             Band::Std => p.mean,
         }
     }
 
-    pub fn bounds(self, p: &CurvePoint) -> (f64, f64) {
+    pub(crate) fn bounds(self, p: &CurvePoint) -> (f64, f64) {
         match self {
             Band::MinMax => (p.min, p.max),
             Band::Std => ((p.mean - p.std).max(0.0), (p.mean + p.std).min(1.0)),

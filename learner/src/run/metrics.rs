@@ -5,7 +5,7 @@ use std::fs::File;
 use std::io::Write;
 use std::path::Path;
 
-pub use crate::run::row::{COLUMNS, MetricsRow};
+pub(crate) use crate::run::row::{COLUMNS, MetricsRow};
 use crate::run::tensorboard;
 
 /// Appends rows to `metrics.csv` and `metrics.jsonl`, one whole line at a time.
@@ -15,7 +15,7 @@ use crate::run::tensorboard;
 /// the next [`MetricsWriter::write`] tries them all again, in order. So the files never hold half
 /// a line, and no row is lost once space is back.
 #[derive(Debug)]
-pub struct MetricsWriter {
+pub(crate) struct MetricsWriter {
     csv: AppendFile,
     jsonl: AppendFile,
     /// TensorBoard scalars (see [`crate::run::tensorboard`]), same all-or-nothing appends.
@@ -24,7 +24,7 @@ pub struct MetricsWriter {
 
 /// What one [`MetricsWriter::write`] did.
 #[derive(Debug)]
-pub enum WriteOutcome {
+pub(crate) enum WriteOutcome {
     /// This row and every pending one are on disk.
     Written,
     /// Not all written; `pending` rows (this one included) wait for the next attempt.
@@ -77,7 +77,7 @@ impl AppendFile {
 
 impl MetricsWriter {
     /// Opens (appending) the files in `dir`; writes the CSV header if the file is new.
-    pub fn open(dir: &Path) -> std::io::Result<Self> {
+    pub(crate) fn open(dir: &Path) -> std::io::Result<Self> {
         let csv_path = dir.join("metrics.csv");
         // New, or created but its header never made it to disk (a full disk at start).
         let new = std::fs::metadata(&csv_path).map_or(true, |m| m.len() == 0);
@@ -97,7 +97,7 @@ impl MetricsWriter {
     /// Opens for a run that continues at epoch `next_epoch` (a resume): rows at or past it were
     /// written after the checkpoint being resumed, before a crash, and are dropped first, so the
     /// curve holds each epoch once. The TensorBoard reader drops such steps by itself.
-    pub fn open_from(dir: &Path, next_epoch: u64) -> std::io::Result<Self> {
+    pub(crate) fn open_from(dir: &Path, next_epoch: u64) -> std::io::Result<Self> {
         let csv = drop_rows_from(&dir.join("metrics.csv"), next_epoch, |l| l.split(',').next()?.parse().ok())?;
         let jsonl = drop_rows_from(&dir.join("metrics.jsonl"), next_epoch, |l| {
             serde_json::from_str::<serde_json::Value>(l).ok()?["epoch"].as_u64()
@@ -114,7 +114,7 @@ impl MetricsWriter {
     }
 
     /// Writes `row` after any rows still pending; see [`WriteOutcome`].
-    pub fn write(&mut self, row: &MetricsRow) -> WriteOutcome {
+    pub(crate) fn write(&mut self, row: &MetricsRow) -> WriteOutcome {
         let json = serde_json::to_string(row).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
         let csv = self.csv.push(&(row.csv_line() + "\n"));
         let jsonl = self.jsonl.push(&(json + "\n"));
@@ -128,7 +128,7 @@ impl MetricsWriter {
     }
 
     /// Writes a row, logging (not failing) when it has to wait for disk space.
-    pub fn write_logged(&mut self, row: &MetricsRow) {
+    pub(crate) fn write_logged(&mut self, row: &MetricsRow) {
         if let WriteOutcome::Deferred { pending, error } = self.write(row) {
             tracing::error!(
                 "cannot write metrics ({error}); {pending} row(s) kept in memory, retried at the next epoch"
@@ -137,7 +137,7 @@ impl MetricsWriter {
     }
 
     /// Tries the pending rows again (at shutdown); the error says how many are still unwritten.
-    pub fn retry(&mut self) -> std::io::Result<()> {
+    pub(crate) fn retry(&mut self) -> std::io::Result<()> {
         let (csv, jsonl, tb) = (self.csv.flush(), self.jsonl.flush(), self.tb.flush());
         csv.and(jsonl)
             .and(tb)
@@ -145,7 +145,7 @@ impl MetricsWriter {
     }
 
     /// Rows waiting for the disk (in either file).
-    pub fn pending(&self) -> usize {
+    pub(crate) fn pending(&self) -> usize {
         self.csv.queued.max(self.jsonl.queued).max(self.tb.queued)
     }
 }
@@ -225,19 +225,19 @@ mod tests {
 
 /// Rates over the interval since the previous row.
 #[derive(Debug, Clone, Copy)]
-pub struct RateClock {
+pub(crate) struct RateClock {
     at: std::time::Instant,
     episodes: u64,
     updates: u64,
 }
 
 impl RateClock {
-    pub fn new(episodes: u64, updates: u64) -> Self {
+    pub(crate) fn new(episodes: u64, updates: u64) -> Self {
         RateClock { at: std::time::Instant::now(), episodes, updates }
     }
 
     /// (episodes/s, updates/s) since the last call, and restarts the interval.
-    pub fn lap(&mut self, episodes: u64, updates: u64) -> (f64, f64) {
+    pub(crate) fn lap(&mut self, episodes: u64, updates: u64) -> (f64, f64) {
         let dt = self.at.elapsed().as_secs_f64().max(1e-9);
         let r = ((episodes - self.episodes) as f64 / dt, (updates - self.updates) as f64 / dt);
         *self = RateClock::new(episodes, updates);

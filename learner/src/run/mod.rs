@@ -8,10 +8,10 @@
 //!   statistics over seeds.
 
 pub mod checkpoint;
-pub mod curve;
-pub mod metrics;
-pub mod progress;
-pub mod row;
+pub(crate) mod curve;
+pub(crate) mod metrics;
+pub(crate) mod progress;
+pub(crate) mod row;
 pub mod rundir;
-pub mod stats;
-pub mod tensorboard;
+pub(crate) mod stats;
+pub(crate) mod tensorboard;

@@ -30,7 +30,7 @@ pub enum ProgressMode {
 static ACTIVE: Mutex<Option<ProgressBar>> = Mutex::new(None);
 
 /// One line of what the latest metrics row says.
-pub fn status_line(row: &MetricsRow) -> String {
+pub(crate) fn status_line(row: &MetricsRow) -> String {
     let rate = |x: Option<f64>| x.map_or_else(|| "–".to_string(), |v| format!("{v:.2}"));
     let mut s = format!(
         "epoch {} · eval {} · train {} · {:.1} ep/s · {:.1} upd/s",
@@ -51,20 +51,20 @@ pub fn status_line(row: &MetricsRow) -> String {
 
 /// The progress bar of one training run (hidden when not drawing).
 #[derive(Debug)]
-pub struct Progress {
+pub(crate) struct Progress {
     bar: ProgressBar,
 }
 
 impl Progress {
     /// A bar over `budget_steps` env steps (a spinner without a step budget), drawn per `mode`.
-    pub fn new(mode: ProgressMode, budget_steps: Option<u64>, start_steps: u64) -> Self {
+    pub(crate) fn new(mode: ProgressMode, budget_steps: Option<u64>, start_steps: u64) -> Self {
         let draw = mode == ProgressMode::Auto && std::io::IsTerminal::is_terminal(&std::io::stderr());
         let target = if draw { ProgressDrawTarget::stderr_with_hz(4) } else { ProgressDrawTarget::hidden() };
         Self::with_target(target, budget_steps, start_steps)
     }
 
     /// A bar drawn to `target` (tests use a hidden one).
-    pub fn with_target(target: ProgressDrawTarget, budget_steps: Option<u64>, start_steps: u64) -> Self {
+    pub(crate) fn with_target(target: ProgressDrawTarget, budget_steps: Option<u64>, start_steps: u64) -> Self {
         let bar = match budget_steps {
             Some(n) => ProgressBar::with_draw_target(Some(n), target).with_style(
                 ProgressStyle::with_template(
@@ -87,18 +87,19 @@ impl Progress {
     }
 
     /// Moves the bar to `env_steps` (cheap: call it as often as you like).
-    pub fn tick(&self, env_steps: u64) {
+    pub(crate) fn tick(&self, env_steps: u64) {
         self.bar.set_position(env_steps);
     }
 
     /// Shows a new metrics row.
-    pub fn on_row(&self, row: &MetricsRow) {
+    pub(crate) fn on_row(&self, row: &MetricsRow) {
         self.bar.set_position(row.env_steps);
         self.bar.set_message(status_line(row));
     }
 
+    #[cfg(test)]
     /// The bar's current message and position.
-    pub fn state(&self) -> (String, u64) {
+    pub(crate) fn state(&self) -> (String, u64) {
         (self.bar.message(), self.bar.position())
     }
 }
@@ -115,7 +116,7 @@ impl Drop for Progress {
 
 /// Tracing's stderr writer: one buffered event per writer, printed around the progress bar.
 #[derive(Debug, Default)]
-pub struct ProgressStderr {
+pub(crate) struct ProgressStderr {
     buf: Vec<u8>,
 }
 
@@ -144,7 +145,7 @@ impl Drop for ProgressStderr {
 }
 
 /// `MakeWriter` for [`ProgressStderr`].
-pub fn progress_stderr() -> ProgressStderr {
+pub(crate) fn progress_stderr() -> ProgressStderr {
     ProgressStderr::default()
 }
 

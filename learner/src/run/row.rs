@@ -5,36 +5,36 @@ use serde::Serialize;
 
 /// One metrics row. Optional values are empty in CSV and `null` in JSON.
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
-pub struct MetricsRow {
-    pub epoch: u64,
-    pub wall_secs: f64,
-    pub env_steps: u64,
-    pub episodes: u64,
-    pub updates: u64,
-    pub train_success: Option<f64>,
-    pub eval_success: Option<f64>,
-    pub eval_final_distance: Option<f64>,
+pub(crate) struct MetricsRow {
+    pub(crate) epoch: u64,
+    pub(crate) wall_secs: f64,
+    pub(crate) env_steps: u64,
+    pub(crate) episodes: u64,
+    pub(crate) updates: u64,
+    pub(crate) train_success: Option<f64>,
+    pub(crate) eval_success: Option<f64>,
+    pub(crate) eval_final_distance: Option<f64>,
     /// Evaluation episodes counted: `train.eval_episodes` when `eval_complete`.
-    pub eval_episodes: u64,
+    pub(crate) eval_episodes: u64,
     /// The weights version evaluated (the one published at the end of this epoch).
-    pub eval_version: Option<u64>,
+    pub(crate) eval_version: Option<u64>,
     /// Whether all `train.eval_episodes` arrived; `false` only for rows written at stop (or given
     /// up) with what had arrived, which curves and summaries leave out.
-    pub eval_complete: bool,
-    pub rank_proposed: u64,
-    pub rank_kept: u64,
-    pub threshold: Option<f64>,
-    pub critic_loss: Option<f64>,
-    pub actor_loss: Option<f64>,
-    pub mean_q: Option<f64>,
-    pub episodes_per_sec: f64,
-    pub updates_per_sec: f64,
-    pub policy_lag: Option<f64>,
-    pub buffer_transitions: u64,
+    pub(crate) eval_complete: bool,
+    pub(crate) rank_proposed: u64,
+    pub(crate) rank_kept: u64,
+    pub(crate) threshold: Option<f64>,
+    pub(crate) critic_loss: Option<f64>,
+    pub(crate) actor_loss: Option<f64>,
+    pub(crate) mean_q: Option<f64>,
+    pub(crate) episodes_per_sec: f64,
+    pub(crate) updates_per_sec: f64,
+    pub(crate) policy_lag: Option<f64>,
+    pub(crate) buffer_transitions: u64,
 }
 
 /// The CSV header, in field order.
-pub const COLUMNS: [&str; 21] = [
+pub(crate) const COLUMNS: [&str; 21] = [
     "epoch",
     "wall_secs",
     "env_steps",
@@ -63,7 +63,7 @@ fn opt(v: Option<f64>) -> String {
 }
 
 impl MetricsRow {
-    pub fn csv_line(&self) -> String {
+    pub(crate) fn csv_line(&self) -> String {
         [
             self.epoch.to_string(),
             format!("{:.3}", self.wall_secs),
@@ -94,7 +94,7 @@ impl MetricsRow {
 impl MetricsRow {
     /// A row from the trainer's counters and the window of statistics since the last row (its
     /// evaluation is filled in by [`crate::loops::evaluation::EvalBook`]).
-    pub fn from_window(
+    pub(crate) fn from_window(
         epoch: u64,
         wall_secs: f64,
         t: &crate::trainer::Trainer,

@@ -41,59 +41,59 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// evaluations (see [`crate::run::curve`]); `evals` is that curve.
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Summary {
-    pub task: String,
+    pub(crate) task: String,
     /// The ranking rule in force (`none`: plain HER); files before it were enums read
     /// `"Paper"`, `"ReleasedCode"`, `"None"`, which still parse.
-    pub rule: RankRule,
+    pub(crate) rule: RankRule,
     /// Where relabelling happens.
     #[serde(default)]
-    pub mode: HerMode,
-    pub threshold: Option<f64>,
-    pub seed: u64,
+    pub(crate) mode: HerMode,
+    pub(crate) threshold: Option<f64>,
+    pub(crate) seed: u64,
     /// The run's totals when it stopped: training episodes that arrived after the last epoch
     /// row (e.g. an actor's lead episode while the last evaluation was out) count here, so
     /// these can be a little past that row; the `_to_` fields below use the rows.
     pub env_steps: u64,
-    pub episodes: u64,
-    pub updates: u64,
+    pub(crate) episodes: u64,
+    pub(crate) updates: u64,
     pub wall_secs: f64,
     pub final_eval_success: Option<f64>,
     pub best_eval_success: Option<f64>,
     /// Training env steps at the first complete evaluation with success ≥ 0.5 / ≥ 0.9.
-    pub steps_to_0_5: Option<u64>,
+    pub(crate) steps_to_0_5: Option<u64>,
     pub steps_to_0_9: Option<u64>,
     /// Wall seconds (from the run's start) at the end of that epoch.
     #[serde(default)]
-    pub secs_to_0_5: Option<f64>,
+    pub(crate) secs_to_0_5: Option<f64>,
     #[serde(default)]
     pub secs_to_0_9: Option<f64>,
     /// The same for the first epoch from which the success stays at or above the level for
     /// [`crate::run::curve::SUSTAIN_EPOCHS`] consecutive epochs.
     #[serde(default)]
-    pub sustained_steps_to_0_5: Option<u64>,
+    pub(crate) sustained_steps_to_0_5: Option<u64>,
     #[serde(default)]
     pub sustained_steps_to_0_9: Option<u64>,
     #[serde(default)]
-    pub sustained_secs_to_0_5: Option<f64>,
+    pub(crate) sustained_secs_to_0_5: Option<f64>,
     #[serde(default)]
     pub sustained_secs_to_0_9: Option<f64>,
     /// Rows written with an incomplete evaluation (at stop, or given up).
     #[serde(default)]
-    pub incomplete_evals: u64,
+    pub(crate) incomplete_evals: u64,
     /// The precision the updates ran in, and the CPU.
     #[serde(default)]
-    pub precision: Option<String>,
+    pub(crate) precision: Option<String>,
     #[serde(default)]
-    pub cpu: Option<String>,
+    pub(crate) cpu: Option<String>,
     /// Every complete evaluation, in epoch order.
     #[serde(default)]
-    pub evals: Vec<EvalPoint>,
+    pub(crate) evals: Vec<EvalPoint>,
     pub stop_reason: String,
 }
 
 impl Summary {
     /// An empty summary for a run of `cfg`.
-    pub fn new(cfg: &Config) -> Summary {
+    pub(crate) fn new(cfg: &Config) -> Summary {
         Summary {
             task: cfg.task.to_string(),
             rule: cfg.effective_rule(),
@@ -123,7 +123,7 @@ impl Summary {
     }
 
     /// Fills in the final counters and writes `summary.json`.
-    pub fn finish(
+    pub(crate) fn finish(
         &mut self,
         c: &crate::trainer::Counters,
         wall_secs: f64,
@@ -138,12 +138,12 @@ impl Summary {
         self.write(dir)
     }
 
-    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+    pub(crate) fn write(&self, dir: &Path) -> anyhow::Result<()> {
         let text = serde_json::to_string_pretty(self)?;
         Ok(write_atomic(&dir.join("summary.json"), text.as_bytes())?)
     }
 
-    pub fn read(dir: &Path) -> anyhow::Result<Summary> {
+    pub(crate) fn read(dir: &Path) -> anyhow::Result<Summary> {
         let p = dir.join("summary.json");
         let text = std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))?;
         serde_json::from_str(&text).with_context(|| format!("{}: malformed", p.display()))
@@ -151,7 +151,7 @@ impl Summary {
 
     /// Folds one written metrics row in: a complete evaluation is a point of the curve; an
     /// incomplete one is only counted.
-    pub fn observe_row(&mut self, row: &crate::run::metrics::MetricsRow) {
+    pub(crate) fn observe_row(&mut self, row: &crate::run::metrics::MetricsRow) {
         match row.eval_success {
             Some(success) if row.eval_complete => self.observe_eval(EvalPoint {
                 epoch: row.epoch,
@@ -164,7 +164,7 @@ impl Summary {
     }
 
     /// Folds one complete evaluation in.
-    pub fn observe_eval(&mut self, p: EvalPoint) {
+    pub(crate) fn observe_eval(&mut self, p: EvalPoint) {
         self.final_eval_success = Some(p.success);
         self.best_eval_success = Some(self.best_eval_success.map_or(p.success, |b| b.max(p.success)));
         self.evals.push(p);

@@ -9,12 +9,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Resamples drawn by [`bootstrap_mean_diff`] in `summarize`.
-pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
+pub(crate) const BOOTSTRAP_RESAMPLES: usize = 10_000;
 /// The fixed seed of the bootstrap's RNG (ChaCha8): the same inputs give the same interval.
-pub const BOOTSTRAP_SEED: u64 = 0;
+pub(crate) const BOOTSTRAP_SEED: u64 = 0;
 /// Pooled sample sizes up to this use the exact Mann–Whitney distribution, larger ones the normal
 /// approximation.
-pub const MANN_WHITNEY_EXACT_MAX: usize = 60;
+pub(crate) const MANN_WHITNEY_EXACT_MAX: usize = 60;
 
 fn sorted(v: &[f64]) -> Vec<f64> {
     let mut s = v.to_vec();
@@ -25,7 +25,7 @@ fn sorted(v: &[f64]) -> Vec<f64> {
 /// The `q`-quantile (0 ≤ q ≤ 1) of sorted values by linear interpolation between order
 /// statistics at position `q·(n − 1)` (numpy's default, Hyndman–Fan type 7). Infinite neighbours
 /// give an infinite quantile (no `∞ − ∞`).
-pub fn quantile_sorted(s: &[f64], q: f64) -> Option<f64> {
+pub(crate) fn quantile_sorted(s: &[f64], q: f64) -> Option<f64> {
     if s.is_empty() || !(0.0..=1.0).contains(&q) {
         return None;
     }
@@ -37,38 +37,38 @@ pub fn quantile_sorted(s: &[f64], q: f64) -> Option<f64> {
 }
 
 /// The `q`-quantile of unsorted values (see [`quantile_sorted`]).
-pub fn quantile(v: &[f64], q: f64) -> Option<f64> {
+pub(crate) fn quantile(v: &[f64], q: f64) -> Option<f64> {
     quantile_sorted(&sorted(v), q)
 }
 
 /// The median (the mean of the two middle values for an even count).
-pub fn median(v: &[f64]) -> Option<f64> {
+pub(crate) fn median(v: &[f64]) -> Option<f64> {
     quantile(v, 0.5)
 }
 
 /// Smallest and largest value.
-pub fn min_max(v: &[f64]) -> Option<(f64, f64)> {
+pub(crate) fn min_max(v: &[f64]) -> Option<(f64, f64)> {
     let s = sorted(v);
     Some((*s.first()?, *s.last()?))
 }
 
 /// The arithmetic mean.
-pub fn mean(v: &[f64]) -> Option<f64> {
+pub(crate) fn mean(v: &[f64]) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
 /// Median, minimum and maximum of a sample (`+∞` allowed).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Spread {
-    pub median: f64,
-    pub min: f64,
-    pub max: f64,
+pub(crate) struct Spread {
+    pub(crate) median: f64,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
     /// How many values it summarizes.
-    pub n: usize,
+    pub(crate) n: usize,
 }
 
 impl Spread {
-    pub fn of(v: &[f64]) -> Option<Self> {
+    pub(crate) fn of(v: &[f64]) -> Option<Self> {
         let (min, max) = min_max(v)?;
         Some(Spread { median: median(v)?, min, max, n: v.len() })
     }
@@ -76,11 +76,11 @@ impl Spread {
 
 /// A percentile-bootstrap interval of `mean(a) − mean(b)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Interval {
+pub(crate) struct Interval {
     /// The observed difference of means.
-    pub estimate: f64,
-    pub low: f64,
-    pub high: f64,
+    pub(crate) estimate: f64,
+    pub(crate) low: f64,
+    pub(crate) high: f64,
 }
 
 /// The percentile bootstrap of `mean(a) − mean(b)`: `resamples` times, each sample is resampled
@@ -89,7 +89,7 @@ pub struct Interval {
 /// those differences ([`quantile_sorted`]). The RNG is ChaCha8 seeded with `seed`, so the interval
 /// is reproducible. `None` with fewer than 2 values in either sample (a one-value sample
 /// resamples to itself: no interval), a non-finite value, no resamples or a level outside (0, 1).
-pub fn bootstrap_mean_diff(a: &[f64], b: &[f64], resamples: usize, level: f64, seed: u64) -> Option<Interval> {
+pub(crate) fn bootstrap_mean_diff(a: &[f64], b: &[f64], resamples: usize, level: f64, seed: u64) -> Option<Interval> {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let level_ok = level > 0.0 && level < 1.0;
     if a.len() < 2 || b.len() < 2 || !finite(a) || !finite(b) || resamples == 0 || !level_ok {
@@ -109,13 +109,13 @@ pub fn bootstrap_mean_diff(a: &[f64], b: &[f64], resamples: usize, level: f64, s
 
 /// A two-sided Mann–Whitney U test of `a` against `b`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MannWhitney {
+pub(crate) struct MannWhitney {
     /// U of `a`: the pairs (x in a, y in b) with x > y, ties counting ½ (`U_a + U_b = n_a·n_b`).
-    pub u: f64,
+    pub(crate) u: f64,
     /// Two-sided p-value.
-    pub p: f64,
+    pub(crate) p: f64,
     /// Whether `p` is from the exact distribution (else the normal approximation).
-    pub exact: bool,
+    pub(crate) exact: bool,
 }
 
 /// Mid-ranks (1-based, tied values share the mean of their ranks), doubled so they are integers.
@@ -146,7 +146,7 @@ fn doubled_midranks(pooled: &[f64]) -> Vec<u64> {
 /// `p = min(1, 2·min(P(W ≤ w), P(W ≥ w)))`. Larger samples use the normal approximation with the
 /// tie-corrected variance `n_a·n_b/12 · ((N + 1) − Σ(t³ − t)/(N(N − 1)))` and a continuity
 /// correction of ½. `None` if a sample is empty or a value is not finite.
-pub fn mann_whitney(a: &[f64], b: &[f64]) -> Option<MannWhitney> {
+pub(crate) fn mann_whitney(a: &[f64], b: &[f64]) -> Option<MannWhitney> {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     if a.is_empty() || b.is_empty() || !finite(a) || !finite(b) {
         return None;

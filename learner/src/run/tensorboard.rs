@@ -16,16 +16,16 @@
 use crate::run::row::MetricsRow;
 
 /// The first event of every file.
-pub const FILE_VERSION: &str = "brain.Event:2";
+pub(crate) const FILE_VERSION: &str = "brain.Event:2";
 
 /// TFRecord's masked CRC-32C.
-pub fn masked_crc32c(data: &[u8]) -> u32 {
+pub(crate) fn masked_crc32c(data: &[u8]) -> u32 {
     let crc = crc32c::crc32c(data);
     crc.rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 /// One TFRecord around `data`.
-pub fn record(data: &[u8]) -> Vec<u8> {
+pub(crate) fn record(data: &[u8]) -> Vec<u8> {
     let len = (data.len() as u64).to_le_bytes();
     let mut out = Vec::with_capacity(data.len() + 16);
     out.extend_from_slice(&len);
@@ -51,7 +51,7 @@ fn bytes_field(field: u32, data: &[u8], out: &mut Vec<u8>) {
 }
 
 /// The file-version event that opens a file.
-pub fn file_version_event(wall_time: f64) -> Vec<u8> {
+pub(crate) fn file_version_event(wall_time: f64) -> Vec<u8> {
     let mut e = vec![0x09];
     e.extend_from_slice(&wall_time.to_le_bytes());
     bytes_field(3, FILE_VERSION.as_bytes(), &mut e);
@@ -59,7 +59,7 @@ pub fn file_version_event(wall_time: f64) -> Vec<u8> {
 }
 
 /// An event with one scalar per `(tag, value)` at `step`.
-pub fn scalars_event(wall_time: f64, step: i64, scalars: &[(&str, f32)]) -> Vec<u8> {
+pub(crate) fn scalars_event(wall_time: f64, step: i64, scalars: &[(&str, f32)]) -> Vec<u8> {
     let mut summary = Vec::new();
     for (tag, v) in scalars {
         let mut value = Vec::new();
@@ -77,7 +77,7 @@ pub fn scalars_event(wall_time: f64, step: i64, scalars: &[(&str, f32)]) -> Vec<
 }
 
 /// The scalars of one metrics row (absent values are left out).
-pub fn row_scalars(row: &MetricsRow) -> Vec<(&'static str, f32)> {
+pub(crate) fn row_scalars(row: &MetricsRow) -> Vec<(&'static str, f32)> {
     let kept = (row.rank_proposed > 0).then(|| row.rank_kept as f64 / row.rank_proposed as f64);
     // An incomplete evaluation (written at stop) is not a point of the curve.
     let eval = |v: Option<f64>| v.filter(|_| row.eval_complete);
@@ -101,7 +101,7 @@ pub fn row_scalars(row: &MetricsRow) -> Vec<(&'static str, f32)> {
 }
 
 /// The event file name for a run started at `unix_secs`.
-pub fn file_name(unix_secs: u64) -> String {
+pub(crate) fn file_name(unix_secs: u64) -> String {
     let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map_or_else(|_| "localhost".into(), |h| h.trim().to_string());
     format!("events.out.tfevents.{unix_secs}.{host}.erher")

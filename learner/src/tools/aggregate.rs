@@ -22,66 +22,66 @@ use crate::tools::plot::{self, format_steps};
 use crate::tools::runs::{Group, RunData, RunSelection, ToolError, collect_groups, csv_field, task_title, write_file};
 
 /// The success levels whose env steps are reported.
-pub const LEVELS: [f64; 2] = [0.5, 0.9];
+pub(crate) const LEVELS: [f64; 2] = [0.5, 0.9];
 /// The shares of the budget at which the success is reported.
-pub const FRACTIONS: [f64; 3] = [0.25, 0.5, 1.0];
+pub(crate) const FRACTIONS: [f64; 3] = [0.25, 0.5, 1.0];
 /// Confidence level of the bootstrap interval.
-pub const CONFIDENCE: f64 = 0.95;
+pub(crate) const CONFIDENCE: f64 = 0.95;
 /// The band `summarize` draws without `--band`.
-pub const SUMMARIZE_DEFAULT_BAND: Band = Band::Iqr;
+pub(crate) const SUMMARIZE_DEFAULT_BAND: Band = Band::Iqr;
 
 /// How the runs of a group reached a success level.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Reach {
-    pub level: f64,
+pub(crate) struct Reach {
+    pub(crate) level: f64,
     /// Mean env steps over the runs that reached the level (first evaluation at or above it).
-    pub mean_steps: Option<f64>,
-    pub reached: usize,
+    pub(crate) mean_steps: Option<f64>,
+    pub(crate) reached: usize,
     /// The same for the sustained definition (see [`crate::run::curve`]).
-    pub sustained_mean_steps: Option<f64>,
-    pub sustained: usize,
-    pub runs: usize,
+    pub(crate) sustained_mean_steps: Option<f64>,
+    pub(crate) sustained: usize,
+    pub(crate) runs: usize,
     /// Median and range of the first env steps over every run, +∞ for a run that never got there.
-    pub first: Option<Spread>,
+    pub(crate) first: Option<Spread>,
     /// The same for the sustained env steps.
-    pub sustained_spread: Option<Spread>,
+    pub(crate) sustained_spread: Option<Spread>,
 }
 
 /// A group's figures against the baseline group.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Comparison {
-    pub baseline: String,
+pub(crate) struct Comparison {
+    pub(crate) baseline: String,
     /// Mean AUC of the group minus the baseline's, with the bootstrap interval.
-    pub diff: Option<Interval>,
-    pub mann_whitney: Option<MannWhitney>,
-    pub verdict: String,
+    pub(crate) diff: Option<Interval>,
+    pub(crate) mann_whitney: Option<MannWhitney>,
+    pub(crate) verdict: String,
 }
 
 /// One group's statistics.
 #[derive(Debug, Clone, PartialEq)]
-pub struct GroupStats {
-    pub label: String,
-    pub runs: usize,
+pub(crate) struct GroupStats {
+    pub(crate) label: String,
+    pub(crate) runs: usize,
     /// The runs' seeds, in order (`None`: the folder does not say).
-    pub seeds: Vec<Option<u64>>,
+    pub(crate) seeds: Vec<Option<u64>>,
     /// Smallest and largest budget over the runs, env steps.
-    pub budget: Option<(u64, u64)>,
-    pub final_mean: f64,
-    pub final_std: f64,
-    pub to_0_5: Reach,
-    pub to_0_9: Reach,
+    pub(crate) budget: Option<(u64, u64)>,
+    pub(crate) final_mean: f64,
+    pub(crate) final_std: f64,
+    pub(crate) to_0_5: Reach,
+    pub(crate) to_0_9: Reach,
     /// Success at each of [`FRACTIONS`] of the budget over the runs that have a value.
-    pub at_fraction: [Option<Spread>; 3],
+    pub(crate) at_fraction: [Option<Spread>; 3],
     /// Per-run AUC (see [`crate::run::curve::auc`]), in run order.
-    pub aucs: Vec<f64>,
-    pub auc_mean: Option<f64>,
-    pub auc: Option<Spread>,
+    pub(crate) aucs: Vec<f64>,
+    pub(crate) auc_mean: Option<f64>,
+    pub(crate) auc: Option<Spread>,
     /// Kept / proposed relabels over the runs that proposed any.
-    pub kept_share: Option<Spread>,
+    pub(crate) kept_share: Option<Spread>,
     /// Whether every run's `metrics.csv` has the ranker's columns.
-    pub has_rank_columns: bool,
+    pub(crate) has_rank_columns: bool,
     /// Filled by [`compare_all`] when there is a baseline.
-    pub comparison: Option<Comparison>,
+    pub(crate) comparison: Option<Comparison>,
 }
 
 /// Env steps as a number, +∞ for "not by the budget".
@@ -108,7 +108,7 @@ fn reach(runs: &[RunData], level: f64) -> Reach {
 }
 
 /// The statistics of one group (no comparison yet, see [`compare_all`]).
-pub fn group_stats(g: &Group) -> GroupStats {
+pub(crate) fn group_stats(g: &Group) -> GroupStats {
     let finals: Vec<f64> = g.runs.iter().filter_map(RunData::final_success).collect();
     let (final_mean, final_std) = mean_std(&finals).unwrap_or((f64::NAN, f64::NAN));
     let budgets: Vec<u64> = g.runs.iter().filter_map(RunData::budget).collect();
@@ -141,7 +141,7 @@ pub fn group_stats(g: &Group) -> GroupStats {
 /// The verdict on a group against the baseline from the bootstrap interval of the difference of
 /// mean AUC: better / worse when the interval excludes 0 and the rank test's p is below
 /// [`SIGNIFICANCE`], else not separable at these seeds.
-pub fn verdict(baseline: &str, n_cell: usize, n_base: usize, diff: Option<&Interval>, p: Option<f64>) -> String {
+pub(crate) fn verdict(baseline: &str, n_cell: usize, n_base: usize, diff: Option<&Interval>, p: Option<f64>) -> String {
     if n_cell < 2 || n_base < 2 {
         return "one seed: no interval".to_string();
     }
@@ -156,12 +156,12 @@ pub fn verdict(baseline: &str, n_cell: usize, n_base: usize, diff: Option<&Inter
 }
 
 /// The rank test's level a verdict also needs (two-sided).
-pub const SIGNIFICANCE: f64 = 0.05;
+pub(crate) const SIGNIFICANCE: f64 = 0.05;
 
 /// `cell` against `base`: difference of mean AUC (cell − base) with its percentile-bootstrap
 /// interval ([`CONFIDENCE`], [`BOOTSTRAP_RESAMPLES`] resamples, seed [`BOOTSTRAP_SEED`]), the
 /// two-sided Mann–Whitney test of the per-run AUCs, and the [`verdict`].
-pub fn compare(cell: &GroupStats, base: &GroupStats) -> Comparison {
+pub(crate) fn compare(cell: &GroupStats, base: &GroupStats) -> Comparison {
     let diff = stats::bootstrap_mean_diff(&cell.aucs, &base.aucs, BOOTSTRAP_RESAMPLES, CONFIDENCE, BOOTSTRAP_SEED);
     let mann_whitney = stats::mann_whitney(&cell.aucs, &base.aucs);
     Comparison {
@@ -180,7 +180,7 @@ pub fn compare(cell: &GroupStats, base: &GroupStats) -> Comparison {
 
 /// Compares every group but the baseline with the group labelled `baseline`; an error (a usage
 /// error, exit 2) if no group has that label.
-pub fn compare_all(stats: &mut [GroupStats], baseline: &str) -> Result<(), ToolError> {
+pub(crate) fn compare_all(stats: &mut [GroupStats], baseline: &str) -> Result<(), ToolError> {
     let Some(base) = stats.iter().find(|g| g.label == baseline).cloned() else {
         let labels: Vec<&str> = stats.iter().map(|g| g.label.as_str()).collect();
         return Err(ToolError::Usage(format!(
@@ -203,7 +203,7 @@ fn steps_text(v: f64) -> String {
 }
 
 /// `310k [240k–420k] (5/5)`, `not by budget (2/5)`; no range for a single run.
-pub fn md_reach(s: Option<&Spread>, reached: usize) -> String {
+pub(crate) fn md_reach(s: Option<&Spread>, reached: usize) -> String {
     let Some(s) = s else { return "—".to_string() };
     if !s.median.is_finite() {
         return format!("not by budget ({reached}/{})", s.n);
@@ -272,7 +272,7 @@ fn md_row(s: &mut String, cells: &[String]) {
 }
 
 /// Runs, seeds, budget and final success.
-pub fn runs_table(stats: &[GroupStats]) -> String {
+pub(crate) fn runs_table(stats: &[GroupStats]) -> String {
     let mut s =
         md_header(&["group", "runs", "seeds", "budget (env steps)", "final eval success (mean ± std)"], &[1, 3, 4]);
     for g in stats {
@@ -295,7 +295,7 @@ pub fn runs_table(stats: &[GroupStats]) -> String {
 }
 
 /// Env steps to 0.5 and 0.9, first and sustained.
-pub fn steps_table(stats: &[GroupStats]) -> String {
+pub(crate) fn steps_table(stats: &[GroupStats]) -> String {
     let mut s = md_header(
         &[
             "group",
@@ -318,7 +318,7 @@ pub fn steps_table(stats: &[GroupStats]) -> String {
 }
 
 /// Success at 25 %, 50 %, 100 % of the budget.
-pub fn fraction_table(stats: &[GroupStats]) -> String {
+pub(crate) fn fraction_table(stats: &[GroupStats]) -> String {
     let mut s = md_header(&["group", "at 25 % of budget", "at 50 % of budget", "at 100 % of budget"], &[1, 2, 3]);
     for g in stats {
         let mut cells = vec![md_label(&g.label)];
@@ -329,7 +329,7 @@ pub fn fraction_table(stats: &[GroupStats]) -> String {
 }
 
 /// AUC and, with a baseline, the comparison.
-pub fn auc_table(stats: &[GroupStats], baseline: Option<&str>) -> String {
+pub(crate) fn auc_table(stats: &[GroupStats], baseline: Option<&str>) -> String {
     let mut cols = vec!["group", "AUC mean", "AUC median [min–max]"];
     let diff_col = baseline.map(|b| format!("Δ mean AUC vs {b} [95 % CI]"));
     if let Some(d) = &diff_col {
@@ -366,7 +366,7 @@ pub fn auc_table(stats: &[GroupStats], baseline: Option<&str>) -> String {
 }
 
 /// The ranker's kept share.
-pub fn ranker_table(stats: &[GroupStats]) -> String {
+pub(crate) fn ranker_table(stats: &[GroupStats]) -> String {
     let mut s = md_header(&["group", "relabels kept / proposed (median [min–max])"], &[1]);
     for g in stats {
         let cell = match (&g.kept_share, g.has_rank_columns) {
@@ -380,7 +380,7 @@ pub fn ranker_table(stats: &[GroupStats]) -> String {
 }
 
 /// The whole `summary.md`.
-pub fn markdown(title: &str, stats: &[GroupStats], baseline: Option<&str>) -> String {
+pub(crate) fn markdown(title: &str, stats: &[GroupStats], baseline: Option<&str>) -> String {
     let mut md = format!("# {title}\n\n");
     md.push_str(
         "Env steps are training env steps (evaluation episodes are not counted). Eval success: the share of an \
@@ -437,7 +437,7 @@ fn opt(v: Option<f64>) -> String {
 }
 
 /// The columns of `summary.csv`, in order (see [`summary_csv`]).
-pub const CSV_COLUMNS: &[&str] = &[
+pub(crate) const CSV_COLUMNS: &[&str] = &[
     "group",
     "runs",
     "seeds",
@@ -498,7 +498,7 @@ pub const CSV_COLUMNS: &[&str] = &[
 /// are plain numbers; `inf` where the median or range of env steps is "not by the budget"; empty
 /// where there is no value (no run reached a level for the `_mean` columns, no baseline, no
 /// ranker columns). `seeds` is the run seeds separated by spaces (`?` for an unknown one).
-pub fn summary_csv(stats: &[GroupStats]) -> String {
+pub(crate) fn summary_csv(stats: &[GroupStats]) -> String {
     let mut s = CSV_COLUMNS.join(",");
     s.push('\n');
     let spread3 = |v: Option<&Spread>| -> [String; 3] {
@@ -549,13 +549,13 @@ pub fn summary_csv(stats: &[GroupStats]) -> String {
 pub struct SummarizeArgs {
     /// Folder for summary.md, summary.csv and comparison.png (+ .csv); created if missing.
     #[arg(long)]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// The group every other one is compared with (difference of mean AUC, Mann–Whitney, verdict),
     /// e.g. HER.
     #[arg(long, value_name = "LABEL")]
-    pub baseline: Option<String>,
+    pub(crate) baseline: Option<String>,
     #[command(flatten)]
-    pub runs: RunSelection,
+    pub(crate) runs: RunSelection,
 }
 
 /// Runs `summarize`: the markdown (printed and written), the CSV and the comparison plot.

@@ -32,25 +32,25 @@ use crate::her::replay::{ReplayBuffer, ReplayConfig};
 pub struct BenchArgs {
     /// Task whose dimensions to use.
     #[arg(long, default_value = "fetch-push")]
-    pub task: TaskId,
+    pub(crate) task: TaskId,
     /// Batch sizes (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "256,1024,4096", value_parser = |s: &str| crate::cli::count_in(s, 1, 65_536))]
-    pub batch: Vec<usize>,
+    pub(crate) batch: Vec<usize>,
     /// Precisions (comma-separated): fp32, bf16.
     #[arg(long, value_delimiter = ',', default_value = "fp32,bf16", value_parser = parse_precision)]
-    pub precision: Vec<ResolvedPrecision>,
+    pub(crate) precision: Vec<ResolvedPrecision>,
     /// Update threads (comma-separated): fp32 lanes over the batch's chunks, bf16 libtorch threads.
     #[arg(long, value_delimiter = ',', default_value = "1", value_parser = |s: &str| crate::cli::count_in(s, 1, 256))]
-    pub threads: Vec<usize>,
+    pub(crate) threads: Vec<usize>,
     /// Seconds per timing repeat (3 repeats per row and side, the median is shown).
     #[arg(long, default_value_t = 2.0, value_parser = |s: &str| crate::cli::seconds_in(s, 0.01, 600.0))]
-    pub seconds: f64,
+    pub(crate) seconds: f64,
     /// Python interpreter for the PyTorch baseline (default: .deps/pytorch-venv/bin/python, then python3).
     #[arg(long)]
-    pub python: Option<PathBuf>,
+    pub(crate) python: Option<PathBuf>,
     /// Skip the replay-buffer table.
     #[arg(long)]
-    pub no_buffer: bool,
+    pub(crate) no_buffer: bool,
 }
 
 fn parse_precision(s: &str) -> Result<ResolvedPrecision, String> {
@@ -90,7 +90,7 @@ fn synthetic_episode(task: TaskId, rng: &mut ChaCha8Rng) -> Episode {
 /// Multiply-add FLOPs of one update per sample: target actor and critic forward; critic forward,
 /// weight and input backward; actor forward, critic forward and input backward, actor weight and
 /// input backward (first-layer input gradients are not computed).
-pub fn update_flops_per_sample(cfg: &Config) -> f64 {
+pub(crate) fn update_flops_per_sample(cfg: &Config) -> f64 {
     let fwd = |shape: &MlpShape| -> (f64, f64) {
         let f: f64 = shape.0.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
         (f, 2.0 * (shape.0[0] * shape.0[1]) as f64)

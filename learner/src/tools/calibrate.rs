@@ -43,39 +43,39 @@ pub enum CalibrateError {
 pub struct CalibrateArgs {
     /// Task: fetch-reach, fetch-push, fetch-pick-and-place, fetch-slide, hand-reach (or gym ids).
     #[arg(long)]
-    pub task: TaskId,
+    pub(crate) task: TaskId,
     /// Episodes of the initial policy to run.
     #[arg(long, default_value_t = 300, value_parser = |s: &str| crate::cli::count_in(s, 1, 1_000_000))]
-    pub episodes: usize,
+    pub(crate) episodes: usize,
     /// Seed of the initial actor, the env resets and the goal proposals.
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Future goals proposed per time step (HER's k).
     #[arg(long, default_value_t = 4, value_parser = |s: &str| crate::cli::count_in(s, 1, 16))]
-    pub k: usize,
+    pub(crate) k: usize,
     /// TOML config for the exploration noise and network (default: the built-in defaults).
     #[arg(long)]
-    pub config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
     /// Print JSON instead of text.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
 }
 
 /// The paper's Table I row for a task.
 #[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct PaperRow {
+pub(crate) struct PaperRow {
     /// gym id the paper used (v1 / v0 tasks).
-    pub paper_task: &'static str,
+    pub(crate) paper_task: &'static str,
     /// The distance range in the paper's negative convention.
-    pub range: [f64; 2],
+    pub(crate) range: [f64; 2],
     /// Tested thresholds, as distances (the paper writes them negated).
-    pub tested: Vec<f64>,
+    pub(crate) tested: Vec<f64>,
     /// The best threshold (bold in Table I), as a distance.
-    pub best: Option<f64>,
+    pub(crate) best: Option<f64>,
 }
 
 /// Table I of the paper; FetchSlide has no row.
-pub fn paper_row(task: TaskId) -> Option<PaperRow> {
+pub(crate) fn paper_row(task: TaskId) -> Option<PaperRow> {
     let (paper_task, lo, tested): (&'static str, f64, &[f64]) = match task {
         TaskId::FetchReach => ("FetchReach-v1", -0.43, &[0.3, 0.2, 0.1]),
         TaskId::FetchPush => ("FetchPush-v1", -0.35, &[0.3, 0.2, 0.1]),
@@ -88,53 +88,53 @@ pub fn paper_row(task: TaskId) -> Option<PaperRow> {
 
 /// A suggested threshold: keeping `d < threshold` keeps `kept` of the proposals.
 #[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct Suggestion {
+pub(crate) struct Suggestion {
     /// The target share of proposals to keep.
-    pub keep: f64,
-    pub threshold: f64,
+    pub(crate) keep: f64,
+    pub(crate) threshold: f64,
     /// The share actually kept by `d < threshold` on the recorded distances.
-    pub kept: f64,
+    pub(crate) kept: f64,
 }
 
 /// Quantiles of d(g', g).
 #[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct Quantiles {
-    pub p5: f64,
-    pub p25: f64,
-    pub p50: f64,
-    pub p75: f64,
-    pub p95: f64,
-    pub p99: f64,
+pub(crate) struct Quantiles {
+    pub(crate) p5: f64,
+    pub(crate) p25: f64,
+    pub(crate) p50: f64,
+    pub(crate) p75: f64,
+    pub(crate) p95: f64,
+    pub(crate) p99: f64,
 }
 
 /// What a calibration found.
 #[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct Calibration {
-    pub task: String,
-    pub gym_id: String,
-    pub episodes: usize,
-    pub k: usize,
-    pub seed: u64,
-    pub random_eps: f64,
-    pub noise_eps: f64,
-    pub proposals: usize,
-    pub min: f64,
-    pub max: f64,
-    pub mean: f64,
+pub(crate) struct Calibration {
+    pub(crate) task: String,
+    pub(crate) gym_id: String,
+    pub(crate) episodes: usize,
+    pub(crate) k: usize,
+    pub(crate) seed: u64,
+    pub(crate) random_eps: f64,
+    pub(crate) noise_eps: f64,
+    pub(crate) proposals: usize,
+    pub(crate) min: f64,
+    pub(crate) max: f64,
+    pub(crate) mean: f64,
     /// `[−max, −min]`: the range in the paper's convention (scores −d, 0 is perfect).
-    pub paper_convention_range: [f64; 2],
-    pub quantiles: Quantiles,
-    pub suggested: Vec<Suggestion>,
+    pub(crate) paper_convention_range: [f64; 2],
+    pub(crate) quantiles: Quantiles,
+    pub(crate) suggested: Vec<Suggestion>,
     /// Share of proposals that Table I's best threshold would keep.
-    pub paper_best_keeps: Option<f64>,
-    pub paper: Option<PaperRow>,
+    pub(crate) paper_best_keeps: Option<f64>,
+    pub(crate) paper: Option<PaperRow>,
     /// The recorded distances binned as the ranker's statistics ([`RankStats`]), 0.01 wide.
     #[serde(skip)]
-    pub stats: RankStats,
+    pub(crate) stats: RankStats,
 }
 
 /// The `q`-quantile of sorted values, linear between order statistics.
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn quantile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -148,7 +148,14 @@ fn kept_share(sorted: &[f64], threshold: f64) -> f64 {
 }
 
 /// Summarizes recorded distances.
-pub fn summarize(mut d: Vec<f64>, task: TaskId, episodes: usize, k: usize, seed: u64, cfg: &Config) -> Calibration {
+pub(crate) fn summarize(
+    mut d: Vec<f64>,
+    task: TaskId,
+    episodes: usize,
+    k: usize,
+    seed: u64,
+    cfg: &Config,
+) -> Calibration {
     d.sort_by(f64::total_cmp);
     let mut stats = RankStats::default();
     for &x in &d {
@@ -186,7 +193,7 @@ pub fn summarize(mut d: Vec<f64>, task: TaskId, episodes: usize, k: usize, seed:
 }
 
 /// Runs the episodes and records d(g', g) of every proposed future goal.
-pub fn calibrate(args: &CalibrateArgs) -> Result<Calibration, CalibrateError> {
+pub(crate) fn calibrate(args: &CalibrateArgs) -> Result<Calibration, CalibrateError> {
     if args.episodes == 0 {
         return Err(CalibrateError::Invalid("--episodes must be at least 1".to_string()));
     }
@@ -236,7 +243,7 @@ fn neg2(x: f64) -> String {
 }
 
 /// The human-readable report.
-pub fn format_text(c: &Calibration) -> String {
+pub(crate) fn format_text(c: &Calibration) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,

@@ -12,4 +12,4 @@ pub mod bench;
 pub mod calibrate;
 pub mod plot;
 pub mod race;
-pub mod runs;
+pub(crate) mod runs;

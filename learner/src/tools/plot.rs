@@ -24,34 +24,34 @@ use crate::run::curve::{Band, CurvePoint, aggregate_curve};
 use crate::tools::runs::{self, Group, ToolError, csv_field};
 
 /// Environment variable naming the TTF font to render text with.
-pub const FONT_ENV: &str = "ERHER_FONT";
+pub(crate) const FONT_ENV: &str = "ERHER_FONT";
 /// The default font (Debian `fonts-dejavu-core`).
-pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+pub(crate) const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 /// Size of the PNG in pixels.
-pub const SIZE: (u32, u32) = (1200, 640);
+pub(crate) const SIZE: (u32, u32) = (1200, 640);
 /// Width of the legend column right of the data area.
 const LEGEND_WIDTH: u32 = 290;
 /// The x axis is cut when every group's median stays at or above this level...
-pub const CUT_LEVEL: f64 = 0.95;
+pub(crate) const CUT_LEVEL: f64 = 0.95;
 /// ... at this many times the latest env step from which a median does.
-pub const CUT_FACTOR: f64 = 1.5;
+pub(crate) const CUT_FACTOR: f64 = 1.5;
 /// The cut never hides any group's first this many evaluations.
-pub const CUT_MIN_POINTS: usize = 3;
+pub(crate) const CUT_MIN_POINTS: usize = 3;
 
 /// The band `plot` draws without `--band`.
-pub const PLOT_DEFAULT_BAND: Band = Band::MinMax;
+pub(crate) const PLOT_DEFAULT_BAND: Band = Band::MinMax;
 
 /// `erher-learner plot`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlotArgs {
     /// The PNG to write; the aggregated curve goes next to it as FILE.csv.
     #[arg(long)]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     /// What the title starts with, before the groups (default: the task's gym id).
     #[arg(long)]
-    pub title: Option<String>,
+    pub(crate) title: Option<String>,
     #[command(flatten)]
-    pub runs: runs::RunSelection,
+    pub(crate) runs: runs::RunSelection,
 }
 
 /// Runs `plot`.
@@ -70,7 +70,7 @@ pub fn run(args: &PlotArgs) -> Result<(), ToolError> {
 }
 
 /// The aggregated curves as CSV: `group,env_steps,mean,std,min,max,n_runs,median,q1,q3`.
-pub fn curves_csv(curves: &[(String, Vec<CurvePoint>)]) -> String {
+pub(crate) fn curves_csv(curves: &[(String, Vec<CurvePoint>)]) -> String {
     let mut s = String::from("group,env_steps,mean,std,min,max,n_runs,median,q1,q3\n");
     for (label, c) in curves {
         let l = csv_field(label);
@@ -99,7 +99,7 @@ fn seeds_phrase(sizes: &[usize]) -> String {
 }
 
 /// The figure title: `TASK: A vs B vs C — 5 seeds each, median and IQR over seeds`.
-pub fn figure_title(prefix: Option<&str>, labels: &[&str], sizes: &[usize], band: Band) -> String {
+pub(crate) fn figure_title(prefix: Option<&str>, labels: &[&str], sizes: &[usize], band: Band) -> String {
     let cells = labels.join(" vs ");
     let head = match prefix {
         Some(p) if !cells.is_empty() => format!("{p}: {cells}"),
@@ -115,7 +115,7 @@ pub fn figure_title(prefix: Option<&str>, labels: &[&str], sizes: &[usize], band
 }
 
 /// The y axis label: the evaluation's episode count when every run agrees on one.
-pub fn y_label(groups: &[Group]) -> String {
+pub(crate) fn y_label(groups: &[Group]) -> String {
     let mut counts = groups.iter().flat_map(|g| g.runs.iter().map(|r| r.eval_episodes));
     match counts.next().flatten() {
         Some(n) if counts.all(|c| c == Some(n)) => format!("eval success rate ({n} deterministic episodes)"),
@@ -125,17 +125,17 @@ pub fn y_label(groups: &[Group]) -> String {
 
 /// The x axis of a figure.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct XExtent {
+pub(crate) struct XExtent {
     /// The largest env step shown.
-    pub max: f64,
+    pub(crate) max: f64,
     /// Whether that is before the last evaluation (see the module header).
-    pub cut: bool,
+    pub(crate) cut: bool,
 }
 
 /// Where the x axis ends (see the module header): [`CUT_FACTOR`] × the latest env step from
 /// which a group's median stays ≥ [`CUT_LEVEL`] to the end of its curve, if every group has one,
 /// but at least every group's [`CUT_MIN_POINTS`]-th evaluation; else the last evaluation.
-pub fn x_extent(curves: &[Vec<CurvePoint>]) -> XExtent {
+pub(crate) fn x_extent(curves: &[Vec<CurvePoint>]) -> XExtent {
     let last = curves.iter().filter_map(|c| c.last()).map(|p| p.env_steps).max().unwrap_or(0).max(1) as f64;
     let full = XExtent { max: last, cut: false };
     let held = |c: &Vec<CurvePoint>| -> Option<f64> {
@@ -211,7 +211,7 @@ struct Figure<'a> {
 
 /// Aggregates `groups` and writes `png` and the CSV next to it; `prefix` starts the title (the
 /// task). The line and band follow `band`.
-pub fn plot_groups(groups: &[Group], png: &Path, band: Band, prefix: Option<&str>) -> Result<(), ToolError> {
+pub(crate) fn plot_groups(groups: &[Group], png: &Path, band: Band, prefix: Option<&str>) -> Result<(), ToolError> {
     if png.extension().is_none_or(|e| !e.eq_ignore_ascii_case("png")) {
         return Err(ToolError::Usage(format!("--out {}: the plot file must end in .png", png.display())));
     }
@@ -283,7 +283,7 @@ const COLORS: [RGBColor; 10] = [
 ];
 
 /// `12500` → `12.5k`, `1200000` → `1.2M`.
-pub fn format_steps(v: f64) -> String {
+pub(crate) fn format_steps(v: f64) -> String {
     let trim = |s: String| if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
     if v.abs() >= 1e6 {
         format!("{}M", trim(format!("{:.2}", v / 1e6)))

@@ -15,27 +15,27 @@ use crate::tools::runs::{RunData, RunSelection, ToolError, collect_groups};
 pub struct RaceArgs {
     /// The success level to reach (0 < target ≤ 1).
     #[arg(long)]
-    pub target: f64,
+    pub(crate) target: f64,
     #[command(flatten)]
-    pub runs: RunSelection,
+    pub(crate) runs: RunSelection,
 }
 
 /// One run's figures.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RaceRow {
-    pub dir: String,
-    pub seed: Option<u64>,
-    pub secs: Option<f64>,
-    pub steps: Option<u64>,
-    pub sustained_secs: Option<f64>,
-    pub sustained_steps: Option<u64>,
+pub(crate) struct RaceRow {
+    pub(crate) dir: String,
+    pub(crate) seed: Option<u64>,
+    pub(crate) secs: Option<f64>,
+    pub(crate) steps: Option<u64>,
+    pub(crate) sustained_secs: Option<f64>,
+    pub(crate) sustained_steps: Option<u64>,
     /// Env steps and wall seconds at the run's last complete evaluation, and its best success:
     /// how far a run that did not reach the target got.
-    pub last_steps: Option<u64>,
-    pub last_secs: Option<f64>,
-    pub best: Option<f64>,
-    pub precision: String,
-    pub cpu: String,
+    pub(crate) last_steps: Option<u64>,
+    pub(crate) last_secs: Option<f64>,
+    pub(crate) best: Option<f64>,
+    pub(crate) precision: String,
+    pub(crate) cpu: String,
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {
@@ -49,7 +49,7 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 
 /// The median of the reached values; `None` unless every run reached the target (a run that did
 /// not reach it has no time, and leaving it out would flatter the median).
-pub fn median_if_all<T: Copy + Into<f64>>(v: &[Option<T>]) -> Option<f64> {
+pub(crate) fn median_if_all<T: Copy + Into<f64>>(v: &[Option<T>]) -> Option<f64> {
     let all: Option<Vec<f64>> = v.iter().map(|x| x.map(Into::into)).collect();
     median(all?)
 }
@@ -119,7 +119,7 @@ fn ratio_cell(a: &str, b: &str, x: &RaceRow, y: Option<&RaceRow>) -> String {
 }
 
 /// The report as text.
-pub fn report(args: &RaceArgs) -> Result<String, ToolError> {
+pub(crate) fn report(args: &RaceArgs) -> Result<String, ToolError> {
     if !(args.target > 0.0 && args.target <= 1.0) {
         return Err(ToolError::Usage(format!("--target {}: expected a success level in (0, 1]", args.target)));
     }

@@ -30,9 +30,9 @@ fn input(path: &Path, msg: impl Into<String>) -> ToolError {
 
 /// One `--label NAME=DIR1,DIR2,...` flag.
 #[derive(Debug, Clone, PartialEq)]
-pub struct LabelArg {
-    pub name: String,
-    pub dirs: Vec<PathBuf>,
+pub(crate) struct LabelArg {
+    pub(crate) name: String,
+    pub(crate) dirs: Vec<PathBuf>,
 }
 
 impl std::str::FromStr for LabelArg {
@@ -53,21 +53,21 @@ impl std::str::FromStr for LabelArg {
 
 /// What a run was: read from `config.toml`, else `summary.json`.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RunMeta {
-    pub task: Option<String>,
-    pub rule: RankRule,
+pub(crate) struct RunMeta {
+    pub(crate) task: Option<String>,
+    pub(crate) rule: RankRule,
     /// Threshold at the start of the run (`None` for plain HER).
-    pub threshold: Option<f64>,
+    pub(crate) threshold: Option<f64>,
     /// A short description of a threshold schedule, if the run used one.
-    pub schedule: Option<String>,
-    pub seed: Option<u64>,
+    pub(crate) schedule: Option<String>,
+    pub(crate) seed: Option<u64>,
     /// `[budget] env_steps` of the run's `config.toml` (`None` from a `summary.json`).
-    pub budget_env_steps: Option<u64>,
+    pub(crate) budget_env_steps: Option<u64>,
 }
 
 impl RunMeta {
     /// The paper's legend style: `HER`, `ER_HER 0.3`, with the rule noted when it is not the paper's.
-    pub fn label(&self) -> String {
+    pub(crate) fn label(&self) -> String {
         let Some(t) = self.threshold else { return "HER".to_string() };
         let mut s = match &self.schedule {
             Some(sch) => format!("ER_HER {sch}"),
@@ -92,90 +92,91 @@ impl RunMeta {
 /// The ranker's relabel counts of a whole run: the sums of `metrics.csv`'s per-epoch
 /// `rank_proposed` and `rank_kept`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RankTotals {
-    pub proposed: u64,
-    pub kept: u64,
+pub(crate) struct RankTotals {
+    pub(crate) proposed: u64,
+    pub(crate) kept: u64,
 }
 
 impl RankTotals {
     /// Kept / proposed; `None` when nothing was proposed (plain HER ranks nothing).
-    pub fn kept_share(self) -> Option<f64> {
+    pub(crate) fn kept_share(self) -> Option<f64> {
         (self.proposed > 0).then(|| self.kept as f64 / self.proposed as f64)
     }
 }
 
 /// What the tools read of a `metrics.csv`.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct MetricsTable {
+pub(crate) struct MetricsTable {
     /// Every complete evaluation, in epoch order.
-    pub points: Vec<EvalPoint>,
+    pub(crate) points: Vec<EvalPoint>,
     /// `eval_episodes` of the complete evaluations when they all agree.
-    pub eval_episodes: Option<u64>,
+    pub(crate) eval_episodes: Option<u64>,
     /// Relabel counts, when the file has `rank_proposed` and `rank_kept` columns.
-    pub rank: Option<RankTotals>,
+    pub(crate) rank: Option<RankTotals>,
 }
 
 /// One run folder's evaluation curve and metadata.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RunData {
-    pub dir: PathBuf,
-    pub meta: Option<RunMeta>,
+pub(crate) struct RunData {
+    pub(crate) dir: PathBuf,
+    pub(crate) meta: Option<RunMeta>,
     /// Every complete evaluation, in epoch order.
-    pub points: Vec<EvalPoint>,
+    pub(crate) points: Vec<EvalPoint>,
     /// Deterministic episodes per evaluation, when every complete row says the same.
-    pub eval_episodes: Option<u64>,
+    pub(crate) eval_episodes: Option<u64>,
     /// The ranker's counts over the whole run, if `metrics.csv` has them.
-    pub rank: Option<RankTotals>,
+    pub(crate) rank: Option<RankTotals>,
 }
 
 impl RunData {
+    #[cfg(test)]
     /// A run read from nothing but its points (no metadata, counts or episode count).
-    pub fn from_points(dir: impl Into<PathBuf>, points: Vec<EvalPoint>) -> Self {
+    pub(crate) fn from_points(dir: impl Into<PathBuf>, points: Vec<EvalPoint>) -> Self {
         RunData { dir: dir.into(), meta: None, points, eval_episodes: None, rank: None }
     }
 
     /// The run's env-steps budget: `[budget] env_steps` of its `config.toml`, else the env steps
     /// of its last complete evaluation (`None` without either).
-    pub fn budget(&self) -> Option<u64> {
+    pub(crate) fn budget(&self) -> Option<u64> {
         self.meta.as_ref().and_then(|m| m.budget_env_steps).or_else(|| self.points.last().map(|p| p.env_steps))
     }
 
     /// The run's seed, if its config or summary says it.
-    pub fn seed(&self) -> Option<u64> {
+    pub(crate) fn seed(&self) -> Option<u64> {
         self.meta.as_ref().and_then(|m| m.seed)
     }
 
     /// Env steps at the first evaluation with success ≥ `level`.
-    pub fn steps_to(&self, level: f64) -> Option<u64> {
+    pub(crate) fn steps_to(&self, level: f64) -> Option<u64> {
         first_at_or_above(&self.points, level).map(|p| p.env_steps)
     }
 
     /// Env steps at the first epoch from which success stays ≥ `level` (see [`crate::run::curve`]).
-    pub fn sustained_steps_to(&self, level: f64) -> Option<u64> {
+    pub(crate) fn sustained_steps_to(&self, level: f64) -> Option<u64> {
         sustained_at_or_above(&self.points, level, SUSTAIN_EPOCHS).map(|p| p.env_steps)
     }
 
     /// The last evaluation's success.
-    pub fn final_success(&self) -> Option<f64> {
+    pub(crate) fn final_success(&self) -> Option<f64> {
         self.points.last().map(|p| p.success)
     }
 }
 
 /// Runs plotted and summarized together.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Group {
-    pub label: String,
-    pub runs: Vec<RunData>,
+pub(crate) struct Group {
+    pub(crate) label: String,
+    pub(crate) runs: Vec<RunData>,
 }
 
 impl Group {
     /// Every run's complete evaluations, for [`crate::run::curve::aggregate_curve`].
-    pub fn curves(&self) -> Vec<&[EvalPoint]> {
+    pub(crate) fn curves(&self) -> Vec<&[EvalPoint]> {
         self.runs.iter().map(|r| r.points.as_slice()).collect()
     }
 
     /// Task names of the group's runs (deduplicated, in order).
-    pub fn tasks(&self) -> Vec<String> {
+    pub(crate) fn tasks(&self) -> Vec<String> {
         let mut v: Vec<String> = Vec::new();
         for t in self.runs.iter().filter_map(|r| r.meta.as_ref().and_then(|m| m.task.clone())) {
             if !v.contains(&t) {
@@ -187,7 +188,7 @@ impl Group {
 }
 
 /// Reads `metrics.csv` of `dir` (see [`parse_metrics_table`]).
-pub fn read_metrics(dir: &Path) -> Result<MetricsTable, ToolError> {
+pub(crate) fn read_metrics(dir: &Path) -> Result<MetricsTable, ToolError> {
     if !dir.is_dir() {
         return Err(input(dir, "no such run folder"));
     }
@@ -196,8 +197,9 @@ pub fn read_metrics(dir: &Path) -> Result<MetricsTable, ToolError> {
     parse_metrics_table(&text, &path)
 }
 
+#[cfg(test)]
 /// The complete evaluations of a `metrics.csv`'s text (see [`parse_metrics_table`]).
-pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolError> {
+pub(crate) fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolError> {
     parse_metrics_table(text, path).map(|t| t.points)
 }
 
@@ -207,7 +209,7 @@ pub fn parse_metrics(text: &str, path: &Path) -> Result<Vec<EvalPoint>, ToolErro
 /// `eval_complete` (default: complete, as in files written before it existed), `eval_episodes`
 /// and `rank_proposed` / `rank_kept` (summed over every row, evaluated or not) are read when
 /// present.
-pub fn parse_metrics_table(text: &str, path: &Path) -> Result<MetricsTable, ToolError> {
+pub(crate) fn parse_metrics_table(text: &str, path: &Path) -> Result<MetricsTable, ToolError> {
     let row_err = |line: usize, msg: String| ToolError::Row { path: path.to_path_buf(), line, msg };
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
     let (_, header) = lines.next().ok_or_else(|| row_err(1, "empty file: no CSV header".to_string()))?;
@@ -279,7 +281,7 @@ pub fn parse_metrics_table(text: &str, path: &Path) -> Result<MetricsTable, Tool
 }
 
 /// Reads what a run was from `config.toml`, else `summary.json`; `None` if neither exists.
-pub fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
+pub(crate) fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
     let cfg_path = dir.join("config.toml");
     if cfg_path.is_file() {
         let text = std::fs::read_to_string(&cfg_path).map_err(|e| input(&cfg_path, format!("cannot read: {e}")))?;
@@ -329,7 +331,7 @@ pub fn read_meta(dir: &Path) -> Result<Option<RunMeta>, ToolError> {
 }
 
 /// Reads one run folder.
-pub fn read_run(dir: &Path) -> Result<RunData, ToolError> {
+pub(crate) fn read_run(dir: &Path) -> Result<RunData, ToolError> {
     let MetricsTable { points, eval_episodes, rank } = read_metrics(dir)?;
     if points.is_empty() {
         return Err(input(&dir.join("metrics.csv"), "no row with an eval_success value yet"));
@@ -339,7 +341,7 @@ pub fn read_run(dir: &Path) -> Result<RunData, ToolError> {
 
 /// The groups to plot or summarize: explicit `labels` first (in order), then `dirs` grouped by
 /// (rule, threshold): HER first, then thresholds in increasing order.
-pub fn collect_groups(labels: &[LabelArg], dirs: &[PathBuf]) -> Result<Vec<Group>, ToolError> {
+pub(crate) fn collect_groups(labels: &[LabelArg], dirs: &[PathBuf]) -> Result<Vec<Group>, ToolError> {
     if labels.is_empty() && dirs.is_empty() {
         return Err(ToolError::Usage("no run folders given (pass DIR... or --label NAME=DIR1,DIR2)".to_string()));
     }
@@ -388,7 +390,7 @@ pub fn collect_groups(labels: &[LabelArg], dirs: &[PathBuf]) -> Result<Vec<Group
 }
 
 /// The figure title for a set of groups: the task's gym id when the runs agree on one.
-pub fn task_title(groups: &[Group]) -> Option<String> {
+pub(crate) fn task_title(groups: &[Group]) -> Option<String> {
     let mut tasks: Vec<String> = Vec::new();
     for t in groups.iter().flat_map(Group::tasks) {
         if !tasks.contains(&t) {
@@ -403,28 +405,28 @@ pub fn task_title(groups: &[Group]) -> Option<String> {
 }
 
 /// Quotes a CSV field if it needs it.
-pub fn csv_field(s: &str) -> String {
+pub(crate) fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
 }
 
 /// Writes `bytes` atomically (see [`erher_common::atomic`]).
-pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ToolError> {
     erher_common::atomic::write_atomic(path, bytes)
         .map_err(|e| ToolError::Output { path: path.to_path_buf(), msg: e.to_string() })
 }
 
 /// The runs `plot` and `summarize` read, how they are grouped, and the band drawn per group.
 #[derive(Debug, Clone, clap::Args)]
-pub struct RunSelection {
+pub(crate) struct RunSelection {
     /// An explicit group: NAME=DIR1,DIR2,... (repeatable). Without it, runs are grouped by rule
     /// and threshold (`HER`, `ER_HER 0.3`).
     #[arg(long = "label", value_name = "NAME=DIRS")]
-    pub labels: Vec<LabelArg>,
+    pub(crate) labels: Vec<LabelArg>,
     /// The line and band drawn per group [default: iqr for summarize, min-max for plot].
     #[arg(long, value_enum)]
-    pub band: Option<Band>,
+    pub(crate) band: Option<Band>,
     /// Run folders (each with metrics.csv and config.toml or summary.json).
-    pub dirs: Vec<PathBuf>,
+    pub(crate) dirs: Vec<PathBuf>,
 }
 
 #[cfg(test)]

@@ -29,7 +29,7 @@ use crate::run::rundir::Summary;
 use crate::trainer::Trainer;
 
 /// The learner loop's state over an episode source `S` and a weights publisher `P`.
-pub struct Learner<'a, S: EpisodeSource, P: WeightsPublisher> {
+pub(crate) struct Learner<'a, S: EpisodeSource, P: WeightsPublisher> {
     cfg: &'a Config,
     run_dir: &'a Path,
     /// This learner's incarnation, on every weights message.
@@ -140,7 +140,7 @@ struct Clocks {
 
 impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// Builds (or resumes) the trainer and the session, and publishes the first weights.
-    pub fn start(
+    pub(crate) fn start(
         cfg: &'a Config,
         run_dir: &'a Path,
         opts: &LearnerOptions<'_>,
@@ -189,7 +189,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     }
 
     /// Serves until a budget, the target success, or a signal; returns the run's summary.
-    pub fn run(mut self) -> anyhow::Result<Summary> {
+    pub(crate) fn run(mut self) -> anyhow::Result<Summary> {
         let reason = loop {
             if let Some(r) = self.stop_due() {
                 break r;

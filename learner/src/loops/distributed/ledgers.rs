@@ -8,7 +8,7 @@ use tracing::{info, warn};
 use crate::loops::delivery::{ActorBook, LossReport};
 
 /// Where actors keep their episode ledgers (`erher-actor run --ledger`).
-pub fn ledger_dir(run_dir: &Path) -> PathBuf {
+pub(crate) fn ledger_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("ledger")
 }
 

@@ -42,8 +42,7 @@ mod ledgers;
 mod tests;
 mod weights;
 
-pub use learner::Learner;
-pub use ledgers::ledger_dir;
+pub(crate) use learner::Learner;
 
 /// Options of a distributed learner beyond the config.
 #[derive(Debug, Clone, Default)]
@@ -74,7 +73,7 @@ pub fn unix_ms() -> u64 {
 }
 
 /// How long a learner that stops on a budget or the target waits for open evaluations.
-pub const EVAL_DRAIN: Duration = Duration::from_secs(60);
+pub(crate) const EVAL_DRAIN: Duration = Duration::from_secs(60);
 /// An idle learner re-sends its weights this often, releasing actors that wait for a version
 /// whose episodes were lost.
 const HEARTBEAT: Duration = Duration::from_secs(1);
