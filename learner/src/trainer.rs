@@ -97,7 +97,9 @@ pub(crate) struct Trainer {
     pub(crate) o_norm: Normalizer,
     pub(crate) g_norm: Normalizer,
     pub(crate) rng: ChaCha8Rng,
-    pub(crate) counters: Counters,
+    /// Changed only here: by ingest, the updates, [`Self::publish_version`] and
+    /// [`Self::count_eval_episode`] (and restored from a checkpoint).
+    counters: Counters,
     pub(crate) window: Window,
     batch: Batch,
     clip: NormClip,
@@ -230,12 +232,34 @@ impl Trainer {
         ActorPolicy::new(self.ddpg.actor.shape.clone(), p, o, g, self.clip, self.cfg.ddpg.max_u as f32)
     }
 
-    /// Refreshes `policy` with the current weights.
+    /// Refreshes `policy` with the current weights, as a new version.
     pub(crate) fn sync_policy(&mut self, policy: &mut ActorPolicy) -> Result<(), PolicyError> {
         let (p, o, g) = self.policy_snapshot();
         policy.update(&p, o, g)?;
-        self.counters.policy_version += 1;
+        self.publish_version();
         Ok(())
+    }
+
+    /// The run's counters.
+    pub(crate) fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The current weights become a new version (a broadcast, or the serial loop's policy sync);
+    /// returns its number.
+    pub(crate) fn publish_version(&mut self) -> u64 {
+        self.counters.policy_version += 1;
+        self.counters.policy_version
+    }
+
+    /// One evaluation episode counted (evaluation episodes are neither env steps nor stored).
+    pub(crate) fn count_eval_episode(&mut self) {
+        self.counters.eval_episodes += 1;
+    }
+
+    /// The counters of a checkpoint being resumed.
+    pub(crate) fn restore_counters(&mut self, c: Counters) {
+        self.counters = c;
     }
 
     /// Takes the window (losses, successes, ranker counts) for a metrics row and starts a new one.
@@ -243,5 +267,93 @@ impl Trainer {
         let mut w = std::mem::take(&mut self.window);
         w.rank = self.buffer.take_rank_stats();
         w
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use erher_common::TaskId;
+    use rand::Rng;
+
+    use super::*;
+
+    /// A FetchReach training episode of random states, successful at its end when `success`.
+    fn episode(rng: &mut ChaCha8Rng, success: bool) -> Episode {
+        let s = TaskId::FetchReach.spec();
+        let mut ep = Episode::with_capacity(TaskId::FetchReach, s.max_episode_steps);
+        for t in 0..=s.max_episode_steps {
+            ep.obs.extend((0..s.obs_dim).map(|_| rng.random_range(-1.0f32..1.0)));
+            ep.ag.extend((0..s.goal_dim).map(|_| rng.random_range(-0.2f32..0.2)));
+            if t < s.max_episode_steps {
+                ep.actions.extend((0..s.act_dim).map(|_| rng.random_range(-1.0f32..1.0)));
+                ep.success.push(if success && t + 1 == s.max_episode_steps { 1.0 } else { 0.0 });
+            }
+        }
+        ep.goal.extend((0..s.goal_dim).map(|_| rng.random_range(-0.2f32..0.2)));
+        ep.meta.kind = EpisodeKind::Train;
+        ep
+    }
+
+    fn small_trainer() -> Trainer {
+        let mut cfg = Config { task: TaskId::FetchReach, ..Config::default() };
+        cfg.ddpg.hidden = 16;
+        cfg.ddpg.layers = 1;
+        cfg.ddpg.batch_size = 32;
+        cfg.ddpg.precision = erher_common::config::Precision::Fp32;
+        cfg.train.buffer_size = 5_000;
+        cfg.train.episodes_per_cycle = 2;
+        cfg.train.updates_per_cycle = 5;
+        cfg.validate().unwrap();
+        Trainer::new(&cfg).unwrap()
+    }
+
+    #[test]
+    fn ingest_counts_steps_episodes_and_the_window() {
+        let mut t = small_trainer();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        t.ingest(&[episode(&mut rng, true), episode(&mut rng, false), episode(&mut rng, true)]).unwrap();
+        let c = *t.counters();
+        assert_eq!((c.episodes, c.env_steps, c.updates, c.eval_episodes), (3, 150, 0, 0));
+        let w = t.take_window();
+        assert_eq!((w.train_episodes, w.updates), (3, 0));
+        assert!((w.train_success().unwrap() - 2.0 / 3.0).abs() < 1e-12, "{w:?}");
+        assert_eq!(t.take_window().train_episodes, 0, "a new window starts empty");
+        let wrong = Episode::with_capacity(TaskId::FetchPush, 50);
+        assert!(t.ingest(&[wrong]).is_err(), "an episode of another task is an error");
+        assert_eq!(t.counters().episodes, 3, "and counts nothing");
+    }
+
+    #[test]
+    fn the_data_allows_exactly_the_configured_updates() {
+        let mut t = small_trainer();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        assert_eq!(t.updates_due(), 0, "no data, no update");
+        t.ingest(&[episode(&mut rng, false)]).unwrap();
+        assert_eq!(t.updates_due(), 2, "5 updates per 2 episodes: 2 for the first, rounded down");
+        t.ingest(&[episode(&mut rng, false)]).unwrap();
+        assert_eq!(t.updates_due(), 5);
+        while t.updates_due() > 0 {
+            assert!(t.train_step().is_some(), "a full buffer gives a batch");
+        }
+        let c = *t.counters();
+        assert_eq!((c.updates, t.take_window().updates), (5, 5));
+        t.ingest(&[episode(&mut rng, false), episode(&mut rng, false)]).unwrap();
+        assert_eq!(t.updates_due(), 5, "one cycle more");
+    }
+
+    #[test]
+    fn versions_and_evaluation_episodes_have_one_owner() {
+        let mut t = small_trainer();
+        assert_eq!(t.counters().policy_version, 0);
+        assert_eq!((t.publish_version(), t.publish_version()), (1, 2));
+        let mut policy = t.make_policy().unwrap();
+        t.sync_policy(&mut policy).unwrap();
+        assert_eq!(t.counters().policy_version, 3, "a policy sync is a new version too");
+        t.count_eval_episode();
+        let c = *t.counters();
+        assert_eq!((c.eval_episodes, c.episodes, c.env_steps), (1, 0, 0), "evaluation episodes are not data");
+        t.restore_counters(Counters { updates: 7, ..c });
+        assert_eq!(t.counters().updates, 7);
     }
 }

@@ -73,10 +73,10 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
             for ep in &mut eps {
                 run_episode(env.as_mut(), &mut policy, Some(explore), &mut env_rng, &mut scratch, ep)?;
                 ep.meta.kind = EpisodeKind::Train;
-                ep.meta.policy_version = trainer.counters.policy_version;
+                ep.meta.policy_version = trainer.counters().policy_version;
             }
             trainer.ingest(&eps)?;
-            session.tick(trainer.counters.env_steps);
+            session.tick(trainer.counters().env_steps);
             run_due_updates(&mut trainer, &mut policy, || session.stop_requested())?;
             stop = session.stop_reason(&trainer);
             let cut_short = trainer.updates_due() > 0;
@@ -93,7 +93,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: SerialOptions<'_>) -> anyhow::Res
         from_cycle = 0;
         // The epoch's evaluation, of the policy just synced (the epoch's final weights).
         let epoch = session.epoch;
-        let version = trainer.counters.policy_version;
+        let version = trainer.counters().policy_version;
         let row = session.end_epoch(&mut trainer, Some(0.0));
         session.open_eval(row, version);
         for index in 0..cfg.train.eval_episodes as u32 {

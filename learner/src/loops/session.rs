@@ -117,8 +117,8 @@ impl<'a> Session<'a> {
             wall_offset: summary.wall_secs,
             summary,
             start: Instant::now(),
-            clock: RateClock::new(trainer.counters.episodes, trainer.counters.updates),
-            progress: Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters.env_steps),
+            clock: RateClock::new(trainer.counters().episodes, trainer.counters().updates),
+            progress: Progress::new(opts.progress, cfg.budget.env_steps, trainer.counters().env_steps),
             book: EvalBook::new(cfg.train.eval_episodes as u32),
             target: opts.target_success,
             target_reached: false,
@@ -149,7 +149,7 @@ impl<'a> Session<'a> {
 
     /// Why the run should stop now, if it should: a signal, a used-up budget, or the target.
     pub(crate) fn stop_reason(&self, t: &Trainer) -> Option<StopReason> {
-        let (b, c) = (&self.cfg.budget, &t.counters);
+        let (b, c) = (&self.cfg.budget, &t.counters());
         if self.control.stop_requested() {
             Some(StopReason::Signal)
         } else if self.target_reached {
@@ -176,7 +176,7 @@ impl<'a> Session<'a> {
     /// its evaluation next.
     pub(crate) fn end_epoch(&mut self, t: &mut Trainer, policy_lag: Option<f64>) -> MetricsRow {
         let w = t.take_window();
-        let rates = self.clock.lap(t.counters.episodes, t.counters.updates);
+        let rates = self.clock.lap(t.counters().episodes, t.counters().updates);
         let row = MetricsRow::from_window(self.epoch, self.wall(), t, &w, rates, policy_lag);
         self.epoch += 1;
         row
@@ -211,7 +211,7 @@ impl<'a> Session<'a> {
         let r = self.book.record(tag, ep.meta.policy_version, result);
         match r {
             Recorded::Accepted { complete } => {
-                t.counters.eval_episodes += 1;
+                t.count_eval_episode();
                 if complete {
                     for row in self.book.pop_complete() {
                         self.write_row(&row);
@@ -323,7 +323,7 @@ impl<'a> Session<'a> {
         }
         let saved = self.save(t, extra_rngs);
         let wall = self.wall();
-        let summary_error = self.summary.finish(&t.counters, wall, reason.as_str(), self.run_dir).err();
+        let summary_error = self.summary.finish(t.counters(), wall, reason.as_str(), self.run_dir).err();
         Ok(Finished { summary: self.summary, final_checkpoint_written: saved, summary_error })
     }
 }

@@ -165,7 +165,7 @@ pub(crate) fn encode(t: &Trainer, ls: &LoopState, include_replay: bool) -> Resul
         format: FORMAT.into(),
         version: VERSION,
         config_toml: t.cfg.to_toml(),
-        counters: t.counters,
+        counters: *t.counters(),
         rng: RngState::of(&t.rng),
         extra_rngs: ls.extra_rngs.clone(),
         actor_adam_t: d.actor_opt.t,
@@ -283,7 +283,7 @@ impl Checkpoint {
         t.g_norm = Normalizer::from_state(self.f64s("g_sum", gd)?, self.f64s("g_sumsq", gd)?, self.meta.g_count, eps)
             .ok_or_else(|| invalid("goal normalizer state is invalid".into()))?;
         t.refresh_stats();
-        t.counters = self.meta.counters;
+        t.restore_counters(self.meta.counters);
         t.rng = self.meta.rng.restore();
         t.window = self.meta.window.clone();
         t.buffer.add_rank_counts(self.meta.window_rank.0, self.meta.window_rank.1);
@@ -326,7 +326,7 @@ pub(crate) fn start(cfg: &Config, resume: Option<&Checkpoint>) -> anyhow::Result
 pub(crate) fn save_logged(t: &Trainer, ls: &LoopState, run_dir: &Path) -> bool {
     match save(t, ls, run_dir) {
         Ok(p) => {
-            tracing::info!(path = %p.display(), updates = t.counters.updates, "checkpoint written");
+            tracing::info!(path = %p.display(), updates = t.counters().updates, "checkpoint written");
             true
         }
         Err(e) => {
@@ -362,7 +362,7 @@ pub(crate) fn list(run_dir: &Path) -> Vec<PathBuf> {
 pub(crate) fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBuf, CheckpointError> {
     let dir = dir_of(run_dir);
     std::fs::create_dir_all(&dir).map_err(|source| CheckpointError::Io { path: dir.clone(), op: "create", source })?;
-    let path = dir.join(format!("ckpt-{:012}.erher", t.counters.updates));
+    let path = dir.join(format!("ckpt-{:012}.erher", t.counters().updates));
     let bytes = encode(t, ls, t.cfg.checkpoint.include_replay)
         .map_err(|e| CheckpointError::Invalid { path: path.clone(), message: e.to_string() })?;
     erher_common::atomic::write_atomic(&path, &bytes).map_err(|source| CheckpointError::Io {
@@ -379,7 +379,7 @@ pub(crate) fn save(t: &Trainer, ls: &LoopState, run_dir: &Path) -> Result<PathBu
         goal_stats: gs,
         clip: t.cfg.norm_clip(),
         max_u: t.cfg.ddpg.max_u as f32,
-        policy_version: t.counters.policy_version,
+        policy_version: t.counters().policy_version,
     };
     let pdir = run_dir.join("policy");
     write_policy(&pdir, &export).map_err(|e| CheckpointError::Io {
@@ -470,7 +470,7 @@ mod tests {
         let mut b = Trainer::new(&ck.config().expect("config")).expect("trainer");
         let ls = ck.restore_into(&mut b).expect("restore");
         assert_eq!(ls.epoch, 3);
-        assert_eq!(b.counters, a.counters);
+        assert_eq!(b.counters(), a.counters());
         // Continue both identically: same data, same updates.
         for t in [&mut a, &mut b] {
             t.ingest(&eps[4..]).expect("ingest");
@@ -512,7 +512,8 @@ mod tests {
         let mut t = Trainer::new(&cfg).expect("trainer");
         let dir = tempfile::tempdir().expect("tmp");
         for _ in 0..3 {
-            t.counters.updates += 1;
+            let c = *t.counters();
+            t.restore_counters(Counters { updates: c.updates + 1, ..c });
             save(&t, &loop_state(&t), dir.path()).expect("save");
         }
         let files = list(dir.path());

@@ -102,7 +102,7 @@ impl MetricsRow {
         rates: (f64, f64),
         policy_lag: Option<f64>,
     ) -> MetricsRow {
-        let c = t.counters;
+        let c = t.counters();
         MetricsRow {
             epoch,
             wall_secs,

@@ -157,7 +157,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
         let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.episodes_per_cycle()) as u64;
         let intake = Intake {
-            next_row_at: (trainer.counters.episodes / episodes_per_epoch + 1) * episodes_per_epoch,
+            next_row_at: (trainer.counters().episodes / episodes_per_epoch + 1) * episodes_per_epoch,
             episodes_per_epoch,
             ..Intake::default()
         };
@@ -248,7 +248,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// Receives at most a cycle's episodes, never past the epoch's end, sorting them by kind and
     /// refusing those the config does not admit.
     fn receive(&mut self) -> Result<usize, TransportError> {
-        let room = self.intake.next_row_at.saturating_sub(self.trainer.counters.episodes).max(1);
+        let room = self.intake.next_row_at.saturating_sub(self.trainer.counters().episodes).max(1);
         let max = (self.cfg.episodes_per_cycle() as u64).min(room).max(1) as usize;
         let (cfg, book, intake) = (self.cfg, &mut self.actors, &mut self.intake);
         self.source.recv(max, &mut |r| {
@@ -287,13 +287,13 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     fn ingest_training(&mut self) -> anyhow::Result<()> {
         let mut train = std::mem::take(&mut self.intake.train);
         if !train.is_empty() && self.draining.is_none() {
-            let version = self.trainer.counters.policy_version;
+            let version = self.trainer.counters().policy_version;
             for ep in &train {
                 self.intake.lag.add(version.saturating_sub(ep.meta.policy_version) as f64);
             }
             self.broadcast.episodes += train.len();
             self.trainer.ingest(&train)?;
-            self.session.tick(self.trainer.counters.env_steps);
+            self.session.tick(self.trainer.counters().env_steps);
         }
         train.clear();
         self.intake.train = train;
@@ -324,13 +324,13 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// At the epoch's last episode: its row, which waits for the evaluation of the version
     /// published now.
     fn end_epoch_if_due(&mut self) -> Result<(), TransportError> {
-        if self.draining.is_some() || self.trainer.counters.episodes < self.intake.next_row_at {
+        if self.draining.is_some() || self.trainer.counters().episodes < self.intake.next_row_at {
             return Ok(());
         }
         self.intake.next_row_at += self.intake.episodes_per_epoch;
         let lag = self.intake.lag.take();
         let row = self.session.end_epoch(&mut self.trainer, lag);
-        let version = self.trainer.counters.policy_version + 1;
+        let version = self.trainer.counters().policy_version + 1;
         self.session.open_eval_for_actors(row, version, policy_snapshot(&self.trainer));
         self.new_version()
     }
@@ -368,7 +368,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
 
     /// Publishes the trainer's policy as a new version.
     fn new_version(&mut self) -> Result<(), TransportError> {
-        self.trainer.counters.policy_version += 1;
+        self.trainer.publish_version();
         self.resend()
     }
 

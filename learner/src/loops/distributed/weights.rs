@@ -27,7 +27,7 @@ pub(super) fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
 pub(super) fn weights_msg(t: &Trainer, actors: &ActorBook, session: &Session<'_>, learner: u64) -> WeightsMsg {
     WeightsMsg {
         task: t.cfg.task,
-        version: t.counters.policy_version,
+        version: t.counters().policy_version,
         learner,
         policy: policy_snapshot(t),
         episode_quota: broadcast_plan(&t.cfg, active(actors)).quota,
