@@ -200,7 +200,7 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
         (Some(n), None) => format!("at {n} env steps"),
         _ => "not reached".to_string(),
     };
-    if s.stop_reason == "solved" {
+    if s.stop_reason == Some(rundir::StopReason::Solved) {
         println!(
             "solved: the evaluation held budget.solved's level (config.toml), so the run stopped before its budget"
         );
@@ -212,7 +212,7 @@ fn print_summary(dir: &std::path::Path, s: &rundir::Summary) {
         rate(s.best_eval_success),
         reach(s.steps_to_0_9, s.secs_to_0_9),
         reach(s.sustained_steps_to_0_9, s.sustained_secs_to_0_9),
-        s.stop_reason,
+        s.stop_reason.map_or("running", rundir::StopReason::as_str),
         s.env_steps,
         s.wall_secs
     );

@@ -23,41 +23,9 @@ use crate::run::checkpoint::{self, LoopState, RngState};
 use crate::run::metrics::{MetricsWriter, RateClock};
 use crate::run::progress::{Progress, ProgressMode};
 use crate::run::row::MetricsRow;
+pub(crate) use crate::run::rundir::StopReason;
 use crate::run::rundir::Summary;
 use crate::trainer::Trainer;
-
-/// Why a run stopped; serialized (in `summary.json`) with the stable names of [`Self::as_str`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum StopReason {
-    /// SIGTERM or SIGINT.
-    Signal,
-    EnvStepsBudget,
-    EpisodesBudget,
-    WallTimeBudget,
-    /// A complete evaluation reached `--target-success`.
-    TargetSuccess,
-    /// `budget.solved`: enough complete evaluations in a row at its success level.
-    Solved,
-}
-
-impl StopReason {
-    pub(crate) fn as_str(self) -> &'static str {
-        match self {
-            StopReason::Signal => "signal",
-            StopReason::EnvStepsBudget => "env-steps-budget",
-            StopReason::EpisodesBudget => "episodes-budget",
-            StopReason::WallTimeBudget => "wall-time-budget",
-            StopReason::TargetSuccess => "target-success",
-            StopReason::Solved => "solved",
-        }
-    }
-}
-
-impl std::fmt::Display for StopReason {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// Options both loops take beyond the config.
 #[derive(Debug, Clone, Copy, Default)]
@@ -107,7 +75,7 @@ impl<'a> Session<'a> {
         let metrics = MetricsWriter::open_from(run_dir, epoch)
             .with_context(|| format!("{}: cannot write metrics", run_dir.display()))?;
         let mut summary = resumed.map_or_else(|| Summary::new(cfg), |l| l.summary.clone());
-        summary.precision = Some(trainer.precision.precision.to_string());
+        summary.precision = Some(trainer.precision.precision);
         summary.cpu = Some(this_cpu().describe());
         Ok(Session {
             cfg,
@@ -323,7 +291,7 @@ impl<'a> Session<'a> {
         }
         let saved = self.save(t, extra_rngs);
         let wall = self.wall();
-        let summary_error = self.summary.finish(t.counters(), wall, reason.as_str(), self.run_dir).err();
+        let summary_error = self.summary.finish(t.counters(), wall, reason, self.run_dir).err();
         Ok(Finished { summary: self.summary, final_checkpoint_written: saved, summary_error })
     }
 }
@@ -392,23 +360,6 @@ impl Finished {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn stop_reasons_have_stable_names() {
-        let all = [
-            StopReason::Signal,
-            StopReason::EnvStepsBudget,
-            StopReason::EpisodesBudget,
-            StopReason::WallTimeBudget,
-            StopReason::TargetSuccess,
-            StopReason::Solved,
-        ];
-        let names: Vec<_> = all.iter().map(|r| r.to_string()).collect();
-        assert_eq!(
-            names,
-            ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success", "solved"]
-        );
-    }
 
     #[test]
     fn solved_needs_its_epochs_in_a_row_of_complete_evaluations() {

@@ -17,9 +17,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use erher_common::TaskId;
 use erher_common::config::{Config, HerMode, RankRule};
 use serde::Serialize;
 
+use crate::ddpg::engine::ResolvedPrecision;
 use crate::run::curve::{EvalPoint, LevelReached};
 
 /// Creates a fresh run folder (refusing one that already holds a run) and saves the config.
@@ -37,11 +39,78 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     erher_common::atomic::write_atomic(path, bytes)
 }
 
+/// Why a run stopped; serialized (in `summary.json`) with the stable names of [`Self::as_str`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// SIGTERM or SIGINT.
+    Signal,
+    EnvStepsBudget,
+    EpisodesBudget,
+    WallTimeBudget,
+    /// A complete evaluation reached `--target-success`.
+    TargetSuccess,
+    /// `budget.solved`: enough complete evaluations in a row at its success level.
+    Solved,
+}
+
+impl StopReason {
+    pub const ALL: [StopReason; 6] = [
+        StopReason::Signal,
+        StopReason::EnvStepsBudget,
+        StopReason::EpisodesBudget,
+        StopReason::WallTimeBudget,
+        StopReason::TargetSuccess,
+        StopReason::Solved,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::Signal => "signal",
+            StopReason::EnvStepsBudget => "env-steps-budget",
+            StopReason::EpisodesBudget => "episodes-budget",
+            StopReason::WallTimeBudget => "wall-time-budget",
+            StopReason::TargetSuccess => "target-success",
+            StopReason::Solved => "solved",
+        }
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for StopReason {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        StopReason::ALL.into_iter().find(|r| r.as_str() == s).ok_or_else(|| format!("unknown stop reason `{s}`"))
+    }
+}
+
+/// `summary.json`'s `stop_reason`: the stable name, `""` while the run has not stopped (the
+/// summary a checkpoint holds).
+mod stop_reason_json {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::StopReason;
+
+    pub(super) fn serialize<S: Serializer>(r: &Option<StopReason>, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(r.map_or("", StopReason::as_str))
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<StopReason>, D::Error> {
+        let s = String::deserialize(d)?;
+        if s.is_empty() { Ok(None) } else { s.parse().map(Some).map_err(serde::de::Error::custom) }
+    }
+}
+
 /// What a run reached, written to `summary.json`. Levels are read off the complete
 /// evaluations (see [`crate::run::curve`]); `evals` is that curve.
 #[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
 pub struct Summary {
-    pub(crate) task: String,
+    pub(crate) task: TaskId,
     /// The ranking rule in force (`none`: plain HER); files before it were enums read
     /// `"Paper"`, `"ReleasedCode"`, `"None"`, which still parse.
     pub(crate) rule: RankRule,
@@ -82,20 +151,22 @@ pub struct Summary {
     pub(crate) incomplete_evals: u64,
     /// The precision the updates ran in, and the CPU.
     #[serde(default)]
-    pub(crate) precision: Option<String>,
+    pub(crate) precision: Option<ResolvedPrecision>,
     #[serde(default)]
     pub(crate) cpu: Option<String>,
     /// Every complete evaluation, in epoch order.
     #[serde(default)]
     pub(crate) evals: Vec<EvalPoint>,
-    pub stop_reason: String,
+    /// Why it stopped (none in the summary a checkpoint holds).
+    #[serde(with = "stop_reason_json")]
+    pub stop_reason: Option<StopReason>,
 }
 
 impl Summary {
     /// An empty summary for a run of `cfg`.
     pub(crate) fn new(cfg: &Config) -> Summary {
         Summary {
-            task: cfg.task.to_string(),
+            task: cfg.task,
             rule: cfg.effective_rule(),
             mode: cfg.her.mode,
             threshold: cfg.threshold_at(0),
@@ -118,7 +189,7 @@ impl Summary {
             precision: None,
             cpu: None,
             evals: Vec::new(),
-            stop_reason: String::new(),
+            stop_reason: None,
         }
     }
 
@@ -127,14 +198,14 @@ impl Summary {
         &mut self,
         c: &crate::trainer::Counters,
         wall_secs: f64,
-        reason: &str,
+        reason: StopReason,
         dir: &Path,
     ) -> anyhow::Result<()> {
         self.env_steps = c.env_steps;
         self.episodes = c.episodes;
         self.updates = c.updates;
         self.wall_secs = wall_secs;
-        self.stop_reason = reason.to_string();
+        self.stop_reason = Some(reason);
         self.write(dir)
     }
 
@@ -198,4 +269,41 @@ pub fn init_tracing(dir: Option<&Path>, name: &str) {
     // Counts the remote connections Zenoh refuses (its handshake reports them only as debug events).
     let refusals = erher_common::transport::zenoh::AuthRefusals::layer();
     let _ = tracing_subscriber::registry().with(stderr).with(file).with(refusals).try_init();
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stop_reasons_have_stable_names() {
+        let names: Vec<_> = StopReason::ALL.iter().map(|r| r.to_string()).collect();
+        assert_eq!(
+            names,
+            ["signal", "env-steps-budget", "episodes-budget", "wall-time-budget", "target-success", "solved"]
+        );
+        for r in StopReason::ALL {
+            assert_eq!(r.as_str().parse::<StopReason>(), Ok(r));
+        }
+        assert!("budget".parse::<StopReason>().is_err());
+    }
+
+    #[test]
+    fn the_summary_json_keeps_its_strings_and_reads_a_checkpoints_empty_reason() {
+        let mut s = Summary::new(&Config::default());
+        s.precision = Some(ResolvedPrecision::Bf16);
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!((v["task"].as_str(), v["stop_reason"].as_str()), (Some("fetch-reach"), Some("")));
+        assert_eq!(v["precision"].as_str(), Some("bf16"));
+        assert_eq!(serde_json::from_value::<Summary>(v).unwrap(), s, "a checkpoint's summary round-trips");
+        s.stop_reason = Some(StopReason::WallTimeBudget);
+        let v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["stop_reason"].as_str(), Some("wall-time-budget"));
+        assert_eq!(serde_json::from_value::<Summary>(v).unwrap(), s);
+        let mut bad = serde_json::to_value(&s).unwrap();
+        bad["stop_reason"] = "tired".into();
+        let e = serde_json::from_value::<Summary>(bad).unwrap_err().to_string();
+        assert!(e.contains("unknown stop reason `tired`"), "{e}");
+    }
 }

@@ -76,7 +76,7 @@ fn rows(dirs: &[RunData], target: f64) -> Vec<RaceRow> {
                 last_steps: r.points.last().map(|p| p.env_steps),
                 last_secs: r.points.last().map(|p| p.wall_secs),
                 best: r.points.iter().map(|p| p.success).max_by(f64::total_cmp),
-                precision: summary.as_ref().and_then(|s| s.precision.clone()).unwrap_or_else(|| "?".into()),
+                precision: summary.as_ref().and_then(|s| s.precision).map_or_else(|| "?".into(), |p| p.to_string()),
                 cpu: summary.and_then(|s| s.cpu).unwrap_or_else(|| "?".into()),
             }
         })

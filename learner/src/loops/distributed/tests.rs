@@ -15,6 +15,7 @@ use erher_common::{Episode, EpisodeKind, EpisodeMeta, EvalTag};
 
 use super::*;
 use crate::run::row::COLUMNS;
+use crate::run::rundir::StopReason;
 
 /// A synthetic episode: `success` decides the last step's flag.
 fn episode(task: TaskId, meta: EpisodeMeta, success: bool) -> Episode {
@@ -224,7 +225,10 @@ fn one_actor_every_epoch_evaluated_once_at_the_ratio_with_nothing_in_the_buffer_
     assert!((18..=20).contains(&s.episodes), "{s:?}");
     // Exactly `updates_per_cycle` per `episodes_per_cycle` (at most one cycle behind).
     assert!(s.updates <= 2 * s.episodes && s.updates + 4 >= 2 * s.episodes, "{s:?}");
-    assert_eq!((s.incomplete_evals, s.evals.len(), s.stop_reason.as_str()), (0, 3, "episodes-budget"));
+    assert_eq!(
+        (s.incomplete_evals, s.evals.len(), s.stop_reason.map(StopReason::as_str)),
+        (0, 3, Some("episodes-budget"))
+    );
     // The actor made exactly the evaluation episodes asked of it, and waited on the quota.
     assert_eq!(stats[0].eval, 12, "{stats:?}");
     assert!(stats[0].quota_waits > 0 && stats[0].train >= s.episodes, "{stats:?}");
@@ -268,7 +272,7 @@ fn the_heartbeat_releases_an_actor_whose_episodes_were_lost() {
     let (s, stats, dir) = serve_with(&cfg, &[0], Quirks { obey_quota: true, lose: quota, never_eval: None });
     assert_eq!(stats[0].lost, quota, "{stats:?}");
     assert!(stats[0].resends >= 1, "no heartbeat reached the actor: {stats:?}");
-    assert_eq!((s.stop_reason.as_str(), s.evals.len()), ("episodes-budget", 3), "{s:?}");
+    assert_eq!((s.stop_reason.map(StopReason::as_str), s.evals.len()), (Some("episodes-budget"), 3), "{s:?}");
     assert!(s.episodes >= 18 && s.env_steps == 50 * s.episodes, "{s:?}");
     assert_eq!(rows(dir.path()).len(), 3);
 }
