@@ -24,5 +24,7 @@ pub mod ddpg;
 pub mod her;
 pub mod loops;
 pub mod run;
+#[cfg(test)]
+mod test_support;
 pub mod tools;
 pub mod trainer;

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::batch::Batch;
 use crate::ddpg::precision::PrecisionChoice;
-use crate::ddpg::{Ddpg, DdpgParams, UpdateStats};
+use crate::ddpg::{Ddpg, UpdateStats};
 use crate::her::ranking::RankStats;
 use crate::her::replay::{ReplayBuffer, ReplayConfig, ReplayError};
 
@@ -115,18 +115,7 @@ impl Trainer {
         let d = &cfg.ddpg;
         let clip = cfg.norm_clip();
         let precision = crate::ddpg::precision::for_config(cfg);
-        let params = DdpgParams {
-            gamma: cfg.gamma(),
-            polyak: d.polyak,
-            action_l2: d.action_l2,
-            actor_lr: d.actor_lr,
-            critic_lr: d.critic_lr,
-            max_u: d.max_u,
-            clip,
-            precision: precision.precision,
-            threads: cfg.train.threads,
-        };
-        let ddpg = Ddpg::new(spec.obs_dim, spec.goal_dim, spec.act_dim, d.hidden, d.layers, params, &mut rng);
+        let ddpg = Ddpg::for_config(cfg, precision.precision, &mut rng);
         let buffer = ReplayBuffer::new(
             ReplayConfig {
                 task: cfg.task,
@@ -274,26 +263,9 @@ impl Trainer {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use erher_common::TaskId;
-    use rand::Rng;
 
     use super::*;
-
-    /// A FetchReach training episode of random states, successful at its end when `success`.
-    fn episode(rng: &mut ChaCha8Rng, success: bool) -> Episode {
-        let s = TaskId::FetchReach.spec();
-        let mut ep = Episode::with_capacity(TaskId::FetchReach, s.max_episode_steps);
-        for t in 0..=s.max_episode_steps {
-            ep.obs.extend((0..s.obs_dim).map(|_| rng.random_range(-1.0f32..1.0)));
-            ep.ag.extend((0..s.goal_dim).map(|_| rng.random_range(-0.2f32..0.2)));
-            if t < s.max_episode_steps {
-                ep.actions.extend((0..s.act_dim).map(|_| rng.random_range(-1.0f32..1.0)));
-                ep.success.push(if success && t + 1 == s.max_episode_steps { 1.0 } else { 0.0 });
-            }
-        }
-        ep.goal.extend((0..s.goal_dim).map(|_| rng.random_range(-0.2f32..0.2)));
-        ep.meta.kind = EpisodeKind::Train;
-        ep
-    }
+    use crate::test_support::random_episode as episode;
 
     fn small_trainer() -> Trainer {
         let mut cfg = Config { task: TaskId::FetchReach, ..Config::default() };

@@ -22,6 +22,7 @@ pub(crate) mod engine;
 pub(crate) mod mlp;
 pub(crate) mod precision;
 
+use erher_common::config::Config;
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::policy::MlpShape;
 use rand::Rng;
@@ -87,6 +88,24 @@ pub(crate) struct Ddpg {
 }
 
 impl Ddpg {
+    /// The networks, optimizers and hyperparameters `cfg` asks for (its task's dimensions, its
+    /// `[ddpg]` and the normalizer clip), updating in `precision`.
+    pub(crate) fn for_config<R: Rng>(cfg: &Config, precision: ResolvedPrecision, rng: &mut R) -> Self {
+        let (s, d) = (cfg.task.spec(), &cfg.ddpg);
+        let params = DdpgParams {
+            gamma: cfg.gamma(),
+            polyak: d.polyak,
+            action_l2: d.action_l2,
+            actor_lr: d.actor_lr,
+            critic_lr: d.critic_lr,
+            max_u: d.max_u,
+            clip: cfg.norm_clip(),
+            precision,
+            threads: cfg.train.threads,
+        };
+        Ddpg::new(s.obs_dim, s.goal_dim, s.act_dim, d.hidden, d.layers, params, rng)
+    }
+
     pub(crate) fn new<R: Rng>(
         obs_dim: usize,
         goal_dim: usize,

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::batch::Batch;
-use crate::ddpg::{Ddpg, DdpgParams, ResolvedPrecision};
+use crate::ddpg::{Ddpg, ResolvedPrecision};
 
 /// A resolved precision and why it was chosen.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,20 +77,7 @@ fn measure_both(cfg: &Config) -> (f64, f64) {
 
 /// A DDPG learner with `cfg`'s networks, for benchmarks (random weights).
 pub(crate) fn bench_ddpg(cfg: &Config, precision: ResolvedPrecision, seed: u64) -> Ddpg {
-    let s = cfg.task.spec();
-    let d = &cfg.ddpg;
-    let params = DdpgParams {
-        gamma: cfg.gamma(),
-        polyak: d.polyak,
-        action_l2: d.action_l2,
-        actor_lr: d.actor_lr,
-        critic_lr: d.critic_lr,
-        max_u: d.max_u,
-        clip: Default::default(),
-        precision,
-        threads: cfg.train.threads,
-    };
-    Ddpg::new(s.obs_dim, s.goal_dim, s.act_dim, d.hidden, d.layers, params, &mut ChaCha8Rng::seed_from_u64(seed))
+    Ddpg::for_config(cfg, precision, &mut ChaCha8Rng::seed_from_u64(seed))
 }
 
 /// A random batch of `n` rows with `cfg`'s dimensions (about one reward in five is 0).

@@ -415,24 +415,11 @@ pub(crate) fn load_latest(run_dir: &Path) -> Result<Checkpoint, CheckpointError>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use erher_common::{Episode, EpisodeKind, TaskId};
-    use rand::{Rng, SeedableRng};
+    use erher_common::Episode;
+    use rand::SeedableRng;
 
     fn episode(rng: &mut ChaCha8Rng) -> Episode {
-        let task = TaskId::FetchReach;
-        let s = task.spec();
-        let mut ep = Episode::with_capacity(task, s.max_episode_steps);
-        for t in 0..=s.max_episode_steps {
-            ep.obs.extend((0..s.obs_dim).map(|_| rng.random_range(-1.0f32..1.0)));
-            ep.ag.extend((0..3).map(|_| rng.random_range(-0.2f32..0.2)));
-            if t < s.max_episode_steps {
-                ep.actions.extend((0..4).map(|_| rng.random_range(-1.0f32..1.0)));
-                ep.success.push(0.0);
-            }
-        }
-        ep.goal.extend((0..3).map(|_| rng.random_range(-0.2f32..0.2)));
-        ep.meta.kind = EpisodeKind::Train;
-        ep
+        crate::test_support::random_episode(rng, false)
     }
 
     fn small_config() -> Config {
