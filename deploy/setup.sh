@@ -23,7 +23,7 @@ say() { echo "setup: $*" >&2; }
 die() { echo "setup: error: $*" >&2; exit 1; }
 
 # ---- Debian packages -------------------------------------------------------------------------
-apt_pkgs=(libmujoco-dev libclang-dev clang unzip python3-venv fonts-dejavu-core strace libosmesa6-dev)
+apt_pkgs=(libmujoco-dev libclang-dev clang unzip jq python3-venv fonts-dejavu-core strace libosmesa6-dev)
 missing=()
 for p in "${apt_pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs every test of erher: installs what is missing (deploy/setup.sh), builds the workspace
 # (binaries included: the integration tests run them as real processes), then `cargo test`.
-# Extra arguments go to `cargo test` (e.g. `deploy/test.sh -p erher-learner`).
+# Extra arguments select what runs: `deploy/test.sh -p erher-learner`, `deploy/test.sh --test
+# distributed -- launch_` (after `--`: arguments of each test binary, e.g. a name filter).
 # Everything is built in the release profile, the one deploy/launch.sh builds, so that the tests
 # after a launch reuse its build of every dependency (the feature pins in common/Cargo.toml and
 # learner/Cargo.toml keep the tests' feature set equal to the binaries'). A plain `cargo test`
@@ -25,4 +26,5 @@ fi
 echo "test: erher-learner builds and links without MuJoCo (--no-default-features)"
 # (This build puts the learner with MuJoCo back in place of the one just checked.)
 cargo build --release --workspace --bins --quiet
-cargo test --release --workspace "$@"
+# The test binaries, in parallel lanes (deploy/test-lanes.sh: why, and its arguments).
+exec bash deploy/test-lanes.sh "$@"
