@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of erher: installs what is missing (deploy/setup.sh), builds the workspace
-# (binaries included: the integration tests run them as real processes), then `cargo test`.
+# (binaries included: the integration tests run them as real processes), then the test binaries
+# in parallel lanes (deploy/test-lanes.sh).
 # Extra arguments select what runs: `deploy/test.sh -p erher-learner`, `deploy/test.sh --test
 # distributed -- launch_` (after `--`: arguments of each test binary, e.g. a name filter).
 # Everything is built in the release profile, the one deploy/launch.sh builds, so that the tests
