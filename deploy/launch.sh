@@ -54,10 +54,13 @@ else
   [[ "$actors" =~ ^[1-9][0-9]?$ ]] && ((10#$actors <= 16)) || { echo "launch: --actors must be 1..16, got $actors (0 only with --listen)" >&2; exit 2; }
 fi
 actors=$((10#$actors))
-if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
-  echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
-  exit 2
-fi
+refuse_occupied() {  # a new run in a folder that holds one (checked again under the flock below)
+  if [ -z "$resume" ] && [ -n "$run_dir" ] && [ -e "$run_dir/config.toml" ]; then
+    echo "launch: --run-dir $run_dir already holds a run; pick another folder or continue it with --resume $run_dir" >&2
+    exit 2
+  fi
+}
+refuse_occupied
 if [ -n "$resume" ] && { [ -n "$config" ] || [ -n "$task" ] || [ -n "$run_dir" ]; }; then
   echo "launch: --resume $resume continues that run with its own config, task and folder; drop --config, --task and --run-dir" >&2
   exit 2
@@ -87,7 +90,13 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"
-mkdir -p "$(dirname "$run_dir")"
+mkdir -p "$run_dir"
+# One launch at a time sets a folder up, until its learner owns it (the learner's .lock): a second
+# launch on the same --run-dir waits here and then finds the run, instead of writing its own
+# secret and run id into the winner's RUN/remote/ (actors given that folder would be refused).
+exec 8<"$run_dir"
+flock -w 120 8 || { echo "launch: $run_dir: another launch has been setting it up for 120 s" >&2; exit 2; }
+refuse_occupied
 remote_args=()
 if [ -n "$listen" ]; then
   join="$run_dir/remote"
@@ -115,12 +124,12 @@ stop_all() {
 trap 'echo "launch: stopping (signal)" >&2; stop_all' INT TERM
 
 if [ -n "$resume" ]; then
-  "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${remote_args[@]}" "${learner_args[@]}" &
+  "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${remote_args[@]}" "${learner_args[@]}" 8<&- &
   learner_pid=$!
   sleep 1
 else
   "$bin/erher-learner" train --config "$config" "${task_args[@]}" --run-id "$run_id" --run-dir "$run_dir" \
-    "${remote_args[@]}" "${learner_args[@]}" &
+    "${remote_args[@]}" "${learner_args[@]}" 8<&- &
   learner_pid=$!
   # Ready when the folder's config.toml exists and its lock names *this* learner: another launch
   # on the same --run-dir may have won the folder, and this one's actors must not join that run.
@@ -143,6 +152,8 @@ if [ ! -f "$run_dir/config.toml" ] || ! kill -0 "$learner_pid" 2>/dev/null \
   fi
   exit 1
 fi
+
+exec 8<&-  # the learner owns the folder now (see the flock above)
 
 start_actor() {
   local i=$1

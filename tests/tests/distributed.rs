@@ -5,7 +5,8 @@
 //! - malformed episodes put on the wire are rejected and counted by reason while training goes on;
 //! - a SIGKILLed actor is replaced (same id, new incarnation) and training completes;
 //! - two runs side by side do not see each other's episodes;
-//! - an actor whose learner is SIGKILLed waits without spinning and serves a restarted learner.
+//! - an actor whose learner is SIGKILLed waits without spinning and serves a restarted learner;
+//! - two launches racing for one run folder: the loser is refused and leaves the winner's secret.
 //!
 //! The tests share two cores: they run one at a time (a static mutex), every one is bounded by a
 //! watchdog that kills its processes, and every one removes its run's files at the end.
@@ -828,6 +829,56 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
         assert!(err.contains(needle), "{args:?}: {err}");
     }
     assert_eq!(std::fs::read_dir(&occupied).unwrap().count(), 1, "the old run folder was touched");
+}
+
+/// Two launches race for one new `--run-dir` with `--listen`: one sets the folder up and trains,
+/// the other waits for it and is then refused as for any occupied folder (exit 2, no run of its
+/// own), and `RUN/remote/` holds the winner's run id and secret, so that remote actors given that
+/// folder join the run that trains (the loser used to write its own secret there).
+#[test]
+fn two_launches_racing_for_one_run_dir_leave_the_winners_join_folder() {
+    let mut h = Harness::new("race-dir");
+    let run_dir = h.path("run");
+    let target = erher_tests::target_dir().expect("target dir");
+    let mut pids = Vec::new();
+    for i in 0..2 {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let mut cmd = Command::new("bash");
+        cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh");
+        if erher_tests::debug_build() {
+            cmd.arg("--debug");
+        }
+        let out = std::fs::File::create(h.path(&format!("launch-{i}.out"))).unwrap();
+        let listen = format!("tcp/127.0.0.1:{port}");
+        cmd.args(["--actors", "1", "--env-steps", "1000", "--threads", "1", "--no-render", "--listen", &listen])
+            .arg("--run-dir")
+            .arg(&run_dir)
+            .env("CARGO_TARGET_DIR", &target)
+            .stdin(Stdio::null())
+            .stdout(out.try_clone().unwrap())
+            .stderr(out);
+        pids.push(h.procs.spawn(&format!("launch-{i}"), &mut cmd, true).unwrap());
+    }
+    let codes: Vec<Option<i32>> =
+        pids.iter().enumerate().map(|(i, &p)| h.wait_exit(&format!("launch-{i}"), p).code()).collect();
+    let logs: Vec<String> =
+        (0..2).map(|i| std::fs::read_to_string(h.path(&format!("launch-{i}.out"))).unwrap()).collect();
+    let winner = codes.iter().position(|c| *c == Some(0));
+    let winner = winner.unwrap_or_else(|| panic!("no launch succeeded: {codes:?}\n{}", h.logs()));
+    let loser = 1 - winner;
+    assert_eq!(codes[loser], Some(2), "the losing launch must be refused with exit 2\n{}", h.logs());
+    assert!(logs[loser].contains("already holds a run"), "{}", logs[loser]);
+    assert!(!logs[loser].contains("launch: run "), "the losing launch started a run: {}", logs[loser]);
+    let run_id = logs[winner]
+        .lines()
+        .find_map(|l| Some(l.strip_prefix("launch: run ")?.split_once(':')?.0.to_string()))
+        .unwrap_or_else(|| panic!("no `launch: run` line: {}", logs[winner]));
+    h.runs.push(run_id.clone());
+    let join = run_dir.join("remote");
+    assert_eq!(std::fs::read_to_string(join.join("run-id")).unwrap().trim(), run_id, "{}", h.logs());
+    let secret = std::fs::read_to_string(join.join("secret")).unwrap();
+    assert!(secret.contains(&format!(" run={run_id} ")), "RUN/remote/secret is not the winner's ({run_id}): {secret}");
+    h.finish();
 }
 
 /// One owner per run (issue 14): while a learner and an actor run, a second learner on the run id,
