@@ -120,9 +120,11 @@ impl Harness {
     }
 
     /// Starts `erher-learner train` on `run_id` in `run_dir` and waits for its `config.toml`.
+    /// The learner has 64-unit layers (~10× fewer FLOPs per update than the default 256): these
+    /// tests are about the protocol, and the update is what paces the actors' episodes.
     fn start_learner(&self, name: &str, run_id: &str, run_dir: &Path, extra: &[&str]) -> u32 {
         let mut cmd = Command::new(&self.learner);
-        cmd.args(["train", "--run-id", run_id, "--run-dir"]).arg(run_dir).args(extra);
+        cmd.args(["train", "--run-id", run_id, "--run-dir"]).arg(run_dir).args(["--set", "ddpg.hidden=64"]).args(extra);
         let pid = self.spawn(name, &mut cmd);
         let config = run_dir.join("config.toml");
         self.poll_until(&format!("{name} wrote config.toml"), Duration::from_secs(60), &[pid], || config.is_file());

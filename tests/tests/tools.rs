@@ -395,6 +395,9 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     let (out, results) = (tmp.path().join("grid"), tmp.path().join("results"));
     // The older spelling of the cells; serial is the default mode.
     let mut args = vec!["--task", "fetch-reach", "--seeds", "2", "--thresholds", "none,0.3", "--budget", "3000"];
+    // What is tested is the grid around the runs, not their learning: 64-unit layers (~10× fewer
+    // FLOPs per update than the default 256).
+    args.extend(["--set", "ddpg.hidden=64"]);
     let results_arg = results.to_str().unwrap();
     args.extend(["--results", results_arg]);
     if erher_tests::debug_build() {
@@ -497,7 +500,7 @@ fn experiment_runs_a_short_distributed_grid() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("grid");
     let mut args = vec!["--task", "fetch-reach", "--seeds", "1", "--cells", "HER,paper:0.3", "--budget", "2000"];
-    args.extend(["--mode", "distributed", "--actors", "1", "--jobs", "1", "--no-render"]);
+    args.extend(["--mode", "distributed", "--actors", "1", "--jobs", "1", "--no-render", "--set", "ddpg.hidden=64"]);
     if erher_tests::debug_build() {
         args.push("--debug");
     }
