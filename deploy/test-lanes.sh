@@ -30,16 +30,15 @@ case " ${cargo_args[*]} " in
 esac
 [[ "$lanes" =~ ^[1-9][0-9]*$ ]] || { echo "test: ERHER_TEST_LANES must be a positive integer, got '$lanes'" >&2; exit 2; }
 
-# Build (with cargo's own progress and errors), then list what was built.
-cargo test --release --no-run "${cargo_args[@]}"
-list="$(cargo test --release --no-run --message-format=json "${cargo_args[@]}" 2>/dev/null \
+# Build (cargo's progress and errors on stderr) and list what was built (its JSON on stdout).
+list="$(cargo test --release --no-run --message-format=json-render-diagnostics "${cargo_args[@]}" \
   | jq -r 'select(.reason == "compiler-artifact" and .profile.test and .executable != null)
            | [.target.name, .executable, (.manifest_path | sub("/Cargo.toml$"; ""))] | @tsv')"
 [ -n "$list" ] || { echo "test: cargo built no test binary for: ${cargo_args[*]:-the workspace}" >&2; exit 1; }
 
 # Slowest first (seconds measured one at a time on 2 EPYC cores), so that no long binary starts
 # last; the rest keep cargo's order.
-slow=(distributed:252 tools:136 resume:83 soak:76 remote:70 learning:48 erher_learner:34 storage:31)
+slow=(distributed:207 resume:83 soak:76 tools:74 remote:70 learning:48 erher_learner:34 storage:31)
 ordered=()
 for entry in "${slow[@]}"; do
   while IFS= read -r line; do ordered+=("$line"); done < <(awk -F'\t' -v n="${entry%%:*}" '$1 == n' <<<"$list")
