@@ -1,6 +1,6 @@
 //! Learning curves in the style of the paper's Fig. 3: eval success vs env steps, per group the
 //! median over seeds with its interquartile band (or the other [`Band`]s), written as a PNG
-//! (plotters, bitmap backend) and a CSV of the aggregated curves.
+//! (plotters' bitmap backend into memory, encoded by `png`) and a CSV of the aggregated curves.
 //!
 //! The figure: a title naming the task, the groups and the seeds; the data area with labelled
 //! axes ("env steps", "eval success rate (N deterministic episodes)"); the legend in its own
@@ -235,16 +235,26 @@ pub(crate) fn plot_groups(groups: &[Group], png: &Path, band: Band, prefix: Opti
         x: x_extent(&only),
         csv_name: csv.file_name().map_or_else(|| "the CSV".to_string(), |n| n.to_string_lossy().into_owned()),
     };
-    // Draw into a temp file in the same folder, then publish it: no half-written PNG on failure.
-    // (plotters picks the image format from the extension: keep `.png` last.)
-    let tmp = erher_common::atomic::temp_path(png).with_extension("tmp.png");
-    let drawn = draw(&curves, &sizes, &fig, &tmp);
-    if drawn.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    drawn?;
-    erher_common::atomic::publish(&tmp, png)
-        .map_err(|e| ToolError::Output { path: png.to_path_buf(), msg: e.to_string() })
+    // Draw into memory, encode, then write atomically: no half-written PNG on failure.
+    let pixels = draw(&curves, &sizes, &fig, png)?;
+    runs::write_file(png, &encode_png(&pixels, SIZE, png)?)
+}
+
+/// Encodes an RGB8 buffer of `size` as a PNG (the `png` crate; plotters' own encoder would pull
+/// in the whole `image` crate, ~30 s of the first build).
+fn encode_png(rgb: &[u8], size: (u32, u32), path: &Path) -> Result<Vec<u8>, ToolError> {
+    let err = |e: png::EncodingError| ToolError::Output {
+        path: path.to_path_buf(),
+        msg: format!("PNG encoding failed: {e}"),
+    };
+    let mut out = Vec::new();
+    let mut enc = png::Encoder::new(&mut out, size.0, size.1);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc.write_header().map_err(err)?;
+    writer.write_image_data(rgb).map_err(err)?;
+    writer.finish().map_err(err)?;
+    Ok(out)
 }
 
 /// Registers the TTF font with plotters (once per process).
@@ -308,65 +318,75 @@ fn width(area: &Area<'_>, text: &str, size: u32) -> u32 {
 const TEXT: RGBColor = RGBColor(30, 30, 30);
 const NOTE: RGBColor = RGBColor(90, 90, 90);
 
-fn draw(curves: &[(String, Vec<CurvePoint>)], sizes: &[usize], fig: &Figure<'_>, path: &Path) -> Result<(), ToolError> {
+/// Draws the figure into an RGB8 buffer of [`SIZE`] (`path` only names it in errors).
+fn draw(
+    curves: &[(String, Vec<CurvePoint>)],
+    sizes: &[usize],
+    fig: &Figure<'_>,
+    path: &Path,
+) -> Result<Vec<u8>, ToolError> {
     ensure_font()?;
     let perr = |e: String| ToolError::Output { path: path.to_path_buf(), msg: format!("drawing failed: {e}") };
-    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| perr(e.to_string()))?;
+    let mut pixels = vec![0u8; SIZE.0 as usize * SIZE.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| perr(e.to_string()))?;
 
-    // Title: centred, wrapped to at most the figure's width.
-    let title_lines = wrap(fig.title, SIZE.0 - 60, &|t: &str| width(&root, t, 21));
-    let title_h = 16 + 27 * title_lines.len() as u32;
-    let (top, rest) = root.split_vertically(title_h);
-    for (i, line) in title_lines.iter().enumerate() {
-        let style = text_style(21, &TEXT).pos(Pos::new(HPos::Center, VPos::Top));
-        top.draw_text(line, &style, (SIZE.0 as i32 / 2, 12 + 27 * i as i32)).map_err(|e| perr(e.to_string()))?;
-    }
-    let (plot_area, legend_area) = rest.split_horizontally(SIZE.0 - LEGEND_WIDTH);
+        // Title: centred, wrapped to at most the figure's width.
+        let title_lines = wrap(fig.title, SIZE.0 - 60, &|t: &str| width(&root, t, 21));
+        let title_h = 16 + 27 * title_lines.len() as u32;
+        let (top, rest) = root.split_vertically(title_h);
+        for (i, line) in title_lines.iter().enumerate() {
+            let style = text_style(21, &TEXT).pos(Pos::new(HPos::Center, VPos::Top));
+            top.draw_text(line, &style, (SIZE.0 as i32 / 2, 12 + 27 * i as i32)).map_err(|e| perr(e.to_string()))?;
+        }
+        let (plot_area, legend_area) = rest.split_horizontally(SIZE.0 - LEGEND_WIDTH);
 
-    let x_max = fig.x.max;
-    let x_end = if fig.x.cut { x_max } else { x_max * 1.02 };
-    let mut chart = ChartBuilder::on(&plot_area)
-        .margin_left(12)
-        .margin_right(14)
-        .margin_top(8)
-        .margin_bottom(10)
-        .x_label_area_size(52)
-        .y_label_area_size(72)
-        .build_cartesian_2d(0f64..x_end, -0.02f64..1.02)
-        .map_err(|e| perr(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("env steps")
-        .y_desc(fig.y_label)
-        .x_labels(8)
-        .y_labels(6)
-        .x_label_formatter(&|v| format_steps(*v))
-        .y_label_formatter(&|v| format!("{v:.1}"))
-        .label_style(("sans-serif", 15))
-        .axis_desc_style(("sans-serif", 18))
-        .x_max_light_lines(1)
-        .y_max_light_lines(1)
-        .light_line_style(RGBColor(240, 240, 240))
-        .bold_line_style(RGBColor(218, 218, 218))
-        .draw()
-        .map_err(|e| perr(e.to_string()))?;
-    for (i, (_, c)) in curves.iter().enumerate() {
-        let color = COLORS[i % COLORS.len()];
-        let at = |f: &dyn Fn(&CurvePoint) -> f64| -> Vec<(f64, f64)> {
-            clip(&c.iter().map(|p| (p.env_steps as f64, f(p))).collect::<Vec<_>>(), x_max)
-        };
-        let upper = at(&|p: &CurvePoint| fig.band.bounds(p).1);
-        let lower = at(&|p: &CurvePoint| fig.band.bounds(p).0);
-        let poly: Vec<(f64, f64)> = upper.into_iter().chain(lower.into_iter().rev()).collect();
-        chart
-            .draw_series(std::iter::once(Polygon::new(poly, color.mix(0.16).filled())))
+        let x_max = fig.x.max;
+        let x_end = if fig.x.cut { x_max } else { x_max * 1.02 };
+        let mut chart = ChartBuilder::on(&plot_area)
+            .margin_left(12)
+            .margin_right(14)
+            .margin_top(8)
+            .margin_bottom(10)
+            .x_label_area_size(52)
+            .y_label_area_size(72)
+            .build_cartesian_2d(0f64..x_end, -0.02f64..1.02)
             .map_err(|e| perr(e.to_string()))?;
-        let line = at(&|p: &CurvePoint| fig.band.center(p));
-        chart.draw_series(LineSeries::new(line, color.stroke_width(2))).map_err(|e| perr(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps")
+            .y_desc(fig.y_label)
+            .x_labels(8)
+            .y_labels(6)
+            .x_label_formatter(&|v| format_steps(*v))
+            .y_label_formatter(&|v| format!("{v:.1}"))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .x_max_light_lines(1)
+            .y_max_light_lines(1)
+            .light_line_style(RGBColor(240, 240, 240))
+            .bold_line_style(RGBColor(218, 218, 218))
+            .draw()
+            .map_err(|e| perr(e.to_string()))?;
+        for (i, (_, c)) in curves.iter().enumerate() {
+            let color = COLORS[i % COLORS.len()];
+            let at = |f: &dyn Fn(&CurvePoint) -> f64| -> Vec<(f64, f64)> {
+                clip(&c.iter().map(|p| (p.env_steps as f64, f(p))).collect::<Vec<_>>(), x_max)
+            };
+            let upper = at(&|p: &CurvePoint| fig.band.bounds(p).1);
+            let lower = at(&|p: &CurvePoint| fig.band.bounds(p).0);
+            let poly: Vec<(f64, f64)> = upper.into_iter().chain(lower.into_iter().rev()).collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(poly, color.mix(0.16).filled())))
+                .map_err(|e| perr(e.to_string()))?;
+            let line = at(&|p: &CurvePoint| fig.band.center(p));
+            chart.draw_series(LineSeries::new(line, color.stroke_width(2))).map_err(|e| perr(e.to_string()))?;
+        }
+        draw_legend(&legend_area, curves, sizes, fig).map_err(perr)?;
+        root.present().map_err(|e| perr(e.to_string()))?;
     }
-    draw_legend(&legend_area, curves, sizes, fig).map_err(perr)?;
-    root.present().map_err(|e| perr(e.to_string()))
+    Ok(pixels)
 }
 
 fn es<E: std::fmt::Display>(e: E) -> String {
