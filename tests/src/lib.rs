@@ -443,3 +443,46 @@ pub fn tail(path: &Path, n: usize) -> String {
     let lines: Vec<&str> = text.lines().collect();
     lines[lines.len().saturating_sub(n)..].join("\n")
 }
+
+/// A random valid policy export of `task` (`layers` × `hidden` hidden units, stamped
+/// `version`), the same for the same `seed`: weights of about unit gain and normalizer means and
+/// stds over three decades, with the clips and action scale an actor takes from a default config
+/// (the weights message carries neither).
+pub fn random_policy(
+    task: erher_common::TaskId,
+    hidden: usize,
+    layers: usize,
+    version: u64,
+    seed: u64,
+) -> erher_common::export::PolicyExport {
+    use erher_common::normalizer::{NormClip, NormStats};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    let spec = task.spec();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let shape = erher_common::policy::MlpShape::new(spec.obs_dim + spec.goal_dim, hidden, layers, spec.act_dim);
+    let mut params = Vec::with_capacity(shape.n_params());
+    for (_, _, n_in, n_out) in shape.layers() {
+        let a = 1.7 / (n_in as f32).sqrt();
+        params.extend((0..n_in * n_out).map(|_| rng.random_range(-a..a)));
+        params.extend((0..n_out).map(|_| rng.random_range(-0.2f32..0.2)));
+    }
+    let mut stats = |d: usize| {
+        let scale = |rng: &mut ChaCha8Rng| 10f32.powf(rng.random_range(-2.0f32..1.0));
+        let mean = (0..d).map(|_| rng.random_range(-1.0f32..1.0) * scale(&mut rng)).collect();
+        let std = (0..d).map(|_| scale(&mut rng)).collect();
+        NormStats { mean, std }
+    };
+    let obs_stats = stats(spec.obs_dim);
+    let goal_stats = stats(spec.goal_dim);
+    erher_common::export::PolicyExport {
+        task,
+        shape,
+        params,
+        obs_stats,
+        goal_stats,
+        clip: NormClip::default(),
+        max_u: 1.0,
+        policy_version: version,
+    }
+}

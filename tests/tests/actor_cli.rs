@@ -11,39 +11,13 @@ use std::time::{Duration, Instant};
 
 use erher_actor::{eval, tasks};
 use erher_common::export::{self, PolicyExport};
-use erher_common::normalizer::{NormClip, NormStats};
-use erher_common::policy::MlpShape;
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
 use erher_common::transport::{EpisodeSource, WeightsPublisher};
 use erher_common::wire::EvalRequest;
 use erher_common::{Episode, EpisodeKind, TaskId};
-use rand::{Rng, SeedableRng};
 
 fn actor() -> Command {
     Command::new(erher_tests::actor_bin().unwrap())
-}
-
-/// A random policy of `task` with `layers × hidden` hidden units.
-fn random_policy(task: TaskId, hidden: usize, layers: usize, version: u64, seed: u64) -> PolicyExport {
-    let s = task.spec();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let shape = MlpShape::new(s.obs_dim + s.goal_dim, hidden, layers, s.act_dim);
-    let params = (0..shape.n_params()).map(|_| rng.random_range(-0.3f32..0.3)).collect();
-    let mut stats = |d: usize| NormStats {
-        mean: (0..d).map(|_| rng.random_range(-0.5f32..0.5)).collect(),
-        std: (0..d).map(|_| rng.random_range(0.2f32..1.5)).collect(),
-    };
-    let (obs_stats, goal_stats) = (stats(s.obs_dim), stats(s.goal_dim));
-    PolicyExport {
-        task,
-        shape,
-        params,
-        obs_stats,
-        goal_stats,
-        clip: NormClip::default(),
-        max_u: 1.0,
-        policy_version: version,
-    }
 }
 
 #[test]
@@ -51,7 +25,7 @@ fn eval_prints_the_success_rate_the_library_computes() {
     let assets = tasks::find_assets_dir().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let zero = PolicyExport::zero(TaskId::FetchReach, 8, 2, 9);
-    let random = random_policy(TaskId::FetchPush, 16, 2, 4, 1);
+    let random = erher_tests::random_policy(TaskId::FetchPush, 16, 2, 4, 1);
     for (name, policy) in [("zero", zero), ("random", random)] {
         // A checkpoint directory with a policy/ subdirectory.
         let ckpt = dir.path().join(name);
@@ -94,7 +68,7 @@ fn eval_with_a_bad_path_exits_2_naming_it() {
     assert!(line.contains("/no/such/checkpoint-dir"), "{err}");
     // A directory with a broken export names the file.
     let dir = tempfile::tempdir().unwrap();
-    export::write_policy(dir.path(), &random_policy(TaskId::FetchReach, 4, 1, 1, 2)).unwrap();
+    export::write_policy(dir.path(), &erher_tests::random_policy(TaskId::FetchReach, 4, 1, 1, 2)).unwrap();
     std::fs::write(dir.path().join(export::TENSORS_FILE), b"garbage").unwrap();
     let o = actor().arg("eval").arg("--checkpoint").arg(dir.path()).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
@@ -217,7 +191,7 @@ fn run_delivers_stamped_episodes_over_iceoryx2_and_exits_cleanly() {
     let (hidden, layers) = (16, 2);
     let dir = tempfile::tempdir().unwrap();
     let config = write_config(dir.path(), task, hidden, layers);
-    let policy = random_policy(task, hidden, layers, 7, 3);
+    let policy = erher_tests::random_policy(task, hidden, layers, 7, 3);
     let mut learner = FakeLearner::new("run", task, policy.shape.n_params());
     // The weights ask actor 2 for one evaluation episode of them: it comes first.
     let mut msg = policy.to_weights_msg();
@@ -266,7 +240,7 @@ fn actor_to_signal(tag: &str) -> (tempfile::TempDir, FakeLearner, Child, std::pa
     let task = TaskId::FetchReach;
     let dir = tempfile::tempdir().unwrap();
     let config = write_config(dir.path(), task, 8, 1);
-    let policy = random_policy(task, 8, 1, 1, 4);
+    let policy = erher_tests::random_policy(task, 8, 1, 1, 4);
     let mut learner = FakeLearner::new(tag, task, policy.shape.n_params());
     learner.publisher.publish(&policy.to_weights_msg()).unwrap();
     let log = dir.path().join("actor.log");

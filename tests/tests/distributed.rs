@@ -131,7 +131,6 @@ impl Harness {
         pid
     }
 
-    /// Starts `erher-actor run` for the learner of `run_dir`.
     /// Starts `deploy/launch.sh ARGS` (in debug mode under a debug test build), with stdout in
     /// `launch-stdout.out` and stderr in `launch-stderr.out`; returns its pid and the run id it
     /// announced.
@@ -173,6 +172,7 @@ impl Harness {
         (pid, run_id)
     }
 
+    /// Starts `erher-actor run` for the learner of `run_dir`.
     fn start_actor(&self, name: &str, run_id: &str, run_dir: &Path, actor_id: u32) -> u32 {
         let mut cmd = Command::new(&self.actor);
         cmd.args(["run", "--run-id", run_id, "--actor-id", &actor_id.to_string(), "--config"])

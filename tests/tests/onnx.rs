@@ -17,7 +17,6 @@ use erher_common::TaskId;
 use erher_common::export::{self, PolicyExport};
 use erher_common::normalizer::{NormClip, NormStats};
 use erher_common::onnx::{self, Message as _, proto};
-use erher_common::policy::MlpShape;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
@@ -53,36 +52,13 @@ fn check_onnx(args: &[&Path]) -> Output {
         .expect("run check_onnx.py")
 }
 
-/// A random export of `task`: three hidden layers of 64, weights of about unit gain, means and
-/// stds of several scales, and clips small enough that the inputs below reach them.
+/// A random export of `task` with three hidden layers of 64 ([`erher_tests::random_policy`]),
+/// clips small enough that the inputs below reach them and an action scale in [0.5, 2).
 fn random_export(task: TaskId, seed: u64) -> PolicyExport {
-    let spec = task.spec();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let shape = MlpShape::new(spec.obs_dim + spec.goal_dim, 64, 3, spec.act_dim);
-    let mut params = Vec::with_capacity(shape.n_params());
-    for (_, _, n_in, n_out) in shape.layers() {
-        let a = 1.7 / (n_in as f32).sqrt();
-        params.extend((0..n_in * n_out).map(|_| rng.random_range(-a..a)));
-        params.extend((0..n_out).map(|_| rng.random_range(-0.2f32..0.2)));
-    }
-    let mut stats = |d: usize| {
-        let scale = |rng: &mut ChaCha8Rng| 10f32.powf(rng.random_range(-2.0f32..1.0));
-        let mean = (0..d).map(|_| rng.random_range(-1.0f32..1.0) * scale(&mut rng)).collect();
-        let std = (0..d).map(|_| scale(&mut rng)).collect();
-        NormStats { mean, std }
-    };
-    let obs_stats = stats(spec.obs_dim);
-    let goal_stats = stats(spec.goal_dim);
-    PolicyExport {
-        task,
-        shape,
-        params,
-        obs_stats,
-        goal_stats,
-        clip: NormClip { clip_obs: 8.0, clip: 4.0 },
-        max_u: rng.random_range(0.5f32..2.0),
-        policy_version: seed,
-    }
+    let mut e = erher_tests::random_policy(task, 64, 3, seed, seed);
+    e.clip = NormClip { clip_obs: 8.0, clip: 4.0 };
+    e.max_u = ChaCha8Rng::seed_from_u64(!seed).random_range(0.5f32..2.0);
+    e
 }
 
 /// `n` random inputs: mostly near the statistics, some far outside ±clip_obs.
