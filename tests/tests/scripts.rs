@@ -212,3 +212,30 @@ fn a_launch_that_loses_its_run_folder_starts_no_actor_there() {
     assert!(logs.is_empty(), "actors started in the folder another learner owns: {logs:?}\n{err}");
     drop(lock);
 }
+
+/// `deploy/ranker-share.py` (the README's FetchPush mechanism table): the keep share it predicts
+/// for the paper rule at 0.2 from the task's reset distribution (0.614 with 400,000 samples; the
+/// exact value is ~0.61), beside the shares of the run's metrics.csv; a folder not named like a
+/// paper-rule cell is refused, naming it.
+#[test]
+fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_counts() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("ER_paper_0.2-s3");
+    std::fs::create_dir(&run).unwrap();
+    std::fs::write(run.join("metrics.csv"), "epoch,rank_proposed,rank_kept\n0,1000,600\n1,2000,1300\n").unwrap();
+    let o = Command::new("python3").arg(root.join("deploy/ranker-share.py")).arg(&run).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let row = out.lines().find(|l| l.starts_with("| ER_paper_0.2-s3 |")).unwrap_or_else(|| panic!("{out}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    let predicted: f64 = cells[3].parse().unwrap();
+    assert!((predicted - 0.614).abs() < 0.01, "{row}");
+    assert_eq!(cells[4], "0.600 0.650", "{row}");
+
+    let her = tmp.path().join("HER-s0");
+    std::fs::create_dir(&her).unwrap();
+    let o = Command::new("python3").arg(root.join("deploy/ranker-share.py")).arg(&her).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("HER-s0") && err.contains("ER_paper_<X>-s<seed>"), "{err}");
+}
