@@ -653,6 +653,41 @@ mod tests {
         assert_eq!(c.norm_clip(), NormClip { clip_obs: 50.0, clip: 3.0 });
     }
 
+    /// Every config the repository ships parses, validates and names its own file's task;
+    /// `configs/paper/` holds exactly Table I's settings (the paper rule at the paper's best
+    /// threshold, fp32), whatever the task defaults in `configs/` become.
+    #[test]
+    fn the_shipped_configs_are_valid_and_the_paper_ones_are_table_i() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+        let mut seen = 0;
+        for sub in ["", "paper", "fast"] {
+            let Ok(entries) = std::fs::read_dir(root.join(sub)) else { continue };
+            for entry in entries {
+                let path = entry.expect("dir entry").path();
+                if path.extension().is_none_or(|e| e != "toml") {
+                    continue;
+                }
+                let c = Config::from_toml_file(&path).unwrap_or_else(|e| panic!("{e}"));
+                c.validate().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                let stem = path.file_stem().and_then(|s| s.to_str()).expect("utf-8 name");
+                assert_eq!(c.task.name(), stem, "{}: the file is named after its task", path.display());
+                if sub == "paper" {
+                    let best = match c.task {
+                        TaskId::FetchReach | TaskId::FetchPickAndPlace => 0.3,
+                        TaskId::FetchPush => 0.2,
+                        TaskId::HandReach => 0.05,
+                        TaskId::FetchSlide => panic!("{}: Table I has no FetchSlide", path.display()),
+                    };
+                    assert_eq!((c.her.rule, c.her.threshold), (RankRule::Paper, Some(best)), "{}", path.display());
+                    assert!(c.her.schedule.is_none() && c.her.k == 4, "{}", path.display());
+                    assert_eq!(c.ddpg.precision, Precision::Fp32, "{}", path.display());
+                }
+                seen += 1;
+            }
+        }
+        assert!(seen >= 9, "found {seen} configs under {}", root.display());
+    }
+
     #[test]
     fn unknown_keys_are_rejected_with_their_name() {
         let e = Config::from_toml_str("[ddpg]\nhiddn = 3\n", "x.toml").expect_err("unknown key");
