@@ -12,6 +12,7 @@
 #   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
 #   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
 #                         code 0.4, paper linear 0.35 -> 0.1 over the budget (3 seeds)
+#   hand-reach-pilot      HER, seed 0, 2,000,000 env steps: where it plateaus sets HAND_REACH_BUDGET
 #   hand-reach            HER, paper 0.05 0.1, code 0.05 (5 seeds), budget HAND_REACH_BUDGET (env)
 #   fetch-pick-and-place 2,000,000 env steps, 3 seeds: HER, paper 0.3
 set -euo pipefail
@@ -25,24 +26,26 @@ while (($#)); do
     --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
     --bin) [ $# -ge 2 ] || { echo "paper-grid: --bin needs a value" >&2; exit 2; }; extra+=(--bin "$2"); shift 2 ;;
     --no-commit) commit=(); shift ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 IFS=',' read -r -a task_list <<< "$tasks"
 for t in "${task_list[@]}"; do
+  cfg="$t"
   case "$t" in
     fetch-reach) a=(--budget 20000 --seeds 5 --cells HER,paper:0.1,paper:0.2,paper:0.3,code:0.1,code:0.2,code:0.3,code:0.4) ;;
     fetch-push) a=(--budget 800000 --seeds 5 --cells HER,paper:0.2,code:0.2,paper:0.3@3,code:0.4@3,paper:sched:linear:0.35:0.1@3) ;;
+    hand-reach-pilot) cfg=hand-reach; a=(--budget 2000000 --seeds 1 --cells HER) ;;
     hand-reach)
       [ -n "${HAND_REACH_BUDGET:-}" ] || { echo "paper-grid: hand-reach needs HAND_REACH_BUDGET (env steps; chosen from one HER seed's plateau)" >&2; exit 2; }
       a=(--budget "$HAND_REACH_BUDGET" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
     fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
-    *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
+    *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach-pilot, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
   esac
   # One update lane per run whatever --jobs is: lanes change a run's bits, and the FetchReach cells
   # ran with one (two runs side by side on two cores).
-  bash deploy/experiment.sh --config "configs/paper/$t.toml" --mode serial --no-render --lanes 1 "${a[@]}" "${extra[@]}" \
+  bash deploy/experiment.sh --config "configs/paper/$cfg.toml" --mode serial --no-render --lanes 1 "${a[@]}" "${extra[@]}" \
     --out "runs/paper-grid/$t" --results "deploy/results/paper-grid/$t" "${commit[@]}"
 done
 exit 0
