@@ -239,3 +239,25 @@ fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_coun
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("HER-s0") && err.contains("ER_paper_<X>-s<seed>"), "{err}");
 }
+
+/// `deploy/race.sh` refuses a missing `--config`, a config without a task line and a bad
+/// `--first-seed`, naming the flag (exit 2).
+#[test]
+fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let taskless = tmp.path().join("taskless.toml");
+    std::fs::write(&taskless, "seed = 1\n").unwrap();
+    let missing = tmp.path().join("missing.toml");
+    let cases: [(&[&std::ffi::OsStr], &str); 3] = [
+        (&["--config".as_ref(), missing.as_os_str()], "missing.toml: no such file"),
+        (&["--config".as_ref(), taskless.as_os_str()], "no task = "),
+        (&["--first-seed".as_ref(), "-1".as_ref()], "--first-seed must be a whole number"),
+    ];
+    for (args, want) in cases {
+        let o = Command::new("bash").arg(root.join("deploy/race.sh")).args(args).current_dir(&root).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
