@@ -20,7 +20,7 @@ connect=""; join=""; actors=1; run_id=""; first=100; log_dir=""; profile=release
 while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     --connect|--join|--actors|--run-id|--first-id|--log-dir) ;;
     *) echo "actors: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac

@@ -57,7 +57,7 @@ while (($#)); do
     --commit) commit=1; shift ;;
     --no-render) render=0; shift ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,35p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) die "unknown flag $1 (see --help)" ;;
   esac
 done

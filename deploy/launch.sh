@@ -32,7 +32,7 @@ while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
     --no-render) render=0; shift; continue ;;
-    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
   esac
   [[ " $value_flags " == *" $1 "* ]] || { echo "launch: unknown flag $1 (see --help)" >&2; exit 2; }
   [ $# -ge 2 ] && [ -n "$2" ] || { echo "launch: $1 needs a value (see --help)" >&2; exit 2; }

@@ -26,7 +26,7 @@ while (($#)); do
     --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
     --bin) [ $# -ge 2 ] || { echo "paper-grid: --bin needs a value" >&2; exit 2; }; extra+=(--bin "$2"); shift 2 ;;
     --no-commit) commit=(); shift ;;
-    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done

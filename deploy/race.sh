@@ -4,9 +4,10 @@
 #   deploy/race.sh [--task T | --config FILE] [--target X] [--seeds N] [--first-seed K]
 #                  [--actors N] [--baseline] [--max-env-steps N] [--out DIR] [-- extra launch.sh flags]
 #
-# Runs deploy/launch.sh once per seed K..K+N-1 (default K = 0; configs/<task>.toml or --config
-# FILE, e.g. configs/fast/fetch-push.toml, --target-success X, the config's precision and threads) and prints, per seed, the wall seconds and env steps
-# at the first epoch whose evaluation (train.eval_episodes deterministic episodes of that epoch's
+# Runs deploy/launch.sh once per seed K..K+N-1 (default K = 0) with configs/<task>.toml or
+# --config FILE (a tuned config, say), --target-success X and the config's precision and
+# threads, and prints, per seed, the wall seconds and env steps at the first epoch whose
+# evaluation (train.eval_episodes deterministic episodes of that epoch's
 # final weights, as baselines) reaches the target, the sustained point, the precision and the
 # CPU, then the median. --baseline also runs the old 1-CPU regime (workers_equivalent 1, fp32)
 # on the same seeds and prints the env-steps ratio. Every seed that ran is reported.
@@ -21,7 +22,7 @@ while (($#)); do
   case "$1" in
     --baseline) baseline=1; shift; continue ;;
     --) shift; extra=("$@"); break ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     --task|--config|--target|--seeds|--first-seed|--actors|--max-env-steps|--out) ;;
     *) echo "race: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac

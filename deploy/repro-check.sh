@@ -20,7 +20,7 @@ while (($#)); do
     --env-steps) steps="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --) shift; extra=("$@"); break ;;
-    -h|--help) sed -n '2,11p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "repro-check: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done

@@ -7,6 +7,7 @@
 #   bash deploy/setup-onnx.sh            # → /…/.deps/onnx-venv/bin/python
 #   .deps/onnx-venv/bin/python deploy/check_onnx.py RUN/policy/policy.onnx --inputs IN.npz
 set -euo pipefail
+case "${1:-}" in -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;; esac
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 deps="${ERHER_DEPS:-$repo/.deps}"

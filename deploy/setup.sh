@@ -7,6 +7,7 @@
 # Writes `.deps/env.sh`, which every script sources to get LIBTORCH, LD_LIBRARY_PATH and
 # ERHER_ASSETS. Deps live in $ERHER_DEPS (default: <repo>/.deps, ignored by git).
 set -euo pipefail
+case "${1:-}" in -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;; esac
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 deps="${ERHER_DEPS:-$repo/.deps}"

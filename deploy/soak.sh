@@ -16,7 +16,7 @@ while (($#)); do
     --task) task="$2"; shift 2 ;;
     --debug) debug=(--debug); shift ;;
     --run-dir) run_dir="$2"; shift 2 ;;
-    -h|--help) sed -n '2,7p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "soak: unknown flag $1" >&2; exit 2 ;;
   esac
 done

@@ -13,6 +13,7 @@
 # ERHER_TEST_LANES sets the number of lanes (default: the CPU count, at most 4). Each binary's
 # output is printed whole when it finishes; the exit status is 1 when any binary failed.
 set -euo pipefail
+case "${1:-}" in -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;; esac
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 

@@ -9,6 +9,7 @@
 # learner/Cargo.toml keep the tests' feature set equal to the binaries'). A plain `cargo test`
 # (debug profile) works too, with a build of its own.
 set -euo pipefail
+case "${1:-}" in -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;; esac
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 bash deploy/setup.sh

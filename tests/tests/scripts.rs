@@ -261,3 +261,41 @@ fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
+
+/// Every script in `deploy/` answers `--help` with its header comment and exit 0, and sets up,
+/// builds and trains nothing: it runs with a PATH that holds only bash, sed, dirname and cat, so a script that went on
+/// to set up, build or train would fail on the missing cargo, apt-get or python3.
+#[test]
+fn every_deploy_script_answers_help_with_its_header_and_runs_nothing() {
+    let root = erher_tests::workspace_root();
+    let bin = tempfile::tempdir().unwrap();
+    for tool in ["bash", "sed", "dirname", "cat"] {
+        let o = Command::new("sh").args(["-c", &format!("command -v {tool}")]).output().unwrap();
+        let path = String::from_utf8_lossy(&o.stdout).trim().to_string();
+        std::os::unix::fs::symlink(&path, bin.path().join(tool)).unwrap();
+    }
+    let mut seen = 0;
+    for entry in std::fs::read_dir(root.join("deploy")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        // task-config.sh is a library the other scripts source, not a command.
+        if !name.ends_with(".sh") || name == "task-config.sh" {
+            continue;
+        }
+        let o = Command::new(bin.path().join("bash"))
+            .arg(&path)
+            .arg("--help")
+            .env("PATH", bin.path())
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(o.status.success(), "{name} --help: {}\n{err}", o.status);
+        assert!(err.is_empty(), "{name} --help wrote to stderr: {err}");
+        // The header (bench-transport.sh adds its benchmark's own flags after it, when built).
+        let header = out.lines().take_while(|l| l.starts_with('#')).count();
+        assert!(header >= 2 && out.starts_with("# "), "{name} --help: {out}");
+        seen += 1;
+    }
+    assert!(seen >= 12, "{seen} scripts");
+}
