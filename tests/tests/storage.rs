@@ -180,6 +180,13 @@ fn a_final_checkpoint_that_fails_is_a_non_zero_exit_said_last() {
     assert!(last.starts_with("error: ") && last.contains("final checkpoint"), "last line: {last}\n{err}");
 }
 
+/// `configs/fetch-reach.toml` without its `solved` stop: these tests need a run that goes on
+/// (FetchReach's default setting solves it in a few thousand env steps).
+fn fetch_reach_to_its_cap() -> String {
+    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    base.lines().filter(|l| !l.trim_start().starts_with("solved")).collect::<Vec<_>>().join("\n")
+}
+
 /// Runs `script` (named `name`) in a private mount namespace with `$1` a mount point for its
 /// tmpfs, `$2` the learner, `$3` a FetchReach config with short epochs (200 env steps, 80 updates,
 /// so metrics rows come often enough to fill the last page of the metrics files while the disk is
@@ -189,7 +196,7 @@ fn on_a_small_tmpfs(tmp: &Path, script: &str, name: &str) -> (std::process::Outp
     std::fs::create_dir_all(&mnt).unwrap();
     std::fs::create_dir_all(&out).unwrap();
     let config = tmp.join("config.toml");
-    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    let base = fetch_reach_to_its_cap();
     assert!(base.contains("cycles_per_epoch = 10"), "{base}");
     let base = base.replace("cycles_per_epoch = 10", "cycles_per_epoch = 2");
     std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.02\n")).unwrap();
@@ -228,7 +235,7 @@ fn a_kill_while_a_checkpoint_is_written_leaves_the_previous_one_and_resume_conti
     let run = tmp.path().join("run");
     // A checkpoint at every epoch end (every 0.06 s of wall time is always due).
     let config = tmp.path().join("config.toml");
-    let base = std::fs::read_to_string(erher_tests::workspace_root().join("configs/fetch-reach.toml")).unwrap();
+    let base = fetch_reach_to_its_cap();
     std::fs::write(&config, format!("{base}\n[checkpoint]\nevery_minutes = 0.001\nkeep = 5\n")).unwrap();
     let learner = learner_bin().expect("erher-learner");
     let second = run.join("checkpoint").join("ckpt-000000000800.erher");
