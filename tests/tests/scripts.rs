@@ -299,3 +299,36 @@ fn every_deploy_script_answers_help_with_its_header_and_runs_nothing() {
     }
     assert!(seen >= 12, "{seen} scripts");
 }
+
+/// `deploy/check-summary.py` recomputes the committed FetchReach grid's summary.csv (areas, steps
+/// to 0.5 and 0.9, Mann–Whitney p, bootstrap intervals) from the runs' metrics.csv with code of
+/// its own and finds every figure equal; after one evaluation of one run is changed, it names the
+/// group and the figures that no longer match.
+#[test]
+fn check_summary_agrees_with_the_committed_fetch_reach_grid_and_catches_an_edit() {
+    let root = erher_tests::workspace_root();
+    let results = root.join("deploy/results/paper-grid/fetch-reach");
+    let script = root.join("deploy/check-summary.py");
+    let o = Command::new("python3").arg(&script).arg(&results).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.contains("MISMATCH") && out.contains("(8 groups)"), "{out}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = tmp.path().join("fetch-reach");
+    let cp = Command::new("cp").arg("-r").arg(&results).arg(&copy).status().unwrap();
+    assert!(cp.success());
+    let metrics = copy.join("ER_paper_0.3-s2").join("metrics.csv");
+    let text = std::fs::read_to_string(&metrics).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let col = header.iter().position(|c| *c == "eval_success").unwrap();
+    let mut fields: Vec<String> = lines[1].split(',').map(String::from).collect();
+    fields[col] = if fields[col] == "0" { "1".into() } else { "0".into() };
+    lines[1] = fields.join(",");
+    std::fs::write(&metrics, lines.join("\n") + "\n").unwrap();
+    let o = Command::new("python3").arg(&script).arg(&copy).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("MISMATCH ER_paper_0.3 auc_mean"), "{out}");
+}

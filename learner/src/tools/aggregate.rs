@@ -346,14 +346,10 @@ pub(crate) fn auc_table(stats: &[GroupStats], baseline: Option<&str>) -> String 
             match &g.comparison {
                 None => cells.extend(["(baseline)".to_string(), String::new(), String::new()]),
                 Some(c) => {
-                    cells.push(match c.diff {
-                        Some(d) => format!("{:+.3} [{:+.3}, {:+.3}]", d.estimate, d.low, d.high),
-                        None => {
-                            match (g.auc_mean, stats.iter().find(|b| b.label == c.baseline).and_then(|b| b.auc_mean)) {
-                                (Some(a), Some(b)) => format!("{:+.3}", a - b),
-                                _ => "—".to_string(),
-                            }
-                        }
+                    cells.push(match (c.diff, mean_auc_diff(g, stats)) {
+                        (Some(d), _) => format!("{:+.3} [{:+.3}, {:+.3}]", d.estimate, d.low, d.high),
+                        (None, Some(m)) => format!("{m:+.3}"),
+                        (None, None) => "—".to_string(),
                     });
                     cells.push(c.mann_whitney.map_or_else(|| "—".to_string(), |m| p_text(m.p)));
                     cells.push(c.verdict.clone());
@@ -494,6 +490,17 @@ pub(crate) const CSV_COLUMNS: &[&str] = &[
     "kept_share_max",
 ];
 
+/// The group's mean AUC minus its baseline's (the bootstrap interval's estimate when there is
+/// one; also when a side has too few runs for an interval). `None` without a comparison or AUCs.
+fn mean_auc_diff(g: &GroupStats, stats: &[GroupStats]) -> Option<f64> {
+    let c = g.comparison.as_ref()?;
+    if let Some(d) = c.diff {
+        return Some(d.estimate);
+    }
+    let base = stats.iter().find(|b| b.label == c.baseline)?;
+    Some(g.auc_mean? - base.auc_mean?)
+}
+
 /// The summary as CSV, one row per group, the columns of [`CSV_COLUMNS`]. Env steps and success
 /// are plain numbers; `inf` where the median or range of env steps is "not by the budget"; empty
 /// where there is no value (no run reached a level for the `_mean` columns, no baseline, no
@@ -533,7 +540,7 @@ pub(crate) fn summary_csv(stats: &[GroupStats]) -> String {
         let c = g.comparison.as_ref();
         f.push(c.map(|c| csv_field(&c.baseline)).unwrap_or_default());
         let d = c.and_then(|c| c.diff);
-        f.extend([opt(d.map(|d| d.estimate)), opt(d.map(|d| d.low)), opt(d.map(|d| d.high))]);
+        f.extend([opt(mean_auc_diff(g, stats)), opt(d.map(|d| d.low)), opt(d.map(|d| d.high))]);
         let m = c.and_then(|c| c.mann_whitney);
         f.extend([opt(m.map(|m| m.u)), opt(m.map(|m| m.p)), m.map(|m| m.exact.to_string()).unwrap_or_default()]);
         f.push(c.map(|c| csv_field(&c.verdict)).unwrap_or_default());
@@ -729,7 +736,14 @@ mod tests {
         assert!(s.diff.is_some_and(|d| d.low < 0.0 && d.high > 0.0), "{s:?}");
         assert_eq!(s.verdict, "not separable at n=3/3 seeds");
         assert_eq!(stats[3].comparison.as_ref().map(|c| c.verdict.as_str()), Some("one seed: no interval"));
+        // One seed: no interval, but the difference of means in both tables (0.45 − 0.075).
         let md = auc_table(&stats, Some("HER"));
+        assert!(md.contains("| one | 0.450 | 0.450 | +0.375 |"), "{md}");
+        let csv = summary_csv(&stats);
+        let col = CSV_COLUMNS.iter().position(|c| *c == "auc_diff_mean").expect("column");
+        let row = csv.lines().find(|l| l.starts_with("one,")).expect("row of `one`");
+        let diff: f64 = row.split(',').nth(col).expect("field").parse().expect("a number");
+        assert!((diff - 0.375).abs() < 1e-12, "{row}");
         assert!(md.contains("| ER | 0.400 | 0.400 [0.300–0.500] | +0.325 ["), "{md}");
         assert!(md.contains("| 0.036 | better than HER |") && md.contains("| HER | 0.075 |"), "{md}");
         assert!(md.contains("(baseline)"), "{md}");
