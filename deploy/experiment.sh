@@ -292,7 +292,7 @@ while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; d
   done
   pid=""; rc=0
   wait -n -p pid "${!running[@]}" || rc=$?
-  [ -n "$pid" ] || continue   # a signal interrupted the wait
+  [ -n "${pid:-}" ] || continue   # a signal interrupted the wait (wait -p leaves pid unset)
   name=${running[$pid]}; unset "running[$pid]"
   if finished "$out/$name"; then
     done_now=$((done_now + 1))
@@ -308,7 +308,10 @@ while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; d
   fi
 done
 if ((stopping)); then
-  for p in "${!running[@]}"; do wait "$p" 2>/dev/null || true; done
+  for p in "${!running[@]}"; do
+    wait "$p" 2>/dev/null || true
+    say "${running[$p]}: stopped; its newest checkpoint is kept for the next run of this command"
+  done
   exit 130
 fi
 

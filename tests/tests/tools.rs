@@ -527,3 +527,62 @@ fn experiment_runs_a_short_distributed_grid() {
     // --no-render: no GIF.
     assert!(!listing(&out).iter().any(|f| f.ends_with(".gif")), "{:?}", listing(&out));
 }
+
+/// SIGTERM to a running grid (a closed terminal, a stopped session): it exits 130 once its runs
+/// have written a final checkpoint, leaving no learner behind, and the same command again resumes
+/// the unfinished run from its newest checkpoint and finishes it with one row per epoch.
+#[test]
+fn a_grid_stopped_by_sigterm_resumes_its_run_from_the_newest_checkpoint() {
+    erher_tests::learner_bin().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("grid");
+    // No `solved` stop (configs/fetch-reach.toml has one): the run must still be going when the
+    // signal comes. 64-unit layers: the grid around the run is tested, not its learning.
+    let config = tmp.path().join("reach.toml");
+    std::fs::write(&config, "task = \"fetch-reach\"\n[train]\ncycles_per_epoch = 10\n[ddpg]\nhidden = 64\n").unwrap();
+    let mut args = vec!["--config", config.to_str().unwrap(), "--seeds", "1", "--cells", "HER", "--budget", "15000"];
+    args.extend(["--jobs", "1", "--lanes", "1", "--no-render", "--checkpoint-minutes", "0.01"]);
+    if erher_tests::debug_build() {
+        args.push("--debug");
+    }
+    let root = erher_tests::workspace_root();
+    let mut cmd = Command::new("bash");
+    cmd.arg(root.join("deploy/experiment.sh")).args(&args).arg("--out").arg(&out);
+    if let Some(target) = erher_tests::profile_dir().and_then(|p| p.parent().map(PathBuf::from)) {
+        cmd.env("CARGO_TARGET_DIR", target);
+    }
+    let child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let run = out.join("HER-s0");
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_dir(run.join("checkpoint"))
+        .map(|d| d.flatten().any(|e| e.file_name().to_string_lossy().ends_with(".erher")))
+        .unwrap_or(false)
+    {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(120), "no checkpoint in 120 s");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(erher_tests::send_signal(child.id() as i32, libc::SIGTERM));
+    let o = child.wait_with_output().unwrap();
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{se}");
+    assert!(se.contains("stopping (signal)") && se.contains("HER-s0: stopped; its newest checkpoint is kept"), "{se}");
+    assert!(!se.contains("unbound variable"), "{se}");
+    let run_s = run.to_str().unwrap();
+    assert!(erher_tests::processes_with(run_s).is_empty(), "left behind: {:?}", erher_tests::processes_with(run_s));
+    let stopped: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let at_stop = stopped["env_steps"].as_u64().unwrap();
+    assert!(at_stop < 15_000 && stopped["stop_reason"] == "signal", "{stopped}");
+
+    let o = experiment(&args, Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    assert!(se.contains("HER-s0: resuming from its newest checkpoint"), "{se}");
+    let done: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert!(done["env_steps"].as_u64().unwrap() >= 15_000, "{done}");
+    let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let epochs: Vec<u64> = metrics.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    assert_eq!(epochs, (0..epochs.len() as u64).collect::<Vec<_>>(), "{metrics}");
+    assert_eq!(epochs.len(), 15, "{metrics}");
+}
