@@ -26,7 +26,14 @@ secs=$(python3 -c "print(int(float('$minutes') * 60))")
 log="$run_dir.launch.log"
 mkdir -p "$(dirname "$run_dir")"
 
-deploy/launch.sh "${debug[@]}" --task "$task" --actors 2 --wall-secs "$secs" --run-dir "$run_dir" >"$log" 2>&1 &
+# The task's config without its `solved` stop: a soak runs for its minutes, not until solved
+# (FetchReach's default solves in ~20 s).
+# shellcheck source=task-config.sh
+source deploy/task-config.sh
+config_src=$(task_config "$task") || exit 2
+config="$run_dir.config.toml"
+grep -v '^[[:space:]]*solved[[:space:]]*=' "$config_src" >"$config"
+deploy/launch.sh "${debug[@]}" --config "$config" --actors 2 --wall-secs "$secs" --run-dir "$run_dir" >"$log" 2>&1 &
 launch=$!
 run_id=""
 # Up to an hour: launch.sh builds first, and a build from scratch (a debug soak after a release

@@ -1,7 +1,8 @@
 //! The short soak from the default test run: `deploy/soak.sh --minutes 1` (learner + 2 actors,
 //! actors SIGKILLed at random and restarted by the launcher) must pass its own checks: the curve
 //! rises, the learner's memory stays bounded, received = accepted + rejected + duplicates, and
-//! each actor process's ledger balances (produced = received + lost + still queued).
+//! each actor process's ledger balances (produced = received + lost + still queued); and the run
+//! lasts the minute (the task's `solved` stop is off in a soak).
 
 use std::process::Command;
 
@@ -36,4 +37,8 @@ fn short_soak_survives_random_actor_kills() {
     let incs = t["ledger"]["incarnations"].as_array().expect("ledger report");
     assert!(incs.len() >= 3, "{t}");
     assert!(incs.iter().any(|c| c["ended"] == true), "no killed process accounted: {t}");
+    // It soaked for its minute: the wall-time budget ended it, not the task being solved.
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary.json")).expect("json");
+    assert_eq!(s["stop_reason"], "wall-time-budget", "{s}");
 }
