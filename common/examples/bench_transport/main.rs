@@ -226,13 +226,13 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
         let (iox, uds) = (median(iox), median(uds));
         let len = wire::payload_len(task, STEPS);
         println!(
-            "{:<12} {:>8} {:>8.1} {:>14.0} {:>14.0} {:>8.2}",
+            "{:<12} {:>8} {:>8.1} {:>14.0} {:>14.0} {:>8}",
             task.name(),
             len,
             (len * 4 + size_of::<EpisodeHeader>()) as f64 / 1024.0,
             iox,
             uds,
-            iox / uds
+            ratio(iox / uds)
         );
     }
 
@@ -267,15 +267,15 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
         let (poll, wait, uds) = (percentiles(poll), percentiles(wait), percentiles(uds));
         for (mode, iox) in [("iox poll", poll), ("iox wait", wait)] {
             println!(
-                "{:<12} {:<9} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9.2} {:>9.2}",
+                "{:<12} {:<9} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9} {:>9}",
                 task.name(),
                 mode,
                 us(iox.p50),
                 us(iox.p99),
                 us(uds.p50),
                 us(uds.p99),
-                uds.p50 / iox.p50,
-                uds.p99 / iox.p99
+                ratio(uds.p50 / iox.p50),
+                ratio(uds.p99 / iox.p99)
             );
         }
     }
@@ -303,14 +303,14 @@ fn run(args: &Args, runs: &mut Runs) -> Res<()> {
             let iox = percentiles(weights_ipc(&runs.next()?, task, subs, args.weights_rounds)?);
             let uds = percentiles(weights_uds(task, subs, args.weights_rounds)?);
             println!(
-                "{:<12} {:>5} {:>9} {:>8.2} {:>12.1} {:>12.1} {:>8.2}",
+                "{:<12} {:>5} {:>9} {:>8.2} {:>12.1} {:>12.1} {:>8}",
                 task.name(),
                 subs,
                 n_params,
                 (wire::weights_payload_len(task, n_params) * 4) as f64 / (1024.0 * 1024.0),
                 us(iox.p50),
                 us(uds.p50),
-                uds.p50 / iox.p50
+                ratio(uds.p50 / iox.p50)
             );
         }
     }
@@ -328,6 +328,16 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn us(ns: f64) -> f64 {
     ns / 1000.0
+}
+
+/// A ratio with two decimals, or three significant digits below 0.1 (a starved receiver on a
+/// loaded host can be 250x slower than the baseline: 0.004, not "0.00").
+fn ratio(r: f64) -> String {
+    if !r.is_finite() || r >= 0.1 || r <= 0.0 {
+        return format!("{r:.2}");
+    }
+    let decimals = (2.0 - r.log10().floor()) as usize;
+    format!("{r:.decimals$}")
 }
 
 #[derive(Debug, Clone, Copy)]
