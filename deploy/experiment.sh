@@ -279,6 +279,8 @@ for ((s = first_seed; s < first_seed + seeds; s++)); do
       if [ -n "$results" ] && [ ! -f "$results/$l-s$s/summary.json" ]; then publish "$l-s$s" "$out/$l-s$s"; fi
       continue
     fi
+    # Kept in --results but not under --out (the machine was replaced, or runs/ cleaned): done.
+    if [ -n "$results" ] && finished "$results/$l-s$s"; then continue; fi
     queue+=("$l $s")
   done
 done
