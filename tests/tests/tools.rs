@@ -467,6 +467,18 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
         assert_eq!(mtime(&out.join(n).join("summary.json")), summary_time, "{n} ran again");
     }
     assert_eq!(md_table(&std::fs::read_to_string(out.join("summary.md")).unwrap(), "Runs").len(), 2);
+
+    // The runs folder lost (a replaced machine), --results kept in git: nothing runs again.
+    let kept: Vec<_> = names.iter().map(|n| std::fs::read(results.join(n).join("metrics.csv")).unwrap()).collect();
+    std::fs::remove_dir_all(&out).unwrap();
+    let o = experiment(&args, Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    assert!(se.contains("4 runs, 4 already done, 0 to run"), "{se}");
+    for (n, csv) in names.iter().zip(kept) {
+        assert!(!out.join(n).exists() && !out.join(format!("{n}.out")).exists(), "{n} ran again");
+        assert_eq!(std::fs::read(results.join(n).join("metrics.csv")).unwrap(), csv, "{n}: results rewritten");
+    }
 }
 
 /// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
