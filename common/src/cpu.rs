@@ -90,12 +90,16 @@ impl CpuInfo {
     }
 
     /// Peak fp32 FLOP/s of one core's FMA units at the listed clock, with the unit's name:
-    /// AVX-512 64 FLOP per cycle (two 512-bit FMA units), AVX2 32 (two 256-bit units), or 16 on
+    /// AVX-512 64 FLOP per cycle (two 512-bit FMA units), or 32 on AMD's Zen 4 (family 0x19),
+    /// which runs AVX-512 over its two 256-bit FMA units; AVX2 32 (two 256-bit units), or 16 on
     /// AMD's first Zen cores (family 0x17, model < 0x30), which split a 256-bit FMA over two
     /// 128-bit halves. The listed clock is the base clock on most virtual machines, so a core
     /// running at its boost clock can reach more than 100 % of this.
     pub fn fma_peak_flops_per_core(&self) -> Option<(f64, &'static str)> {
-        let (per_cycle, unit) = if self.avx512f {
+        let amd_family = |f: u32| self.vendor == "AuthenticAMD" && self.family_model.is_some_and(|(fam, _)| fam == f);
+        let (per_cycle, unit) = if self.avx512f && amd_family(0x19) {
+            (32.0, "AVX-512 FMA on 256-bit units")
+        } else if self.avx512f {
             (64.0, "AVX-512 FMA")
         } else if self.avx2_fma {
             let first_zen =
@@ -165,6 +169,11 @@ model name\t: AMD EPYC 7B13\ncpu MHz\t\t: 2445.406\nflags\t\t: fpu sse avx avx2 
         assert!((peak(&rome).unwrap_or_default().0 - 32.0 * 2445.406e6).abs() < 1.0, "Zen 2: full width");
         let intel = naples.replace("AuthenticAMD", "GenuineIntel");
         assert!((peak(&intel).unwrap_or_default().0 - 32.0 * 2445.406e6).abs() < 1.0, "only AMD's family 0x17");
+        let zen4 = EPYC.replace("model\t\t: 1\n", "model\t\t: 17\n").replace("fma\n", "fma avx512f avx512_bf16\n");
+        assert_eq!(peak(&zen4).map(|p| p.1), Some("AVX-512 FMA on 256-bit units"));
+        assert!((peak(&zen4).unwrap_or_default().0 - 32.0 * 2445.406e6).abs() < 1.0, "Zen 4: AVX-512 on 256-bit FMAs");
+        let zen5 = zen4.replace("cpu family\t: 25", "cpu family\t: 26");
+        assert!((peak(&zen5).unwrap_or_default().0 - 64.0 * 2445.406e6).abs() < 1.0, "Zen 5: 512-bit FMAs");
         assert_eq!(peak("model name: X\nflags: avx2 fma\n"), None, "no clock, no peak");
         assert_eq!(peak("model name: X\ncpu MHz: 2000\nflags: avx\n"), None, "no FMA, no peak");
     }
