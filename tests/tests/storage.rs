@@ -116,8 +116,11 @@ fn full_disk_is_a_clear_error_and_nothing_learned_is_lost() {
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).expect("summary")).unwrap();
     let updates = summary["updates"].as_u64().expect("updates");
     assert_eq!(summary["stop_reason"], "signal", "{summary}");
-    // The last row may be of a partial epoch: the signal stops at the end of a cycle.
-    assert!(updates > (n as u64 - 1) * 80 && updates <= n as u64 * 80, "{n} rows: {summary}");
+    // A signal stops within one update (serial.rs): the run stops in the epoch after its last
+    // row, which has no row of its own (a resume finishes it), or, a budget stop, in the epoch of
+    // its last (partial) row. So the updates lie between the last row's epoch and the next one's
+    // end (80 per epoch: 2 cycles of 40).
+    assert!(updates > (n as u64 - 1) * 80 && updates < (n as u64 + 1) * 80, "{n} rows: {summary}");
     let names: Vec<String> = std::fs::read_dir(run.join("checkpoint"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
