@@ -21,7 +21,15 @@ source "${ERHER_DEPS:-.deps}/env.sh"
 if cargo tree -p erher-learner --no-default-features -e normal --prefix none | grep -q '^erher-actor '; then
   echo "test: erher-learner --no-default-features still depends on erher-actor" >&2; exit 1
 fi
-MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --bins --quiet
+# Warnings of this build are errors too: clippy (`--workspace --all-targets`) sees only the
+# default features, so code that only the MuJoCo side uses would go unnoticed here.
+nomj_log=$(mktemp)
+MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --bins --quiet 2>"$nomj_log" \
+  || { cat "$nomj_log" >&2; exit 1; }
+if grep -q '^warning' "$nomj_log"; then
+  cat "$nomj_log" >&2; echo "test: erher-learner --no-default-features builds with warnings (above)" >&2; exit 1
+fi
+rm -f "$nomj_log"
 if ldd "${CARGO_TARGET_DIR:-target}/release/erher-learner" | grep -q mujoco; then
   echo "test: erher-learner --no-default-features links libmujoco" >&2; exit 1
 fi

@@ -8,7 +8,7 @@
 
 use erher_common::config::Config;
 use erher_common::normalizer::{NormClip, NormStats, Normalizer};
-use erher_common::policy::{ActorPolicy, PolicyError};
+use erher_common::policy::PolicyError;
 use erher_common::{Episode, EpisodeKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -216,13 +216,22 @@ impl Trainer {
     }
 
     /// A plain-Rust policy with the current weights.
-    pub(crate) fn make_policy(&self) -> Result<ActorPolicy, PolicyError> {
+    #[cfg(any(feature = "env", test))] // the serial loop's and calibrate's
+    pub(crate) fn make_policy(&self) -> Result<erher_common::policy::ActorPolicy, PolicyError> {
         let (p, o, g) = self.policy_snapshot();
-        ActorPolicy::new(self.ddpg.actor.shape.clone(), p, o, g, self.clip, self.cfg.ddpg.max_u as f32)
+        erher_common::policy::ActorPolicy::new(
+            self.ddpg.actor.shape.clone(),
+            p,
+            o,
+            g,
+            self.clip,
+            self.cfg.ddpg.max_u as f32,
+        )
     }
 
     /// Refreshes `policy` with the current weights, as a new version.
-    pub(crate) fn sync_policy(&mut self, policy: &mut ActorPolicy) -> Result<(), PolicyError> {
+    #[cfg(any(feature = "env", test))] // the serial loop's and calibrate's
+    pub(crate) fn sync_policy(&mut self, policy: &mut erher_common::policy::ActorPolicy) -> Result<(), PolicyError> {
         let (p, o, g) = self.policy_snapshot();
         policy.update(&p, o, g)?;
         self.publish_version();

@@ -99,6 +99,7 @@ impl<'a> Session<'a> {
     }
 
     /// A signal arrived: true as soon as it has (the loops check it between updates too).
+    #[cfg(any(feature = "env", test))] // the serial loop's
     pub(crate) fn stop_requested(&self) -> bool {
         self.control.stop_requested()
     }
@@ -106,6 +107,7 @@ impl<'a> Session<'a> {
     /// The run stops after `cycle` cycles of the current epoch, without ending it: the final
     /// checkpoint records the position and a resumed run finishes the same epoch (the serial
     /// loop on a signal), so the curve does not get a partial epoch.
+    #[cfg(any(feature = "env", test))] // the serial loop's
     pub(crate) fn pause_mid_epoch(&mut self, cycle: u32) {
         self.cycle = cycle;
     }
@@ -152,6 +154,7 @@ impl<'a> Session<'a> {
 
     /// Opens the evaluation of `row`'s epoch, of the weights version `version` published at its
     /// end, run in this process (the serial loop).
+    #[cfg(any(feature = "env", test))] // the serial loop's
     pub(crate) fn open_eval(&mut self, row: MetricsRow, version: u64) {
         self.open(row, version, None);
     }
