@@ -74,8 +74,14 @@ t = json.load(open(f"{run}/transport.json"))
 succ = [float(r["train_success"]) for r in rows if r["train_success"]]
 half = max(1, len(succ) // 2)
 early, late = sum(succ[:half]) / half, sum(succ[half:]) / max(1, len(succ) - half)
-print(f"soak: {len(rows)} metric rows, train success first half {early:.2f}, second half {late:.2f}")
-if len(succ) < 2 or not (late > early or late >= 0.8):
+evals = [float(r["eval_success"]) for r in rows if r["eval_success"]]
+late_eval = sum(evals[len(evals) // 2:]) / max(1, len(evals) - len(evals) // 2)
+print(f"soak: {len(rows)} metric rows, train success first half {early:.2f}, second half {late:.2f}; "
+      f"eval success second half {late_eval:.2f}")
+# Learned and kept it through the kills: the training success rose, or the second half's
+# evaluations (no exploration noise) succeed. A fast machine solves FetchReach in the first
+# epoch, and the noisy training success then only wanders around 0.7-0.9.
+if len(succ) < 2 or not (late > early or late_eval >= 0.8):
     fail.append("the learning curve did not rise")
 lags = [float(r["policy_lag"]) for r in rows if r.get("policy_lag")]
 if lags:

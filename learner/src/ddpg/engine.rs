@@ -162,6 +162,8 @@ struct Lane {
     ct_last: Linear,
     full: Rows,
     rows: Option<Rows>,
+    /// bf16: a chunk runs on [`bf16_rows`] rows, the real ones then zero-gradient padding.
+    pad: bool,
 }
 
 /// One chunk's gradients (in the update's kind; the critic's last layer in fp32) and loss sums.
@@ -402,6 +404,7 @@ impl Workspace {
                 ct_last: last(linears(m.critic_t, critic)),
                 full: Rows::alloc(cap, obs_goal, act, hidden, layers, kind),
                 rows: None,
+                pad: precision == ResolvedPrecision::Bf16,
             })
             .collect();
         Workspace {
@@ -545,16 +548,26 @@ impl Lane {
     fn chunk(&mut self, c: Coefs, n_total: usize, [x, x2, u, r]: [&[f32]; 4], slot: &mut Slot) {
         let (d, a) = (self.d_in as i64, self.act as i64);
         let n = r.len();
-        let nn = n as i64;
-        if self.rows.as_ref().is_none_or(|rows| rows.n != n) {
-            self.rows = Some(self.full.first(n));
+        let real = n as i64;
+        // The matmuls run on `nn` rows: in bf16 the real ones and then padding, whose rows of
+        // the loss gradients are zeroed below, so they add exactly nothing to a weight or bias
+        // gradient and nothing to the loss sums (taken over the real rows).
+        let nn = if self.pad { bf16_rows(n) as i64 } else { real };
+        if self.rows.as_ref().is_none_or(|rows| rows.n as i64 != nn) {
+            self.rows = Some(self.full.first(nn as usize));
         }
         let Some(rw) = self.rows.as_mut() else { unreachable!("rows set just above") };
+        let head = |t: &Tensor| if nn == real { t.shallow_clone() } else { t.narrow(0, 0, real) };
+        let zero_tail = |t: &Tensor| {
+            if nn > real {
+                let _ = t.narrow(0, real, nn - real).zero_();
+            }
+        };
 
         // Inputs (one host → tensor copy each, cast to the update's kind on the way).
-        let xt = Tensor::from_slice(x).view([nn, d]);
-        let x2t = Tensor::from_slice(x2).view([nn, d]);
-        let ut = Tensor::from_slice(u).view([nn, a]);
+        let xt = Tensor::from_slice(x).view([real, d]);
+        let x2t = Tensor::from_slice(x2).view([real, d]);
+        let ut = Tensor::from_slice(u).view([real, a]);
         for (dst, src) in [
             (&rw.x, &xt),
             (&rw.xu_obs, &xt),
@@ -563,10 +576,9 @@ impl Lane {
             (&rw.x2a_obs, &x2t),
             (&rw.xu_act, &ut),
         ] {
-            let mut dst = dst.shallow_clone();
-            dst.copy_(src);
+            head(dst).copy_(src);
         }
-        rw.r.copy_(&Tensor::from_slice(r).view([nn, 1]));
+        head(&rw.r).copy_(&Tensor::from_slice(r).view([real, 1]));
         let layers = rw.act_h.len();
         let total = n_total as f64;
 
@@ -585,9 +597,10 @@ impl Lane {
         critic_hidden(&self.c_k, &rw.xu, &mut rw.crit_h, &mut rw.crit_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.q, &rw.crit_last, &self.c_last.w.tr());
         let _ = rw.q.sub_out(&rw.dq, &rw.y);
+        zero_tail(&rw.dq);
         let sums = &mut slot.sums;
         sums.sq_err = rw.dq.square().sum(Kind::Float).double_value(&[]);
-        sums.q = rw.q.sum(Kind::Float).double_value(&[]);
+        sums.q = head(&rw.q).sum(Kind::Float).double_value(&[]);
         let _ = rw.dq.g_mul_scalar_(2.0 / total);
         let _ = rw.dq.tr().mm_out(&slot.glast_w, &rw.crit_last);
         let _ = rw.ones32.mm_out(&slot.glast_b, &rw.dq);
@@ -614,15 +627,17 @@ impl Lane {
         critic_hidden(&self.c_k, &rw.xpi, &mut rw.pi_h, &mut rw.pi_last, rw.z_last.as_ref());
         let _ = self.c_last.b.addmm_out(&rw.qpi, &rw.pi_last, &self.c_last.w.tr());
         let sums = &mut slot.sums;
-        sums.pi_sq = rw.pi32.square().sum(Kind::Float).double_value(&[]);
-        sums.q_pi = rw.qpi.sum(Kind::Float).double_value(&[]);
+        sums.pi_sq = head(&rw.pi32).square().sum(Kind::Float).double_value(&[]);
+        sums.q_pi = head(&rw.qpi).sum(Kind::Float).double_value(&[]);
         let vrow = self.c_last.w.g_mul_scalar(-1.0 / total);
         let hidden = rw.g_a.size()[1];
         let _ = rw.pi_last.threshold_backward_grad_input(&rw.g_a, &vrow.expand([nn, hidden], false), 0.0);
+        zero_tail(&rw.g_a);
         let g =
             backward_hidden(&self.c_k, None, &rw.pi_h, top, &rw.ones, rw.g_a.shallow_clone(), rw.g_b.shallow_clone());
         let _ = g.mm_out(&rw.dact, &self.c_k[0].w.narrow(1, d, a));
         let _ = rw.pi32.g_mul_scalar(2.0 * c.action_l2 / (total * self.act as f64)).add_out(&rw.dpi32, &rw.dact);
+        zero_tail(&rw.dpi32);
         let _ = Tensor::tanh_backward_grad_input(&rw.gz32, &rw.dpi32, &rw.pi32);
         rw.gz.copy_(&rw.gz32);
         write_grads(&slot.a_g[layers], &rw.gz, &rw.act_h[layers - 1], &rw.ones);
@@ -664,10 +679,22 @@ pub(crate) fn chunk_rows(n: usize) -> usize {
     }
 }
 
-/// Rows per chunk of a batch of `n` in `precision`: [`chunk_rows`] in fp32, the whole batch in
-/// bf16. The workspace's capacity is the largest this has been.
+/// Rows per chunk of a batch of `n` in `precision`: [`chunk_rows`] in fp32, the whole batch
+/// padded to [`bf16_rows`] in bf16. The workspace's capacity is the largest this has been.
 pub(crate) fn rows_per_chunk(precision: ResolvedPrecision, n: usize) -> usize {
-    if precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { n }
+    if precision == ResolvedPrecision::Fp32 { chunk_rows(n) } else { bf16_rows(n) }
+}
+
+/// The row count a bf16 batch of `n` runs on: `n` rounded up to a multiple of a step that is a
+/// sixteenth of the next power of two (at least 16), so 8 shapes per octave and under 12.5 %
+/// padding (past the smallest batches, where the step of 16 rows dominates). libtorch builds and caches a
+/// oneDNN kernel for every bf16 matmul shape; the released-code rule's masked batches take
+/// any size, and one kernel set per size grew a FetchReach learner from 130 MB to 880 MB of
+/// heap in its first minute (and slowed it while it built them). fp32 matmuls keep no such
+/// cache.
+pub(crate) fn bf16_rows(n: usize) -> usize {
+    let step = (n.next_power_of_two() / 16).max(16);
+    n.div_ceil(step) * step
 }
 
 /// Loss sums of a chunk, or over the chunks of a batch.

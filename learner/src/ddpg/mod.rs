@@ -460,6 +460,57 @@ mod tests {
     }
 
     #[test]
+    fn bf16_batches_run_on_at_most_eight_shapes_per_octave() {
+        assert_eq!(
+            [1, 16, 17, 100, 200, 256, 257, 1000, 4096].map(engine::bf16_rows),
+            [16, 16, 32, 112, 208, 256, 288, 1024, 4096]
+        );
+        for n in 1..=4096 {
+            let rows = engine::bf16_rows(n);
+            assert!(rows >= n && rows * 8 < n * 9 + 128, "{n} rows run on {rows}");
+        }
+        let shapes: std::collections::BTreeSet<usize> = (257..=512).map(engine::bf16_rows).collect();
+        assert_eq!(shapes.len(), 8, "{shapes:?}");
+    }
+
+    /// A bf16 batch of 100 rows runs on 112: the 12 padding rows (here still holding a larger
+    /// earlier batch) add nothing. The gradients and losses are the same bits as a fresh engine's
+    /// (padding of zeros) and as close to the fp32 update on the 100 rows as any bf16 update.
+    #[test]
+    fn bf16_padding_rows_add_nothing_to_the_gradients_or_losses() {
+        let (mut d, b, os, gs) = trained(ResolvedPrecision::Fp32, 12);
+        let mut small = b.clone();
+        small.n = 100;
+        let l32 = d.gradients(&small, &os, &gs).expect("losses");
+        let ws = d.ws.as_ref().expect("ws");
+        let (a32, c32) = (to_vec(&ws.actor_g), to_vec(&ws.critic_g));
+        d.params.precision = ResolvedPrecision::Bf16;
+        d.ws = None;
+        let mut big = batch(128, d.obs_dim, d.goal_dim, d.act_dim, &mut ChaCha8Rng::seed_from_u64(120));
+        big.o.iter_mut().chain(big.o2.iter_mut()).for_each(|v| *v = *v * 30.0 + 7.0);
+        big.r.iter_mut().for_each(|r| *r = -1.0);
+        d.gradients(&big, &os, &gs).expect("losses");
+        let stale = d.gradients(&small, &os, &gs).expect("losses");
+        let ws = d.ws.as_ref().expect("ws");
+        assert_eq!(ws.cap, 128);
+        let (a_stale, c_stale) = (to_vec(&ws.actor_g), to_vec(&ws.critic_g));
+        d.ws = None;
+        let fresh = d.gradients(&small, &os, &gs).expect("losses");
+        let ws = d.ws.as_ref().expect("ws");
+        assert_eq!(ws.cap, 112, "100 rows run on 112");
+        assert!(stale == fresh, "{stale:?} vs {fresh:?}");
+        assert!(a_stale == to_vec(&ws.actor_g) && c_stale == to_vec(&ws.critic_g), "stale padding changed a gradient");
+        let (ea, ec) = (rel_err(&a_stale, &a32), rel_err(&c_stale, &c32));
+        println!("bf16 (100 rows on 112) vs fp32: gradients actor {ea:.4}, critic {ec:.4}");
+        assert!(ea < 0.10 && ec < 0.05, "gradients: actor {ea}, critic {ec}");
+        for (x, y) in
+            [(fresh.critic_loss, l32.critic_loss), (fresh.actor_loss, l32.actor_loss), (fresh.mean_q, l32.mean_q)]
+        {
+            assert!((x - y).abs() <= 0.01 * y.abs(), "{fresh:?} vs {l32:?}");
+        }
+    }
+
+    #[test]
     fn a_smaller_batch_reuses_the_buffers_and_matches_a_fresh_engine() {
         let (mut d, b, os, gs) = trained(ResolvedPrecision::Fp32, 3);
         let mut small = b.clone();
