@@ -58,8 +58,10 @@ bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-# The same package selection as launch.sh (the same features: nothing rebuilds between them).
-cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+# The same package selection as launch.sh, with the remote transport (deploy/cargo-features.sh).
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+erher_build "$profile" 1 "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"
 
 declare -A actor_pid=(); declare -A deaths=(); declare -A started=(); stopping=0; failed=0

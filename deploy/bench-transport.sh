@@ -24,6 +24,8 @@ esac
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo build --quiet --release -p erher-common -p erher-learner --example bench_transport
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+erher_build release 1 --quiet --release -p erher-common -p erher-learner --example bench_transport
 bin="${CARGO_TARGET_DIR:-$repo/target}/release/examples/bench_transport"
 exec "$bin" "$@"

@@ -172,7 +172,9 @@ if [ -n "$prebuilt" ]; then
   from=$prebuilt
 else
   cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-  cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+  # shellcheck source=cargo-features.sh
+  source deploy/cargo-features.sh
+  erher_build "$profile" 0 "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
   from="${CARGO_TARGET_DIR:-$repo/target}/$profile"
 fi
 mkdir -p "$out/.bin"

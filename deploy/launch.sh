@@ -85,7 +85,10 @@ task_args=(); [ -n "$task" ] && task_args=(--task "$task")
 [ -n "$task" ] || task=$(sed -n 's/^task *= *"\([a-z-]*\)".*/\1/p' "$config" | head -n1)
 [ -n "$task" ] || task=run
 cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-cargo build "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+# With --listen the remote transport too (deploy/cargo-features.sh: why it is opt-in).
+erher_build "$profile" "$([ -n "$listen" ] && echo 1 || echo 0)" "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
 
 run_id="r$(date +%s)-$$"

@@ -59,7 +59,9 @@ mkdir -p "$out"
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo build --quiet --release -p erher-learner -p erher-actor --bins
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+erher_build release 0 --quiet --release -p erher-learner -p erher-actor --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/release"
 
 run_group() {  # name, then extra learner flags

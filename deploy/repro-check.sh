@@ -33,7 +33,9 @@ done
 bash deploy/setup.sh
 # shellcheck source=/dev/null
 source "${ERHER_DEPS:-.deps}/env.sh"
-cargo build --quiet --release -p erher-learner -p erher-actor --bins
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+erher_build release 0 --quiet --release -p erher-learner -p erher-actor --bins
 bin="${CARGO_TARGET_DIR:-$repo/target}/release/erher-learner"
 mkdir -p "$out"
 declare -A pids=() t0=()

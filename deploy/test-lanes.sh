@@ -32,7 +32,7 @@ esac
 [[ "$lanes" =~ ^[1-9][0-9]*$ ]] || { echo "test: ERHER_TEST_LANES must be a positive integer, got '$lanes'" >&2; exit 2; }
 
 # Build (cargo's progress and errors on stderr) and list what was built (its JSON on stdout).
-list="$(cargo test --release --no-run --message-format=json-render-diagnostics "${cargo_args[@]}" \
+list="$(cargo test --release --all-features --no-run --message-format=json-render-diagnostics "${cargo_args[@]}" \
   | jq -r 'select(.reason == "compiler-artifact" and .profile.test and .executable != null)
            | [.target.name, .executable, (.manifest_path | sub("/Cargo.toml$"; ""))] | @tsv')"
 [ -n "$list" ] || { echo "test: cargo built no test binary for: ${cargo_args[*]:-the workspace}" >&2; exit 1; }

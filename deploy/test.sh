@@ -24,7 +24,8 @@ fi
 # Warnings of this build are errors too: clippy (`--workspace --all-targets`) sees only the
 # default features, so code that only the MuJoCo side uses would go unnoticed here.
 nomj_log=$(mktemp)
-MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --bins --quiet 2>"$nomj_log" \
+# With the remote transport: a learner on a machine without MuJoCo learns from remote actors.
+MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --features remote --bins --quiet 2>"$nomj_log" \
   || { cat "$nomj_log" >&2; exit 1; }
 if grep -q '^warning' "$nomj_log"; then
   cat "$nomj_log" >&2; echo "test: erher-learner --no-default-features builds with warnings (above)" >&2; exit 1
@@ -34,7 +35,13 @@ if ldd "${CARGO_TARGET_DIR:-target}/release/erher-learner" | grep -q mujoco; the
   echo "test: erher-learner --no-default-features links libmujoco" >&2; exit 1
 fi
 echo "test: erher-learner builds and links without MuJoCo (--no-default-features)"
-# (This build puts the learner with MuJoCo back in place of the one just checked.)
-cargo build --release --workspace --bins --quiet
+# (This build puts the learner with MuJoCo back in place of the one just checked.) Everything is
+# tested with the remote transport (`--all-features` is the `remote` feature of the three crates,
+# the same feature set as launch.sh --listen), and the marker keeps every later build in this
+# target folder with it (deploy/cargo-features.sh: why).
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+cargo build --release --workspace --all-features --bins --quiet
+touch "$(erher_remote_marker release)"
 # The test binaries, in parallel lanes (deploy/test-lanes.sh: why, and its arguments).
 exec bash deploy/test-lanes.sh "$@"

@@ -241,6 +241,9 @@ fn run_train(
     erher_common::transport::ipc::validate_run_id(&run_id)?;
     let remote = match listen {
         Some((endpoint, file)) => {
+            if !cfg!(feature = "remote") {
+                bail!("--listen {endpoint}: {}", erher_learner::loops::distributed::NO_REMOTE);
+            }
             let secret = erher_common::transport::zenoh::Secret::load(&file, &run_id).context("--secret")?;
             endpoint.check_can_listen().with_context(|| {
                 format!("--listen {endpoint}: cannot listen there (a port in use, or an address not of this machine)")

@@ -79,7 +79,9 @@ pub fn learner_bin() -> Result<PathBuf, String> {
     runtime_bins().map(|(learner, _)| learner)
 }
 
-/// `cargo build --quiet ARGS` for the running test's profile and target directory.
+/// `cargo build --quiet ARGS` for the running test's profile and target directory, with the
+/// remote transport (the tests run remote actors), as `deploy/test.sh` builds: it writes the
+/// marker that keeps later builds of the scripts there with it (`deploy/cargo-features.sh`).
 ///
 /// Every build here names `erher-learner` among its packages, as `deploy/launch.sh` and
 /// `deploy/test.sh` do: cargo resolves features over the selected packages, and a selection
@@ -92,14 +94,22 @@ fn cargo_build(args: &[&str]) -> Result<(), String> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.current_dir(workspace_root()).args(["build", "--quiet"]).args(args).arg("--target-dir").arg(target_dir);
+    cmd.args(["--features", REMOTE_FEATURES]);
     if profile == "release" {
         cmd.arg("--release");
     } else if profile != "debug" {
         cmd.args(["--profile", profile]);
     }
     let status = cmd.status().map_err(|e| format!("cannot run cargo build {}: {e}", args.join(" ")))?;
-    if status.success() { Ok(()) } else { Err(format!("cargo build {} failed ({status})", args.join(" "))) }
+    if !status.success() {
+        return Err(format!("cargo build {} failed ({status})", args.join(" ")));
+    }
+    let marker = profile_dir.join(".erher-remote");
+    std::fs::write(&marker, b"").map_err(|e| format!("cannot write {}: {e}", marker.display()))
 }
+
+/// The features of the remote transport, as `deploy/cargo-features.sh` names them.
+pub const REMOTE_FEATURES: &str = "erher-learner/remote,erher-actor/remote";
 
 /// `erher-learner` and `erher-actor`, built (once per test process) with the one cargo command
 /// `deploy/launch.sh` uses (`cargo build -p erher-learner -p erher-actor --bins`), so a later

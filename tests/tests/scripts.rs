@@ -262,6 +262,45 @@ fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
     }
 }
 
+/// `erher_build` (deploy/cargo-features.sh, what every script builds with) asks cargo for the
+/// remote transport only when told to, and from then on in every build of that target folder,
+/// also when not told to; another profile's folder is not affected; a failed build writes no
+/// marker. cargo is a shell function here that records its arguments.
+#[test]
+fn the_remote_feature_is_built_when_asked_and_then_kept_in_that_target_folder() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let script = r#"
+        set -e
+        cargo() { echo "cargo $*" >> "$LOG"; [ "${FAIL:-0}" = 0 ]; }
+        source deploy/cargo-features.sh
+        FAIL=1 erher_build release 1 --release -p erher-learner || echo "failed" >> "$LOG"
+        erher_build release 0 --release -p erher-learner
+        erher_build release 1 --release -p erher-learner
+        erher_build release 0 --release -p erher-learner
+        erher_build debug 0 -p erher-learner
+    "#;
+    let log = tmp.path().join("log");
+    let o = Command::new("bash")
+        .args(["-c", script])
+        .current_dir(&root)
+        .env("CARGO_TARGET_DIR", tmp.path().join("target"))
+        .env("LOG", &log)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let calls = std::fs::read_to_string(&log).unwrap();
+    let f = "--features erher-learner/remote,erher-actor/remote";
+    let remote = format!("cargo build --release -p erher-learner {f}");
+    let plain = "cargo build --release -p erher-learner".to_string();
+    let want = [remote.clone(), "failed".into(), plain, remote.clone(), remote, "cargo build -p erher-learner".into()];
+    assert_eq!(calls.lines().collect::<Vec<_>>(), want, "{calls}");
+    assert!(tmp.path().join("target/release/.erher-remote").exists());
+    assert!(!tmp.path().join("target/debug/.erher-remote").exists());
+    // The Rust side names the same features (the tests' own builds).
+    assert!(f.ends_with(erher_tests::REMOTE_FEATURES));
+}
+
 /// Every script in `deploy/` answers `--help` with its header comment and exit 0, and sets up,
 /// builds and trains nothing: it runs with a PATH that holds only bash, sed, dirname and cat, so a script that went on
 /// to set up, build or train would fail on the missing cargo, apt-get or python3.
@@ -278,8 +317,8 @@ fn every_deploy_script_answers_help_with_its_header_and_runs_nothing() {
     for entry in std::fs::read_dir(root.join("deploy")).unwrap() {
         let path = entry.unwrap().path();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
-        // task-config.sh is a library the other scripts source, not a command.
-        if !name.ends_with(".sh") || name == "task-config.sh" {
+        // task-config.sh and cargo-features.sh are libraries the other scripts source, not commands.
+        if !name.ends_with(".sh") || name == "task-config.sh" || name == "cargo-features.sh" {
             continue;
         }
         let o = Command::new(bin.path().join("bash"))

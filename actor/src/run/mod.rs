@@ -34,13 +34,15 @@ use erher_common::owner::{self, OwnerLock, OwnerRecord};
 use erher_common::policy::PolicyError;
 use erher_common::transport::TransportError;
 use erher_common::transport::ipc::{self, IpcConfig, IpcNode};
-use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
+use erher_common::transport::zenoh::Endpoint;
 
 use crate::env::EnvError;
 use crate::tasks;
 
 mod episodes;
 mod follow;
+#[cfg(feature = "remote")]
+mod remote;
 mod setup;
 mod signals;
 #[cfg(test)]
@@ -109,6 +111,12 @@ pub enum RunError {
     Ledger(#[from] LedgerError),
     #[error(transparent)]
     Owner(#[from] erher_common::owner::OwnerError),
+    /// `--connect` to a build without the `remote` feature.
+    #[error(
+        "--connect {0}: this erher-actor was built without the remote transport (the `remote` cargo feature; \
+         `deploy/actors.sh` builds with it, or `cargo build --release -p erher-actor --features remote`)"
+    )]
+    NoRemote(Endpoint),
 }
 
 impl RunError {
@@ -120,6 +128,7 @@ impl RunError {
                 | RunError::ConfigInvalid { .. }
                 | RunError::Env(EnvError::AssetsMissing(_))
                 | RunError::Owner(erher_common::owner::OwnerError::Busy { .. })
+                | RunError::NoRemote(_)
                 | RunError::Transport(
                     TransportError::InvalidRunId { .. }
                         | TransportError::InvalidConfig { .. }
@@ -135,6 +144,11 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
     let span = tracing::info_span!("actor", id = args.actor_id);
     let _entered = span.enter();
     let cfg = load_config(&args.config)?;
+    if let Some(endpoint) = &args.connect
+        && !cfg!(feature = "remote")
+    {
+        return Err(RunError::NoRemote(endpoint.clone()));
+    }
     ipc::validate_run_id(&args.run_id)?;
     // One process per actor id of a run: a second one is refused while the first lives.
     let _lock = OwnerLock::acquire(
@@ -168,22 +182,9 @@ pub fn cli(args: &RunArgs) -> Result<RunSummary, RunError> {
         None => None,
     };
     let s = match (&args.connect, &args.secret) {
+        #[cfg(feature = "remote")]
         (Some(endpoint), Some(file)) => {
-            let secret = Secret::load(file, &args.run_id)?;
-            let mut zcfg = ZenohConfig::new(args.run_id.as_str(), cfg.task, icfg.n_params, endpoint.clone(), secret);
-            zcfg.send_timeout = icfg.send_timeout;
-            tracing::info!(%endpoint, "connecting to a remote learner over Zenoh");
-            let node = ZenohNode::connect(&zcfg)?;
-            let mut sink = node.episode_sink()?;
-            let mut weights = node.weights_subscriber()?;
-            let s = produce(&setup, env.as_mut(), &mut sink, &mut weights, &stop, &mut ledger)?;
-            tracing::info!(
-                resent = sink.resent(),
-                learner_appearances = sink.learner_appearances(),
-                refused_frames = sink.refused(),
-                "remote link"
-            );
-            s
+            remote::produce(&setup, env.as_mut(), endpoint, file, &args.run_id, cfg.task, &icfg, &stop, &mut ledger)?
         }
         _ => {
             let node = IpcNode::new(&icfg, &format!("actor-{}", args.actor_id))?;

@@ -36,29 +36,51 @@
 //! Nothing listens unless the learner is given `--listen`; actors only connect. Every connection
 //! is authenticated by Zenoh's user/password extension (user = run id, password = the run's
 //! [`secret`]); a peer with another secret, another run id or no credentials is refused during the
-//! handshake, and the learner counts and logs it ([`listen::AuthRefusals`]). Every frame also
+//! handshake, and the learner counts and logs it ([`AuthRefusals`]). Every frame also
 //! carries an HMAC-SHA-256 tag with the same secret ([`frame`]), so actors authenticate the learner's
 //! weights and acks, and a frame of another run never verifies. Scouting (multicast and gossip)
 //! is off: peers meet only at the endpoint given. The link itself is not encrypted (plain TCP); use
 //! a VPN or a private network for confidentiality.
 
+//!
+//! ## The `remote` cargo feature
+//!
+//! Zenoh and the crates only it needs are ~40 % of the project's build, which the default run
+//! (actors on this host) does not use. So the sessions ([`ZenohNode`], [`connect`], [`listen`])
+//! are built only with the `remote` feature (`erher-learner/remote`, `erher-actor/remote`;
+//! `deploy/launch.sh --listen`, `deploy/actors.sh` and the tests turn it on). What the rest of the
+//! code names without a session is always built: [`Endpoint`], [`ZenohConfig`], the run's
+//! [`secret`], the [`frame`] format, the [`gate`] and [`AuthRefusals`].
+
+#[cfg(feature = "remote")]
 pub mod connect;
 pub mod frame;
 pub mod gate;
+#[cfg(feature = "remote")]
 pub mod listen;
+mod refusals;
 pub mod secret;
 
+#[cfg(feature = "remote")]
 use std::path::Path;
 use std::time::Duration;
 
+#[cfg(feature = "remote")]
 use zenoh::Wait as _;
 
+#[cfg(feature = "remote")]
 use super::TransportError;
 use crate::task::TaskId;
 
+#[cfg(feature = "remote")]
 pub use connect::{ZenohEpisodeSink, ZenohWeightsSubscriber};
-pub use listen::{AuthRefusals, RemoteStats, ZenohEpisodeSource, ZenohWeightsPublisher};
+#[cfg(feature = "remote")]
+pub use listen::{RemoteStats, ZenohEpisodeSource, ZenohWeightsPublisher};
+pub use refusals::AuthRefusals;
 pub use secret::Secret;
+
+/// Whether this build has the Zenoh sessions (the `remote` feature).
+pub const BUILT: bool = cfg!(feature = "remote");
 
 /// How long an unacknowledged episode waits before the actor sends it again.
 pub const RESEND_AFTER: Duration = Duration::from_secs(1);
@@ -67,6 +89,7 @@ pub const BEACON_EVERY: Duration = Duration::from_millis(200);
 /// An actor that heard no beacon for this long reports "no learner".
 pub const BEACON_TIMEOUT: Duration = Duration::from_secs(2);
 /// Zenoh link lease: a link silent this long is closed (and re-established by the actor side).
+#[cfg(feature = "remote")]
 const LEASE_MS: u64 = 4_000;
 
 /// A Zenoh TCP endpoint, `tcp/HOST:PORT`.
@@ -143,6 +166,7 @@ impl ZenohConfig {
         }
     }
 
+    #[cfg(feature = "remote")]
     fn validate(&self) -> Result<(), TransportError> {
         super::ipc::validate_run_id(&self.run_id)?;
         if self.secret.run_id() != self.run_id {
@@ -157,18 +181,21 @@ impl ZenohConfig {
         Ok(())
     }
 
+    #[cfg(feature = "remote")]
     pub(crate) fn key(&self, channel: &str) -> String {
         format!("erher/{}/{channel}", self.run_id)
     }
 }
 
 /// One process's Zenoh session of a run: listening (the learner) or connecting (an actor).
+#[cfg(feature = "remote")]
 pub struct ZenohNode {
     session: zenoh::Session,
     cfg: ZenohConfig,
     frames: frame::FrameKey,
 }
 
+#[cfg(feature = "remote")]
 impl std::fmt::Debug for ZenohNode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ZenohNode").field("run_id", &self.cfg.run_id).field("endpoint", &self.cfg.endpoint).finish()
@@ -180,6 +207,7 @@ fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+#[cfg(feature = "remote")]
 fn zerr(op: &'static str, e: impl std::fmt::Display) -> TransportError {
     TransportError::Zenoh { op, reason: e.to_string() }
 }
@@ -197,6 +225,7 @@ pub fn max_episode_message(cfg: &ZenohConfig) -> usize {
     4 * crate::wire::payload_len(cfg.task, crate::wire::MAX_STEPS as usize) + MESSAGE_SLACK
 }
 
+#[cfg(feature = "remote")]
 impl ZenohNode {
     /// The learner's session: listens on the endpoint and accepts only peers that present the
     /// run's credentials. Zenoh reads them from a file: `users_file` is written (mode 0600) and
@@ -313,6 +342,6 @@ mod tests {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "remote"))]
 #[path = "loopback_tests.rs"]
 mod loopback_tests;

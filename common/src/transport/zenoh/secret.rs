@@ -55,11 +55,13 @@ impl Secret {
         &self.run_id
     }
 
+    #[cfg_attr(not(feature = "remote"), allow(dead_code))]
     pub(crate) fn key(&self) -> &[u8] {
         &self.key
     }
 
     /// The Zenoh user/password password (the key in hex).
+    #[cfg_attr(not(feature = "remote"), allow(dead_code))]
     pub(crate) fn password(&self) -> String {
         hex(&self.key)
     }
@@ -118,6 +120,7 @@ impl Secret {
     }
 
     /// Writes Zenoh's user/password dictionary (`run_id:password`) to `path`, mode 0600.
+    #[cfg_attr(not(feature = "remote"), allow(dead_code))]
     pub(crate) fn write_users_file(&self, path: &Path) -> Result<(), TransportError> {
         write_private(path, format!("{}:{}\n", self.run_id, self.password()).as_bytes())
     }

@@ -28,9 +28,7 @@ use std::time::Duration;
 use anyhow::Context;
 use erher_common::config::Config;
 use erher_common::transport::ipc::{IpcConfig, IpcNode};
-use erher_common::transport::merge::{Fanout, MergedSource};
-use erher_common::transport::zenoh::{Endpoint, Secret, ZenohConfig, ZenohNode};
-use tracing::info;
+use erher_common::transport::zenoh::{Endpoint, Secret};
 
 use crate::loops::session::SessionOptions;
 use crate::run::checkpoint::Checkpoint;
@@ -95,9 +93,46 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     let Some(remote) = &opts.remote else {
         return Learner::start(cfg, run_dir, &opts, &mut source, &mut publisher)?.run();
     };
+    serve_remote(cfg, run_dir, &opts, remote, icfg.send_timeout, source, publisher)
+}
+
+/// Without the `remote` feature a learner cannot listen (the CLI says so before a run starts).
+#[cfg(not(feature = "remote"))]
+fn serve_remote(
+    _cfg: &Config,
+    _run_dir: &Path,
+    _opts: &LearnerOptions<'_>,
+    remote: &Remote,
+    _send_timeout: Duration,
+    _source: impl erher_common::transport::EpisodeSource,
+    _publisher: impl erher_common::transport::WeightsPublisher,
+) -> anyhow::Result<Summary> {
+    anyhow::bail!("cannot listen on {} for remote actors: {NO_REMOTE}", remote.endpoint)
+}
+
+/// What a learner built without the `remote` feature says to `--listen`.
+pub const NO_REMOTE: &str = "this erher-learner was built without the remote transport (the \
+    `remote` cargo feature; `deploy/launch.sh --listen` builds with it, or `cargo build --release \
+    -p erher-learner --features remote`)";
+
+/// The iceoryx2 `source` and `publisher` merged with a Zenoh session listening for remote actors.
+#[cfg(feature = "remote")]
+fn serve_remote(
+    cfg: &Config,
+    run_dir: &Path,
+    opts: &LearnerOptions<'_>,
+    remote: &Remote,
+    send_timeout: Duration,
+    source: impl erher_common::transport::EpisodeSource,
+    publisher: impl erher_common::transport::WeightsPublisher,
+) -> anyhow::Result<Summary> {
+    use erher_common::transport::merge::{Fanout, MergedSource};
+    use erher_common::transport::zenoh::{ZenohConfig, ZenohNode};
+    use tracing::info;
+    let n_params = cfg.actor_shape().n_params();
     let mut zcfg =
         ZenohConfig::new(opts.run_id.clone(), cfg.task, n_params, remote.endpoint.clone(), remote.secret.clone());
-    zcfg.send_timeout = icfg.send_timeout;
+    zcfg.send_timeout = send_timeout;
     // Zenoh reads the accepted credentials from a file (mode 0600), kept out of RUN/remote/, the
     // folder that is copied to actor hosts.
     let znode = ZenohNode::listen(&zcfg, &run_dir.join("zenoh-users"))
@@ -105,7 +140,7 @@ pub fn run(cfg: &Config, run_dir: &Path, opts: &LearnerOptions<'_>) -> anyhow::R
     info!(endpoint = %remote.endpoint, "listening for remote actors (Zenoh, authenticated by the run's secret)");
     let mut source = MergedSource::new(source, znode.episode_source()?);
     let mut publisher = Fanout { a: publisher, b: znode.weights_publisher(opts.learner)? };
-    let summary = Learner::start(cfg, run_dir, &opts, &mut source, &mut publisher)?.run()?;
+    let summary = Learner::start(cfg, run_dir, opts, &mut source, &mut publisher)?.run()?;
     let r = source.b.remote_stats();
     info!(taken = r.taken, duplicates = r.duplicates, ahead = r.ahead, queue_full = r.queue_full,
         refused_frames = ?r.refused_frames, refused_connections = r.refused_connections, "remote actors");
