@@ -84,7 +84,7 @@ while [ "${#name_of[@]}" -gt 0 ]; do reap; done
 # Doc tests, as cargo test runs them after the binaries (unless the selection names targets).
 case " ${cargo_args[*]} " in
   *" --test "* | *" --tests "* | *" --lib "* | *" --bin "* | *" --bins "* | *" --example "* | *" --examples "*) ;;
-  *) cargo test --release --doc "${cargo_args[@]}" -- "${bin_args[@]}" || failed+=("doc-tests") ;;
+  *) cargo test --release --all-features --doc "${cargo_args[@]}" -- "${bin_args[@]}" || failed+=("doc-tests") ;;
 esac
 
 read -r passed fail ignored < <(cat "$logs"/*.out | awk '/^test result:/ {p += $4; f += $6; i += $8} END {print p+0, f+0, i+0}')
