@@ -81,7 +81,7 @@ pub enum ScheduleKind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Precision {
-    /// bf16 where the CPU has AMX-BF16 (or AVX512-BF16 and it measures faster), else fp32.
+    /// bf16 where the CPU has AMX-BF16 or AVX512-BF16, else fp32 (from the CPU's flags alone).
     #[default]
     Auto,
     /// Everything in fp32.

@@ -62,8 +62,8 @@ pub struct TrainArgs {
     /// Threads of the update (fp32: lanes over the batch's chunks; bf16: libtorch threads).
     #[arg(long)]
     pub(crate) threads: Option<usize>,
-    /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16; where it has only
-    /// AVX512-BF16, the faster of the two, measured), fp32 or bf16.
+    /// Precision of the DDPG update: auto (bf16 where the CPU has AMX-BF16 or AVX512-BF16, else
+    /// fp32), fp32 or bf16.
     #[arg(long)]
     pub(crate) precision: Option<Precision>,
     /// How many baselines MPI workers the learner stands in for (batch and rollouts per cycle

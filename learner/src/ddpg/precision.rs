@@ -2,12 +2,14 @@
 //! CPU, once per process, with the reason logged.
 //!
 //! `auto` takes bf16 where the CPU has AMX-BF16 (bf16 matmuls run on the tile unit, several times
-//! the fp32 rate), measures both where it has only AVX512-BF16 (bf16 dot products, faster or not
-//! depending on the batch), and takes fp32 elsewhere: without either, bf16 runs on slow
-//! reference kernels (pytorch#111456).
+//! the fp32 rate) or AVX512-BF16 (bf16 dot products: `erher-learner bench` measured bf16 at
+//! 2-2.6x fp32 on a Zen 4 and ~6x on a Zen 5), and fp32 elsewhere: without either, bf16 runs on
+//! slow reference kernels (pytorch#111456). The choice is a function of the CPU's flags alone, so
+//! a run's result is a function of its config, seed and CPU kind: `auto` used to time both
+//! precisions at start-up where the CPU has only AVX512-BF16, and on a loaded machine two runs of
+//! one config (or a run and its resume) then took different precisions.
 
 use std::sync::OnceLock;
-use std::time::Instant;
 
 use erher_common::config::{Config, Precision};
 use erher_common::cpu::{CpuInfo, this_cpu};
@@ -24,9 +26,8 @@ pub(crate) struct PrecisionChoice {
     pub(crate) reason: String,
 }
 
-/// Resolves `setting` for `cpu`. `measure` times the update in (fp32, bf16) on this machine (in
-/// samples/s); it is called only when `auto` cannot decide from the flags alone.
-pub(crate) fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() -> (f64, f64)) -> PrecisionChoice {
+/// Resolves `setting` for `cpu` (from its flags alone).
+pub(crate) fn resolve(setting: Precision, cpu: &CpuInfo) -> PrecisionChoice {
     let choice = |precision, reason: String| PrecisionChoice { precision, reason };
     match setting {
         Precision::Fp32 => choice(ResolvedPrecision::Fp32, "ddpg.precision = fp32".into()),
@@ -43,12 +44,7 @@ pub(crate) fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() 
         ),
         Precision::Auto if cpu.amx_bf16 => choice(ResolvedPrecision::Bf16, "auto: the CPU has AMX-BF16".into()),
         Precision::Auto if cpu.avx512_bf16 => {
-            let (fp32, bf16) = measure();
-            let pick = if bf16 > fp32 { ResolvedPrecision::Bf16 } else { ResolvedPrecision::Fp32 };
-            choice(
-                pick,
-                format!("auto: AVX512-BF16 without AMX, measured {bf16:.0} (bf16) vs {fp32:.0} (fp32) samples/s"),
-            )
+            choice(ResolvedPrecision::Bf16, "auto: the CPU has AVX512-BF16 (no AMX)".into())
         }
         Precision::Auto => {
             choice(ResolvedPrecision::Fp32, format!("auto: no AMX-BF16 or AVX512-BF16 ({})", cpu.best_unit()))
@@ -60,19 +56,9 @@ pub(crate) fn resolve(setting: Precision, cpu: &CpuInfo, measure: impl FnOnce() 
 pub(crate) fn for_config(cfg: &Config) -> PrecisionChoice {
     static LOGGED: OnceLock<()> = OnceLock::new();
     let cpu = this_cpu();
-    let c = resolve(cfg.ddpg.precision, cpu, || measure_both(cfg));
+    let c = resolve(cfg.ddpg.precision, cpu);
     LOGGED.get_or_init(|| tracing::info!(precision = %c.precision, cpu = %cpu.describe(), "{}", c.reason));
     c
-}
-
-/// (fp32, bf16) samples/s of the update at the run's dimensions and batch, measured once per
-/// process (~1 s).
-fn measure_both(cfg: &Config) -> (f64, f64) {
-    static MEASURED: OnceLock<(f64, f64)> = OnceLock::new();
-    *MEASURED.get_or_init(|| {
-        let m = |p| samples_per_sec(cfg, p, 3, 8);
-        (m(ResolvedPrecision::Fp32), m(ResolvedPrecision::Bf16))
-    })
 }
 
 /// A DDPG learner with `cfg`'s networks, for benchmarks (random weights).
@@ -96,28 +82,6 @@ pub(crate) fn bench_batch(cfg: &Config, n: usize, seed: u64) -> Batch {
     }
 }
 
-/// Samples/s of `timed` updates at the run's batch after `warmup` ones (targets updated
-/// every `updates_per_cycle`, as in training).
-pub(crate) fn samples_per_sec(cfg: &Config, precision: ResolvedPrecision, warmup: usize, timed: usize) -> f64 {
-    use erher_common::normalizer::NormStats;
-    let s = cfg.task.spec();
-    let mut d = bench_ddpg(cfg, precision, 7);
-    let b = bench_batch(cfg, cfg.batch_size(), 8);
-    let (os, gs) = (NormStats::identity(s.obs_dim), NormStats::identity(s.goal_dim));
-    let every = cfg.train.updates_per_cycle.max(1);
-    for _ in 0..warmup {
-        d.update(&b, &os, &gs);
-    }
-    let t0 = Instant::now();
-    for i in 0..timed {
-        d.update(&b, &os, &gs);
-        if (i + 1) % every == 0 {
-            d.update_targets();
-        }
-    }
-    (timed * b.n) as f64 / t0.elapsed().as_secs_f64().max(1e-9)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -135,21 +99,18 @@ mod tests {
     }
 
     #[test]
-    fn auto_follows_the_cpu_and_measures_only_when_it_must() {
-        let never = || -> (f64, f64) { panic!("must not measure") };
-        assert_eq!(resolve(Precision::Auto, &cpu(true, true), never).precision, ResolvedPrecision::Bf16);
-        assert_eq!(resolve(Precision::Auto, &cpu(false, false), never).precision, ResolvedPrecision::Fp32);
-        assert_eq!(resolve(Precision::Auto, &cpu(false, true), || (100.0, 150.0)).precision, ResolvedPrecision::Bf16);
-        let slow = resolve(Precision::Auto, &cpu(false, true), || (100.0, 90.0));
-        assert_eq!(slow.precision, ResolvedPrecision::Fp32);
-        assert!(slow.reason.contains("90") && slow.reason.contains("100"), "{}", slow.reason);
+    fn auto_follows_the_cpu_flags_alone() {
+        assert_eq!(resolve(Precision::Auto, &cpu(true, true)).precision, ResolvedPrecision::Bf16);
+        assert_eq!(resolve(Precision::Auto, &cpu(false, false)).precision, ResolvedPrecision::Fp32);
+        let avx512 = resolve(Precision::Auto, &cpu(false, true));
+        assert_eq!(avx512.precision, ResolvedPrecision::Bf16);
+        assert!(avx512.reason.contains("AVX512-BF16"), "{}", avx512.reason);
     }
 
     #[test]
     fn an_explicit_setting_wins_and_a_slow_bf16_is_said() {
-        let never = || -> (f64, f64) { panic!("must not measure") };
-        assert_eq!(resolve(Precision::Fp32, &cpu(true, true), never).precision, ResolvedPrecision::Fp32);
-        let c = resolve(Precision::Bf16, &cpu(false, false), never);
+        assert_eq!(resolve(Precision::Fp32, &cpu(true, true)).precision, ResolvedPrecision::Fp32);
+        let c = resolve(Precision::Bf16, &cpu(false, false));
         assert_eq!(c.precision, ResolvedPrecision::Bf16);
         assert!(c.reason.contains("slower"), "{}", c.reason);
     }
