@@ -91,8 +91,7 @@ if lags:
     # 1 when the actors or the learner are the bottleneck. Measured with the kills: mean 0.35 on a
     # quiet Zen 4 and 0.74-1.07 beside the grid, but 2.08 (epochs up to 3.35, rising) in a test
     # lane beside the `distributed` tests, which failed the old bound of 2; why the lag rises
-    # there is not known yet. A quota that did not hold would let it grow
-    # with the run.
+    # there is not known yet. A quota that did not hold would let it grow with the run.
     if sum(lags) / len(lags) > 3:
         fail.append("actors ran on stale weights (the learner's per-actor episode quota did not hold)")
 if rss:

@@ -298,7 +298,7 @@ fn the_remote_feature_is_built_when_asked_and_then_kept_in_that_target_folder() 
     assert!(tmp.path().join("target/release/.erher-remote").exists());
     assert!(!tmp.path().join("target/debug/.erher-remote").exists());
     // The Rust side names the same features (the tests' own builds).
-    assert!(f.ends_with(erher_tests::REMOTE_FEATURES));
+    assert_eq!(f, format!("--features {}", erher_tests::REMOTE_FEATURES));
 }
 
 /// Every script in `deploy/` answers `--help` with its header comment and exit 0, and sets up,

@@ -557,7 +557,7 @@ impl Lane {
             self.rows = Some(self.full.first(nn as usize));
         }
         let Some(rw) = self.rows.as_mut() else { unreachable!("rows set just above") };
-        let head = |t: &Tensor| if nn == real { t.shallow_clone() } else { t.narrow(0, 0, real) };
+        let head = |t: &Tensor| t.narrow(0, 0, real);
         let zero_tail = |t: &Tensor| {
             if nn > real {
                 let _ = t.narrow(0, real, nn - real).zero_();

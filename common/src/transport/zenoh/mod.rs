@@ -41,7 +41,6 @@
 //! weights and acks, and a frame of another run never verifies. Scouting (multicast and gossip)
 //! is off: peers meet only at the endpoint given. The link itself is not encrypted (plain TCP); use
 //! a VPN or a private network for confidentiality.
-
 //!
 //! ## The `remote` cargo feature
 //!
@@ -78,9 +77,6 @@ pub use connect::{ZenohEpisodeSink, ZenohWeightsSubscriber};
 pub use listen::{RemoteStats, ZenohEpisodeSource, ZenohWeightsPublisher};
 pub use refusals::AuthRefusals;
 pub use secret::Secret;
-
-/// Whether this build has the Zenoh sessions (the `remote` feature).
-pub const BUILT: bool = cfg!(feature = "remote");
 
 /// How long an unacknowledged episode waits before the actor sends it again.
 pub const RESEND_AFTER: Duration = Duration::from_secs(1);
