@@ -21,10 +21,29 @@ source "${ERHER_DEPS:-.deps}/env.sh"
 if cargo tree -p erher-learner --no-default-features -e normal --prefix none | grep -q '^erher-actor '; then
   echo "test: erher-learner --no-default-features still depends on erher-actor" >&2; exit 1
 fi
-# Warnings of this build are errors too: clippy (`--workspace --all-targets`) sees only the
-# default features, so code that only the MuJoCo side uses would go unnoticed here.
+# One build of everything the tests run, in one cargo invocation: the binaries (the integration
+# tests start them as processes), the test binaries and the examples, all with the remote
+# transport (`--all-features` is the `remote` feature of the three crates, the same feature set as
+# launch.sh --listen). One invocation lets cargo compile the test-only crates (prost-build, protox,
+# proptest) and the crates' test builds on the second core while the first is on zenoh's chain of
+# large crates; separate builds ran them one after another (issue 26). The marker keeps every later
+# build in this target folder with the remote feature (deploy/cargo-features.sh: why).
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+# A selection (`deploy/test.sh -p erher-learner`) builds only the binaries here and leaves its test
+# binaries to deploy/test-lanes.sh.
+targets=(--bins --tests --examples)
+case "${1:-}" in "" | --) ;; *) targets=(--bins) ;; esac
+cargo build --release --workspace --all-features "${targets[@]}" --quiet
+touch "$(erher_remote_marker release)"
+# The learner without the `env` feature links no MuJoCo: erher-actor is not in its dependency
+# tree, it builds with MuJoCo's headers off the include path (MUJOCO_INCLUDE_DIR pointing
+# nowhere makes erher-actor's build script fail), and the binary does not load libmujoco. With the
+# remote transport: a learner on a machine without MuJoCo learns from remote actors. After the
+# build above only erher-learner itself compiles again. Warnings of this build are errors too:
+# clippy (`--workspace --all-targets`) sees only the default features, so code that only the
+# MuJoCo side uses would go unnoticed here.
 nomj_log=$(mktemp)
-# With the remote transport: a learner on a machine without MuJoCo learns from remote actors.
 MUJOCO_INCLUDE_DIR=/nonexistent/no-mujoco-here cargo build --release -p erher-learner --no-default-features --features remote --bins --quiet 2>"$nomj_log" \
   || { cat "$nomj_log" >&2; exit 1; }
 if grep -q '^warning' "$nomj_log"; then
@@ -35,13 +54,8 @@ if ldd "${CARGO_TARGET_DIR:-target}/release/erher-learner" | grep -q mujoco; the
   echo "test: erher-learner --no-default-features links libmujoco" >&2; exit 1
 fi
 echo "test: erher-learner builds and links without MuJoCo (--no-default-features)"
-# (This build puts the learner with MuJoCo back in place of the one just checked.) Everything is
-# tested with the remote transport (`--all-features` is the `remote` feature of the three crates,
-# the same feature set as launch.sh --listen), and the marker keeps every later build in this
-# target folder with it (deploy/cargo-features.sh: why).
-# shellcheck source=cargo-features.sh
-source deploy/cargo-features.sh
+# Puts the learner with MuJoCo back in place of the one just checked (nothing compiles: cargo
+# links the built binary into target/release/ again).
 cargo build --release --workspace --all-features --bins --quiet
-touch "$(erher_remote_marker release)"
 # The test binaries, in parallel lanes (deploy/test-lanes.sh: why, and its arguments).
 exec bash deploy/test-lanes.sh "$@"
