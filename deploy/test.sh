@@ -21,6 +21,9 @@ source "${ERHER_DEPS:-.deps}/env.sh"
 if cargo tree -p erher-learner --no-default-features -e normal --prefix none | grep -q '^erher-actor '; then
   echo "test: erher-learner --no-default-features still depends on erher-actor" >&2; exit 1
 fi
+# The tests' build must reuse every third-party crate that deploy/launch.sh built (the feature
+# pins in common/Cargo.toml and learner/Cargo.toml); this checks cargo's plan, compiling nothing.
+python3 deploy/feature-pins.py
 # One build of everything the tests run, in one cargo invocation: the binaries (the integration
 # tests start them as processes), the test binaries and the examples, all with the remote
 # transport (`--all-features` is the `remote` feature of the three crates, the same feature set as
