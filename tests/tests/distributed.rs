@@ -287,7 +287,10 @@ fn launch_resumes_a_finished_run_with_a_larger_budget() {
     let run_dir = h.path("run");
     let dir = run_dir.to_str().unwrap();
     let common = ["--actors", "1", "--threads", "1", "--no-render"];
-    let (pid, _) = h.spawn_launch(&[&common[..], &["--env-steps", "1000", "--run-dir", dir]].concat());
+    // 64-unit layers: the test is about the budget and the curve, not learning (the resumed run
+    // keeps its own config, so the second launch has them too).
+    let first = ["--env-steps", "1000", "--set", "ddpg.hidden=64", "--run-dir", dir];
+    let (pid, _) = h.spawn_launch(&[&common[..], &first].concat());
     let status = h.wait_exit("launch.sh", pid);
     assert!(status.success(), "first launch failed ({})\n{}", describe_status(&status), h.logs());
     assert_eq!(u64_of(&read_json(&run_dir.join("summary.json")), "env_steps"), 1000);

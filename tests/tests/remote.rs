@@ -173,7 +173,10 @@ fn a_remote_actor_across_a_veth_pair_trains_fetch_reach_through_a_10s_outage_and
         .arg(&run_dir)
         .args(["--listen", &net.endpoint(), "--secret"])
         .arg(&secret)
-        .args(["--env-steps", "10000"]);
+        .args(["--env-steps", "10000"])
+        // 64-unit layers (the actor takes them from the run's config.toml): the test is about
+        // the link, and a cheaper update is a shorter test; FetchReach still reaches 0.9.
+        .args(["--set", "ddpg.hidden=64"]);
     let learner_pid = spawn("learner", &mut cmd);
     let started = Instant::now();
     while !run_dir.join("config.toml").is_file() {
@@ -321,7 +324,20 @@ fn launch_listen_and_actors_sh_train_fetch_reach_over_loopback() {
 
     let launch = script(
         "launch.sh",
-        &["--listen", &endpoint, "--actors", "0", "--target-success", "0.9", "--run-dir", run_s, "--no-render"],
+        &[
+            "--listen",
+            &endpoint,
+            "--actors",
+            "0",
+            "--target-success",
+            "0.9",
+            // As in the veth test: 64-unit layers, the scripts and the link are under test.
+            "--set",
+            "ddpg.hidden=64",
+            "--run-dir",
+            run_s,
+            "--no-render",
+        ],
     );
     let launch_pid = spawn("launch", launch);
     let join = run_dir.join("remote");
