@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Checks that the feature pins keep one build of every third-party crate (called by deploy/test.sh).
 
-    deploy/feature-pins.py            # exit 0: the pins hold; 1: what to pin, printed
+    deploy/feature-pins.py            # exit 0: the pins hold; 1: what to pin, printed; 2: bad usage
 
 deploy/launch.sh builds the binaries without the `remote` feature; deploy/test.sh then builds them
 with it, plus the test binaries and the MuJoCo-free learner. Cargo unifies features per build, so a
@@ -93,6 +93,12 @@ def roots(base, new):
 
 
 def main():
+    if sys.argv[1:] in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        return
+    if sys.argv[1:]:
+        print(f"feature-pins: takes no arguments (got {' '.join(sys.argv[1:])}); --help says what it checks", file=sys.stderr)
+        sys.exit(2)
     launch, tests, no_mujoco = unit_graph(LAUNCH), unit_graph(TESTS), unit_graph(NO_MUJOCO)
     failed = False
     again = rebuilt(launch, tests)

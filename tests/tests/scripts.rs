@@ -339,6 +339,45 @@ fn every_deploy_script_answers_help_with_its_header_and_runs_nothing() {
     assert!(seen >= 12, "{seen} scripts");
 }
 
+/// `deploy/feature-pins.py` (run by `deploy/test.sh`): on this tree the tests' build reuses every
+/// third-party crate of the launch's; `--help` prints what it checks, an argument is refused with
+/// exit 2, and a pin taken out (memchr's, in a copy of the workspace's manifests) is named with the
+/// feature it has to switch on.
+#[test]
+fn feature_pins_hold_and_a_missing_pin_is_named() {
+    let root = erher_tests::workspace_root();
+    let run = |dir: &std::path::Path, args: &[&str]| {
+        Command::new("python3").arg(root.join("deploy/feature-pins.py")).args(args).current_dir(dir).output().unwrap()
+    };
+    let o = run(&root, &[]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("reuses every third-party crate"), "{out}");
+    let o = run(&root, &["--help"]);
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("--unit-graph"));
+    let o = run(&root, &["--strict"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("takes no arguments (got --strict)"));
+
+    // The same workspace without common's memchr pin: cargo resolves it from the copied lock file.
+    let tmp = tempfile::tempdir().unwrap();
+    let copy = tmp.path();
+    for f in ["Cargo.toml", "Cargo.lock", "rustfmt.toml"] {
+        std::fs::copy(root.join(f), copy.join(f)).unwrap();
+    }
+    let cp =
+        Command::new("cp").args(["-r", "common", "actor", "learner", "tests"]).arg(copy).current_dir(&root).status();
+    assert!(cp.unwrap().success());
+    let manifest = copy.join("common/Cargo.toml");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    assert!(text.contains("\nmemchr = \"2\"\n"), "the pin moved: {text}");
+    std::fs::write(&manifest, text.replace("\nmemchr = \"2\"\n", "\n")).unwrap();
+    let o = run(copy, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("memchr@2.8.4 (target side): default"), "{err}");
+}
+
 /// `deploy/check-summary.py` recomputes the committed FetchReach grid's summary.csv (areas, steps
 /// to 0.5 and 0.9, Mann–Whitney p, bootstrap intervals) from the runs' metrics.csv with code of
 /// its own and finds every figure equal; after one evaluation of one run is changed, it names the
