@@ -66,7 +66,7 @@ def registry(u):
 def rebuilt(base, new):
     """Units of `new` that `base` has under the same identity but a different hash."""
     (bu, bk), (nu, nk) = base, new
-    have, idents = set(bk), {ident(u): u for u in bu}
+    have, idents = set(bk), {ident(u) for u in bu}
     out = []
     for u, k in zip(nu, nk):
         # A build script's own compile differs with the features of a new variant of its crate
@@ -80,8 +80,7 @@ def rebuilt(base, new):
 def roots(base, new):
     """Units of `new` that switch on features their namesakes in `base` lack."""
     (bu, bk), (nu, nk) = base, new
-    have = set(bk)
-    feats = {}
+    have, feats = set(bk), {}
     for u in bu:
         feats.setdefault(ident(u), set()).update(u["features"])
     for u, k in zip(nu, nk):

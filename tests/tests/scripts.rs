@@ -362,7 +362,7 @@ fn feature_pins_hold_and_a_missing_pin_is_named() {
     // The same workspace without common's memchr pin: cargo resolves it from the copied lock file.
     let tmp = tempfile::tempdir().unwrap();
     let copy = tmp.path();
-    for f in ["Cargo.toml", "Cargo.lock", "rustfmt.toml"] {
+    for f in ["Cargo.toml", "Cargo.lock"] {
         std::fs::copy(root.join(f), copy.join(f)).unwrap();
     }
     let cp =
