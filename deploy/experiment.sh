@@ -6,6 +6,7 @@
 #                        [--config FILE] [--mode serial|distributed] [--jobs N] [--actors N]
 #                        [--out DIR] [--results DIR] [--commit] [--checkpoint-minutes M]
 #                        [--set KEY=VALUE]... [--no-render] [--debug] [--bin DIR] [--lanes N]
+#                        [--status]
 #   (--thresholds none,0.1,0.3 [--rule paper|released-code] is the older spelling of --cells)
 #
 # CELLS is a comma list; each cell is one of (folder label in brackets):
@@ -29,6 +30,9 @@
 # --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
 # kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>. --bin DIR takes
 # erher-learner and erher-actor from DIR instead of building them (serial mode).
+# --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
+# (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
+# the env steps its newest checkpoint resumes from) or not started, then the env steps left.
 # Exits 2 on bad flags, 1 if any run failed (after summarizing the runs that finished).
 set -euo pipefail
 # The whole script is one brace group, read before it runs: editing this file while a grid runs
@@ -41,7 +45,7 @@ die() { echo "experiment: $*" >&2; exit 2; }
 say() { echo "experiment: $*" >&2; }
 task=""; seeds=""; first_seed=0; cells=""; thresholds=""; rule=paper; budget=""; mode=serial
 actors=""; out=""; results=""; commit=0; jobs=""; ckpt_minutes=3; config=""; render=1
-profile=release; sets=(); prebuilt=""; lanes=""
+profile=release; sets=(); prebuilt=""; lanes=""; status=0
 while (($#)); do
   case "$1" in
     --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin|--lanes)
@@ -55,6 +59,7 @@ while (($#)); do
       esac
       shift 2 ;;
     --commit) commit=1; shift ;;
+    --status) status=1; shift ;;
     --no-render) render=0; shift ;;
     --debug) profile=debug; shift ;;
     -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
@@ -155,12 +160,65 @@ for c in "${cell_list[@]}"; do
   fi
   labels+=("$label"); cell_args[$label]="${a[*]}"; cell_seeds[$label]=$n
 done
+status_out=$out
 [ -n "$out" ] || out="runs/grid-$task-$(date +%Y%m%d-%H%M%S)"
 [[ "$out" != *,* && "$out" != *=* ]] || die "--out must not contain a comma or =: $out"
 [[ -z "$results" || ( "$results" != *,* && "$results" != *=* ) ]] || die "--results must not contain a comma or =: $results"
 if ((commit)); then
   [ -n "$results" ] || die "--commit needs --results DIR (what to commit)"
   git rev-parse --git-dir >/dev/null 2>&1 || die "--commit: $repo is not a git checkout"
+fi
+
+# A run is done when its summary says it stopped at a budget (not a signal or a wall cap).
+finished() {
+  [ -f "$1/summary.json" ] && grep -Eq '"stop_reason": *"(env-steps-budget|episodes-budget|target-success|solved)"' "$1/summary.json"
+}
+has_checkpoint() { compgen -G "$1/checkpoint/ckpt-*.erher" >/dev/null; }
+json_num() { sed -n "s/.*\"$2\": *\([0-9.eE+-]*\).*/\1/p" "$1" | head -n1; }
+
+# --status: where each run of the grid stands, from its files alone.
+if ((status)); then
+  [ -n "$status_out" ] || die "--status needs --out DIR (the grid's runs folder)"
+  b=${budget:-$(sed -n 's/^env_steps *= *\([0-9_]*\).*/\1/p' "$config" | tr -d _ | tail -n1)}
+  n_done=0; n_prog=0; n_new=0; left=0; total=0
+  echo "experiment: $task, runs in $out${results:+, results in $results}, budget ${b:-unknown} env steps per run"
+  for ((s = first_seed; s < first_seed + seeds; s++)); do
+    for l in "${labels[@]}"; do
+      ((s < first_seed + ${cell_seeds[$l]})) || continue
+      total=$((total + 1)); name="$l-s$s"; d=""
+      if finished "$out/$name"; then d="$out/$name"; elif [ -n "$results" ] && finished "$results/$name"; then d="$results/$name"; fi
+      if [ -n "$d" ]; then
+        n_done=$((n_done + 1))
+        printf '  %-22s done         %s env steps, final eval %s (%s)\n' "$name" \
+          "$(json_num "$d/summary.json" env_steps)" "$(json_num "$d/summary.json" final_eval_success)" "$d"
+      elif [ -d "$out/$name" ]; then
+        n_prog=$((n_prog + 1))
+        ck=$(compgen -G "$out/$name/checkpoint/ckpt-*.erher" | sed 's/.*ckpt-0*\([0-9][0-9]*\)\.erher$/\1/' | sort -n | tail -n1 || true)
+        # The newest row, and the env steps of the row whose updates match the newest checkpoint.
+        read -r epoch steps ev from < <(awk -F, -v ck="${ck:-none}" '
+          NR == 1 { for (i = 1; i <= NF; i++) c[$i] = i; next }
+          { e = $c["epoch"]; st = $c["env_steps"]; if ($c["eval_success"] != "") v = $c["eval_success"]
+            if ($c["updates"] == ck) r = st }
+          END { print (e == "" ? "none" : e), st + 0, (v == "" ? "none" : v), (r == "" ? "none" : r) }' \
+          "$out/$name/metrics.csv" 2>/dev/null || echo none 0 none none)
+        if [ "$from" != none ]; then resume="$from env steps"
+        elif [ -n "$ck" ]; then resume="a checkpoint newer than its rows"; from=0
+        else resume="nothing (no checkpoint: it starts again)"; from=0; fi
+        if [ "$epoch" = none ]; then
+          printf '  %-22s in progress  no epoch finished yet; resumes from %s\n' "$name" "$resume"
+        else
+          printf '  %-22s in progress  epoch %s, %s env steps, last eval %s; resumes from %s\n' "$name" "$epoch" "$steps" "$ev" "$resume"
+        fi
+        [ -z "$b" ] || left=$((left + b - from))
+      else
+        n_new=$((n_new + 1))
+        printf '  %-22s not started\n' "$name"
+        [ -n "$b" ] && left=$((left + b))
+      fi
+    done
+  done
+  echo "experiment: $total runs: $n_done done, $n_prog in progress, $n_new not started${b:+; $left env steps left}"
+  exit 0
 fi
 
 bash deploy/setup.sh
@@ -183,12 +241,6 @@ for b in erher-learner erher-actor; do
   cp "$from/$b" "$out/.bin/$b.tmp" && mv "$out/.bin/$b.tmp" "$out/.bin/$b"
 done
 bin="$(cd "$out/.bin" && pwd)"
-
-# A run is done when its summary says it stopped at a budget (not a signal or a wall cap).
-finished() {
-  [ -f "$1/summary.json" ] && grep -Eq '"stop_reason": *"(env-steps-budget|episodes-budget|target-success|solved)"' "$1/summary.json"
-}
-has_checkpoint() { compgen -G "$1/checkpoint/ckpt-*.erher" >/dev/null; }
 
 # Copies a finished run's results and refreshes (and with --commit, commits) the task summary.
 publish() {

@@ -3,12 +3,15 @@
 # paper's Table I configs (configs/paper/), one task after another, resumable.
 #
 #   deploy/paper-grid.sh [--tasks fetch-reach,fetch-push,...] [--no-commit] [--jobs N] [--bin DIR]
+#   deploy/paper-grid.sh --status [--tasks ...]
 #
 # Runs go to runs/paper-grid/<task>/ (checkpoints, never committed); each finished run's
 # config.toml, metrics.csv and summary.json go to deploy/results/paper-grid/<task>/<label>-s<seed>/
 # with the task's summary.md, summary.csv and comparison.png, committed to git at once (unless
 # --no-commit). Run it again after any interruption: finished runs are kept, unfinished ones resume
-# from their newest checkpoint. The cells and budgets are the issue's, in its order:
+# from their newest checkpoint. --status runs nothing: each run of the tasks as done, in progress
+# (its newest epoch, last evaluation and the env steps it resumes from) or not started, and the env
+# steps left (deploy/experiment.sh --status). The cells and budgets are the issue's, in its order:
 #   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
 #   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
 #                         code 0.4, paper linear 0.35 -> 0.1 over the budget (3 seeds)
@@ -19,13 +22,14 @@ set -euo pipefail
 {
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
-tasks="fetch-reach,fetch-push"; commit=(--commit); extra=()
+tasks="fetch-reach,fetch-push"; commit=(--commit); extra=(); status=0
 while (($#)); do
   case "$1" in
     --tasks) [ $# -ge 2 ] || { echo "paper-grid: --tasks needs a value" >&2; exit 2; }; tasks="$2"; shift 2 ;;
     --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
     --bin) [ $# -ge 2 ] || { echo "paper-grid: --bin needs a value" >&2; exit 2; }; extra+=(--bin "$2"); shift 2 ;;
     --no-commit) commit=(); shift ;;
+    --status) status=1; shift ;;
     -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -38,11 +42,19 @@ for t in "${task_list[@]}"; do
     fetch-push) a=(--budget 800000 --seeds 5 --cells HER,paper:0.2,code:0.2,paper:0.3@3,code:0.4@3,paper:sched:linear:0.35:0.1@3) ;;
     hand-reach-pilot) cfg=hand-reach; a=(--budget 2000000 --seeds 1 --cells HER) ;;
     hand-reach)
+      if ((status)) && [ -z "${HAND_REACH_BUDGET:-}" ]; then
+        echo "paper-grid: hand-reach: no HAND_REACH_BUDGET yet (the hand-reach-pilot chooses it); nothing to show"; continue
+      fi
       [ -n "${HAND_REACH_BUDGET:-}" ] || { echo "paper-grid: hand-reach needs HAND_REACH_BUDGET (env steps; chosen from one HER seed's plateau)" >&2; exit 2; }
       a=(--budget "$HAND_REACH_BUDGET" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
     fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
     *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach-pilot, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
   esac
+  if ((status)); then
+    bash deploy/experiment.sh --config "configs/paper/$cfg.toml" "${a[@]}" --out "runs/paper-grid/$t" \
+      --results "deploy/results/paper-grid/$t" --status
+    continue
+  fi
   # One update lane per run whatever --jobs is: lanes change a run's bits, and the FetchReach cells
   # ran with one (two runs side by side on two cores).
   bash deploy/experiment.sh --config "configs/paper/$cfg.toml" --mode serial --no-render --lanes 1 "${a[@]}" "${extra[@]}" \

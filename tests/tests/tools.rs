@@ -362,12 +362,75 @@ fn experiment_rejects_bad_flags_with_exit_2() {
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "paper:-0.3"][..], "paper:-0.3"),
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER,none"][..], "listed twice"),
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--jobs", "0"][..], "--jobs"),
+        (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--status"][..], "--out"),
     ] {
         let o = experiment(args, None);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(needle), "{args:?}: {e}");
     }
+}
+
+/// `--status` reads a grid's folders and runs nothing: a run finished in the runs folder or only
+/// in the results (a replaced machine) is done, one with rows but a signal stop is in progress
+/// from its newest checkpoint's row (by its update count), one without a folder is not started;
+/// the env steps left are the budget minus where each run resumes.
+#[test]
+fn experiment_status_reports_each_run_and_the_env_steps_left_without_running_anything() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (out, results) = (tmp.path().join("grid"), tmp.path().join("results"));
+    let summary = |dir: &Path, stop: &str, steps: u64, fin: f64| {
+        std::fs::create_dir_all(dir).unwrap();
+        let s = format!(
+            "{{\n  \"env_steps\": {steps},\n  \"final_eval_success\": {fin},\n  \"stop_reason\": \"{stop}\"\n}}\n"
+        );
+        std::fs::write(dir.join("summary.json"), s).unwrap();
+    };
+    summary(&out.join("HER-s0"), "env-steps-budget", 3000, 0.7);
+    summary(&results.join("ER_paper_0.3-s0"), "env-steps-budget", 3000, 0.9);
+    let running = out.join("HER-s1");
+    summary(&running, "signal", 1500, 0.4);
+    std::fs::write(
+        running.join("metrics.csv"),
+        "epoch,wall_secs,env_steps,episodes,updates,train_success,eval_success\n\
+         0,1.0,500,10,40,0.1,0.2\n1,2.0,1000,20,80,0.2,0.4\n2,3.0,1500,30,120,0.3,\n",
+    )
+    .unwrap();
+    std::fs::create_dir_all(running.join("checkpoint")).unwrap();
+    for u in [40, 80] {
+        std::fs::write(running.join("checkpoint").join(format!("ckpt-{u:012}.erher")), b"").unwrap();
+    }
+    let before = (listing(&out), listing(&results), listing(&running));
+    let args = ["--task", "fetch-reach", "--seeds", "2", "--cells", "HER,paper:0.3", "--budget", "3000"];
+    let results_arg = results.to_str().unwrap();
+    let o = experiment(&[&args[..], &["--results", results_arg, "--status"]].concat(), Some(&out));
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+    let line = |name: &str| {
+        so.lines().find(|l| l.split_whitespace().next() == Some(name)).unwrap_or_else(|| panic!("no {name}: {so}"))
+    };
+    let words = |l: &str| l.split_whitespace().skip(1).collect::<Vec<_>>().join(" ");
+    assert_eq!(
+        words(line("HER-s0")),
+        format!("done 3000 env steps, final eval 0.7 ({})", out.join("HER-s0").display())
+    );
+    assert_eq!(
+        words(line("ER_paper_0.3-s0")),
+        format!("done 3000 env steps, final eval 0.9 ({})", results.join("ER_paper_0.3-s0").display())
+    );
+    // The newest row (epoch 2, not evaluated) and the last evaluation (0.4); the newest
+    // checkpoint is 80 updates, epoch 1's row.
+    assert_eq!(
+        words(line("HER-s1")),
+        "in progress epoch 2, 1500 env steps, last eval 0.4; resumes from 1000 env steps"
+    );
+    assert_eq!(words(line("ER_paper_0.3-s1")), "not started");
+    assert!(so.contains("4 runs: 2 done, 1 in progress, 1 not started; 5000 env steps left"), "{so}");
+    // Seed-major order, as the grid runs them.
+    let order: Vec<&str> =
+        so.lines().filter(|l| l.starts_with("  ")).filter_map(|l| l.split_whitespace().next()).collect();
+    assert_eq!(order, ["HER-s0", "ER_paper_0.3-s0", "HER-s1", "ER_paper_0.3-s1"]);
+    assert_eq!((listing(&out), listing(&results), listing(&running)), before, "--status wrote something");
 }
 
 /// Files directly in `dir`, sorted (folders with a trailing `/`).
