@@ -213,7 +213,7 @@ if ((status)); then
       else
         n_new=$((n_new + 1))
         printf '  %-22s not started\n' "$name"
-        [ -n "$b" ] && left=$((left + b))
+        [ -z "$b" ] || left=$((left + b))
       fi
     done
   done
