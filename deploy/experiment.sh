@@ -252,7 +252,7 @@ publish() {
   ((commit)) || return 0
   local i
   for i in 1 2 3 4 5 6 7 8 9 10; do
-    if git add -- "$results" && git commit -q -m "grid: $task $name ($(sed -n 's/.*"env_steps": *\([0-9]*\).*/\1/p' "$dir/summary.json" | head -n1) env steps, final eval $(sed -n 's/.*"final_eval_success": *\([^,]*\),*/\1/p' "$dir/summary.json"))" -- "$results" >/dev/null 2>&1; then
+    if git add -- "$results" && git commit -q -m "grid: $task $name ($(json_num "$dir/summary.json" env_steps) env steps, final eval $(json_num "$dir/summary.json" final_eval_success))" -- "$results" >/dev/null 2>&1; then
       say "committed $results/$name"; return 0
     fi
     git diff --cached --quiet -- "$results" && git diff --quiet -- "$results" && return 0  # nothing new
@@ -352,7 +352,7 @@ while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; d
   name=${running[$pid]}; unset "running[$pid]"
   if finished "$out/$name"; then
     done_now=$((done_now + 1))
-    final=$(sed -n 's/.*"final_eval_success": *\([^,]*\),*/\1/p' "$out/$name/summary.json")
+    final=$(json_num "$out/$name/summary.json" final_eval_success)
     say "$name: done, final eval success $final ($((total - ${#queue[@]} + done_now))/$total)"
     publish "$name" "$out/$name"
   elif ((stopping)); then
@@ -384,7 +384,7 @@ if ((render)); then
     best=""; best_final=-1
     for ((s = first_seed; s < first_seed + ${cell_seeds[$l]}; s++)); do
       d="$out/$l-s$s"; finished "$d" || continue
-      f=$(sed -n 's/.*"final_eval_success": *\([0-9.eE+-]*\).*/\1/p' "$d/summary.json" | head -n1)
+      f=$(json_num "$d/summary.json" final_eval_success)
       [ -n "$f" ] || continue
       if awk -v a="$f" -v b="$best_final" 'BEGIN { exit !(a > b) }'; then best=$d; best_final=$f; fi
     done
