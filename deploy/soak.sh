@@ -87,12 +87,16 @@ lags = [float(r["policy_lag"]) for r in rows if r.get("policy_lag")]
 if lags:
     print(f"soak: policy lag mean {sum(lags) / len(lags):.2f}, max {max(lags):.2f} weights versions")
     # An empirical bound, not a derived one: each actor holds at most its share + lead = 1 + 1
-    # episodes of credit per weights message, and the lag (in versions, at the learner) stays near
-    # 1 when the actors or the learner are the bottleneck. Measured with the kills: mean 0.35 on a
-    # quiet Zen 4 and 0.74-1.07 beside the grid, but 2.08 (epochs up to 3.35, rising) in a test
-    # lane beside the `distributed` tests, which failed the old bound of 2; why the lag rises
-    # there is not known yet. A quota that did not hold would let it grow with the run.
-    if sum(lags) / len(lags) > 3:
+    # episodes of credit per grant, and the lag (in versions, at the learner) stays near 1 when
+    # the actors or the learner are the bottleneck. Measured with the kills: mean 0.35 on a quiet
+    # Zen 4 and 0.74-1.07 beside the grid, and 2.08 (epochs up to 3.35, rising) in a test lane
+    # beside the `distributed` tests. That rise was the version announcing each epoch's
+    # evaluation granting a share that never drained while the learner was the bottleneck (found
+    # with the in-process test `policy_lag_stays_flat_when_the_actors_outpace_the_learner`;
+    # fixed with the weights' credit serial, wire version 3: mean 0.06, max 0.35, flat over 25
+    # epochs, beside the grid on the Zen 4). Back to the bound of 2 it had before. A quota that
+    # did not hold would let the lag grow with the run.
+    if sum(lags) / len(lags) > 2:
         fail.append("actors ran on stale weights (the learner's per-actor episode quota did not hold)")
 if rss:
     h = len(rss) // 2

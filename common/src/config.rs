@@ -217,7 +217,7 @@ pub struct ActorsConfig {
     /// waits for newer weights (bounds policy lag, as Sample Factory's max_policy_lag); 0 = no limit.
     pub max_episodes_per_version: u32,
     /// Training episodes an actor may make beyond its per-version share while the learner trains
-    /// on the last ones (each weights message grants one share; at most share + lead are held),
+    /// on the last ones (each granting weights message adds one share; at most share + lead are held),
     /// so the learner finds the next episode waiting instead of idling while it is rolled out;
     /// 0 = lockstep. The update ratio is the learner's and does not change with it.
     pub lead_episodes: u32,

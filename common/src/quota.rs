@@ -4,11 +4,16 @@
 //! the learner's in-process test actors all follow.
 //!
 //! - The learner publishes a new version every [`BroadcastPlan::every_updates`] updates and puts
-//!   each actor's [`BroadcastPlan::quota`] on it ([`broadcast_plan`]).
-//! - An actor may make [`per_version_limit`] training episodes per message (the quota, capped by
+//!   each actor's [`BroadcastPlan::quota`] on it ([`broadcast_plan`]). The plan's version is
+//!   stretched so that the actors' shares add up to exactly what the learner consumes in it, never
+//!   more: a surplus would queue at the learner, episode after episode, as policy lag.
+//! - An actor may make [`per_version_limit`] training episodes per grant (the quota, capped by
 //!   the config's `actors.max_episodes_per_version`). Its [`Credit`] gets one such share with
-//!   every message and holds at most a share plus `actors.lead_episodes` ([`grant`]); with no
-//!   credit left it delivers what it made and waits for the next message.
+//!   every message that advances the learner's credit serial
+//!   ([`crate::wire::WeightsMsg::credit_serial`]: a plan version, the learner idle for want of data,
+//!   its heartbeat; not the version that announces an epoch's evaluation) and holds at most a
+//!   share plus `actors.lead_episodes` ([`grant`]); with no credit left it delivers what it made
+//!   and waits for the next message.
 //!
 //! Evaluation episodes are outside the quota (see [`crate::eval`]). The learner's own brake is
 //! separate: it takes episodes only while its updates are not behind (samples per insert).
@@ -27,10 +32,13 @@ pub struct BroadcastPlan {
 
 /// The actors together make what the learner consumes per version: a version lasts
 /// `actors.weights_every_updates` updates, stretched to one episode's worth of updates per actor
-/// when more actors are known than that (so each may make at least one), and each actor's quota
-/// is its share of the episodes those updates consume, rounded up. Without a quota each actor
-/// would make `actors.max_episodes_per_version`, and with N actors the surplus would queue up as
-/// policy lag.
+/// when more actors are known than that (so each may make at least one); each actor's quota is
+/// its share of the episodes those updates consume, rounded up, and the version is then stretched
+/// to the updates that consume all the shares (3 actors on 16 episodes per 40 updates: quotas of
+/// 6 and versions of 45 updates). Without a quota each actor would make
+/// `actors.max_episodes_per_version`; with quotas rounded up and the version not stretched, N
+/// actors would make up to N − 1 episodes per version more than the learner takes, and the
+/// surplus would queue up as policy lag.
 pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
     let t = &cfg.train;
     let updates_per_episode = t.updates_per_cycle as f64 / cfg.episodes_per_cycle().max(1) as f64;
@@ -40,6 +48,10 @@ pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
     }
     let per_version = every_updates as f64 / updates_per_episode.max(f64::MIN_POSITIVE);
     let quota = (per_version / n_actors as f64 - 1e-9).ceil().clamp(1.0, f64::from(u32::MAX)) as u32;
+    // The updates that consume quota × n episodes, exactly: ⌈quota · n · updates / episodes⌉.
+    let shares = u128::from(quota) * n_actors as u128 * t.updates_per_cycle as u128;
+    let consuming = shares.div_ceil(cfg.episodes_per_cycle().max(1) as u128);
+    let every_updates = every_updates.max(u64::try_from(consuming).unwrap_or(u64::MAX));
     BroadcastPlan { every_updates, quota }
 }
 
@@ -54,7 +66,7 @@ pub fn per_version_limit(max: u32, quota: u32) -> u32 {
 }
 
 /// The training episodes an actor may make before it waits again, after a weights message that
-/// allows `limit` per version (0 = no limit, then this is unused): each message grants `limit`
+/// allows `limit` per version (0 = no limit, then this is unused): each granting message adds `limit`
 /// more on top of what is left (`credit`), and at most `limit + lead` are held (the first weights
 /// give `limit + lead`). With `lead = 0` that is the lockstep of one share per message; with
 /// `lead > 0` the actor keeps up to `lead` episodes in hand, so the learner finds one waiting
@@ -66,6 +78,8 @@ pub fn grant(credit: u32, limit: u32, lead: u32) -> u32 {
 /// An actor's allowance of training episodes under the newest weights message it holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Credit {
+    /// `(learner, credit_serial)` of the last message that granted a share.
+    granted_by: (u64, u64),
     /// The config's cap per version (0 = none).
     max_per_version: u32,
     /// Episodes it may hold beyond one share.
@@ -77,21 +91,32 @@ pub struct Credit {
 }
 
 impl Credit {
-    /// The allowance the first weights message gives: a share and the lead.
-    pub fn first(max_per_version: u32, lead: u32, quota: u32) -> Self {
+    /// The allowance the first weights message gives (from `learner`, at `serial`): a share and
+    /// the lead.
+    pub fn first(max_per_version: u32, lead: u32, quota: u32, learner: u64, serial: u64) -> Self {
         let limit = per_version_limit(max_per_version, quota);
-        Credit { max_per_version, lead, quota, left: limit.saturating_add(lead) }
+        Credit { granted_by: (learner, serial), max_per_version, lead, quota, left: limit.saturating_add(lead) }
     }
 
-    /// The allowance of `cfg`'s actors after a first message with `quota`.
-    pub fn for_config(cfg: &Config, quota: u32) -> Self {
-        Credit::first(cfg.max_episodes_per_version(), cfg.actors.lead_episodes, quota)
+    /// The allowance of `cfg`'s actors after a first message with `quota` from `learner` at
+    /// `serial`.
+    pub fn for_config(cfg: &Config, quota: u32, learner: u64, serial: u64) -> Self {
+        Credit::first(cfg.max_episodes_per_version(), cfg.actors.lead_episodes, quota, learner, serial)
     }
 
-    /// A newer message (a new version or the same one re-sent): one more share under its quota.
-    pub fn on_weights(&mut self, quota: u32) {
+    /// A newer message (a new version, or the same one re-sent): its quota, and one more share if
+    /// it advances the credit serial of its learner or comes from another learner (a restart,
+    /// whose serial starts again). Returns whether it granted. A message that repeats the serial
+    /// (the version announcing an epoch's evaluation) grants nothing, so announcements do not add
+    /// up to a queue at a busy learner.
+    pub fn on_weights(&mut self, quota: u32, learner: u64, serial: u64) -> bool {
         self.quota = quota;
+        if self.granted_by == (learner, serial) {
+            return false;
+        }
+        self.granted_by = (learner, serial);
         self.left = grant(self.left, self.limit(), self.lead);
+        true
     }
 
     /// Training episodes per version under the quota held (0 = no limit).
@@ -144,9 +169,14 @@ mod tests {
         assert_eq!(plan(&cfg, 3), (60, 1));
         assert_eq!(plan(&cfg, 16), (320, 1));
         cfg.actors.weights_every_updates = 200; // 10 episodes per version
-        assert_eq!(plan(&cfg, 3), (200, 4), "rounded up");
+        assert_eq!(plan(&cfg, 3), (240, 4), "rounded up, and the version stretched to the 12 episodes");
         assert_eq!(plan(&cfg, 10), (200, 1));
         assert_eq!(plan(&cfg, 5), (200, 2), "exact shares are not rounded up");
+        // FetchPush's 8 workers pooled: 16 episodes per 40 updates.
+        cfg.train.workers_equivalent = 8;
+        cfg.actors.weights_every_updates = 40;
+        assert_eq!(plan(&cfg, 1), (40, 16));
+        assert_eq!(plan(&cfg, 3), (45, 6), "18 episodes made, 18 consumed");
     }
 
     #[test]
@@ -181,27 +211,43 @@ mod tests {
 
     #[test]
     fn the_credit_starts_with_a_share_and_the_lead_and_waits_when_spent() {
-        let mut c = Credit::first(2, 1, 0);
+        let mut c = Credit::first(2, 1, 0, 7, 0);
         assert_eq!((c.limit(), c.left()), (2, 3));
         for _ in 0..3 {
             assert!(c.allows());
             c.spend();
         }
         assert!(!c.allows(), "spent: wait for a newer message");
-        c.on_weights(1);
+        assert!(c.on_weights(1, 7, 1));
         assert_eq!((c.quota(), c.limit(), c.left()), (1, 1, 1), "the learner's quota lowers the share");
-        c.on_weights(1);
+        assert!(c.on_weights(1, 7, 2));
         assert_eq!(c.left(), 2, "one share plus the lead at most");
-        c.on_weights(1);
+        assert!(c.on_weights(1, 7, 3));
         assert_eq!(c.left(), 2);
-        let mut free = Credit::first(0, 0, 0);
+        let mut free = Credit::first(0, 0, 0, 7, 0);
         free.spend();
         assert!(free.allows() && free.limit() == 0, "no limit at all: never waits");
     }
 
+    #[test]
+    fn a_message_that_repeats_the_serial_grants_nothing() {
+        let mut c = Credit::first(2, 0, 0, 7, 4);
+        c.spend();
+        c.spend();
+        assert!(!c.on_weights(2, 7, 4), "the evaluation announcement repeats serial 4");
+        assert!(!c.allows(), "no share from it");
+        assert!(c.on_weights(2, 7, 5));
+        assert_eq!(c.left(), 2);
+        c.spend();
+        c.spend();
+        assert!(c.on_weights(2, 9, 5), "a restarted learner grants, even at a serial seen before");
+        assert_eq!(c.left(), 2);
+    }
+
     proptest! {
-        /// What N actors make per version covers what the learner consumes, with at most one extra
-        /// episode per actor (the learner never starves, lag stays bounded).
+        /// What N actors make per version is what the learner consumes in it, never more (a
+        /// surplus would queue up as lag), and less only by a fraction of one update's episodes
+        /// (the learner idles at most briefly, and its idle grants make that up).
         #[test]
         fn what_the_actors_make_per_version_matches_what_the_learner_consumes(
             epc in 1usize..8, upc in 1usize..100, every in 1u64..400, n in 1usize..64,
@@ -213,8 +259,9 @@ mod tests {
             let p = broadcast_plan(&cfg, n);
             let consumed = p.every_updates as f64 * epc as f64 / upc as f64;
             let made = (n as u64 * u64::from(p.quota)) as f64;
-            prop_assert!(made >= consumed - 1e-9 && made < consumed + n as f64, "{p:?}");
-            prop_assert!(p.every_updates >= every);
+            prop_assert!(made <= consumed + 1e-9, "{p:?}: {made} made, {consumed} consumed");
+            prop_assert!(consumed < made + epc as f64 / upc as f64, "{p:?}: {made} made, {consumed} consumed");
+            prop_assert!(p.every_updates >= every && p.quota >= 1);
         }
 
         /// Over many messages, an actor that makes all it may makes one share per message on
@@ -224,7 +271,7 @@ mod tests {
         fn a_credit_yields_one_share_per_message_in_the_long_run(
             max in 0u32..6, quota in 0u32..6, lead in 0u32..4, use_every in 1u32..4,
         ) {
-            let mut c = Credit::first(max, lead, quota);
+            let mut c = Credit::first(max, lead, quota, 1, 0);
             let limit = c.limit();
             prop_assume!(limit > 0);
             let (mut made, messages) = (0u64, 200u64);
@@ -235,7 +282,7 @@ mod tests {
                         made += 1;
                     }
                 }
-                c.on_weights(quota);
+                prop_assert!(c.on_weights(quota, 1, m + 1));
                 prop_assert!(c.left() <= limit + lead);
             }
             prop_assert!(made <= u64::from(limit) * messages + u64::from(lead));

@@ -32,7 +32,8 @@ pub const EPISODE_MAGIC: u32 = u32::from_le_bytes(*b"ERHE");
 pub const WEIGHTS_MAGIC: u32 = u32::from_le_bytes(*b"ERHW");
 /// The wire format version both headers carry. Bump on any layout or semantic change.
 /// 2: evaluation requests in the weights, evaluation tags and the learner incarnation.
-pub const WIRE_VERSION: u32 = 2;
+/// 3: the weights' credit serial (an epoch's evaluation version no longer grants training episodes).
+pub const WIRE_VERSION: u32 = 3;
 /// Largest episode length accepted on the wire.
 pub const MAX_STEPS: u32 = 1000;
 /// Largest actor network accepted on the wire (floats), 64 Mi (256 MiB).
@@ -121,7 +122,7 @@ pub struct EvalSlot {
 /// Header of one weights message. The payload layout is described in the module docs.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("ErherWeightsHeader2")]
+#[type_name("ErherWeightsHeader3")]
 pub struct WeightsHeader {
     /// [`WEIGHTS_MAGIC`].
     pub magic: u32,
@@ -142,6 +143,8 @@ pub struct WeightsHeader {
     pub episode_quota: u32,
     /// Random per learner process start (0: none, e.g. an exported policy).
     pub learner: u64,
+    /// [`WeightsMsg::credit_serial`].
+    pub credit_serial: u64,
     /// Open evaluation requests in `evals`, ≤ [`MAX_EVALS`].
     pub n_evals: u32,
     /// Actors in `eval_actors`, ≤ [`MAX_EVAL_ACTORS`].
@@ -257,6 +260,7 @@ impl WeightsHeader {
             w.u32(v);
         }
         w.u64(self.learner);
+        w.u64(self.credit_serial);
         w.u32(self.n_evals);
         w.u32(self.n_eval_actors);
         for e in &self.evals {
@@ -286,6 +290,7 @@ impl WeightsHeader {
             payload_len: r.u32(),
             episode_quota: r.u32(),
             learner: r.u64(),
+            credit_serial: r.u64(),
             n_evals: r.u32(),
             n_eval_actors: r.u32(),
             ..WeightsHeader::default()
@@ -350,6 +355,13 @@ pub struct WeightsMsg {
     /// whatever the actor count). 0: no quota from the learner; the actor's own
     /// `actors.max_episodes_per_version` applies (the smaller of the two when both are set).
     pub episode_quota: u32,
+    /// Advances (by one) with each message that grants every actor one more share of training
+    /// episodes: a version of the broadcast plan, the learner idle for want of data, its
+    /// heartbeat. A message that repeats the serial grants nothing: the version published at an
+    /// epoch's end to announce its evaluation (else each epoch would add one share to the
+    /// episodes queued at a busy learner, and policy lag would grow with every epoch). Counts
+    /// from 0 per learner process; see [`crate::quota::Credit::on_weights`].
+    pub credit_serial: u64,
     /// Open evaluation requests, oldest first (≤ [`MAX_EVALS`]).
     pub evals: Vec<EvalRequest>,
     /// The actor ids that share evaluation episodes (≤ [`MAX_EVAL_ACTORS`]).
@@ -365,6 +377,7 @@ impl WeightsMsg {
             learner: 0,
             policy: PolicySnapshot::default(),
             episode_quota: 0,
+            credit_serial: 0,
             evals: Vec::new(),
             eval_actors: Vec::new(),
         }
@@ -738,6 +751,7 @@ pub fn encode_weights_msg(msg: &WeightsMsg, buf: &mut Vec<f32>) -> Result<Weight
         payload_len: to_u32("payload", buf.len(), u32::MAX)?,
         episode_quota: msg.episode_quota,
         learner: msg.learner,
+        credit_serial: msg.credit_serial,
         n_evals: msg.evals.len() as u32,
         n_eval_actors: msg.eval_actors.len() as u32,
         evals,
@@ -846,6 +860,7 @@ pub fn decode_weights(
     out.version = h.policy_version;
     out.learner = h.learner;
     out.episode_quota = h.episode_quota;
+    out.credit_serial = h.credit_serial;
     out.eval_actors.clear();
     out.eval_actors.extend_from_slice(&h.eval_actors[..h.n_eval_actors as usize]);
     Ok(())
@@ -895,6 +910,7 @@ pub(crate) mod tests {
             learner: 0xABCD,
             policy: sample_snapshot(task, n_params, version as f32),
             episode_quota: (version % 5) as u32,
+            credit_serial: version * 3 + 1,
             evals: Vec::new(),
             eval_actors: Vec::new(),
         }
@@ -946,7 +962,7 @@ pub(crate) mod tests {
     fn header_layout_has_no_padding() {
         assert_eq!(std::mem::size_of::<EpisodeHeader>(), 88);
         assert_eq!(std::mem::size_of::<EvalSlot>(), 32);
-        assert_eq!(std::mem::size_of::<WeightsHeader>(), 56 + 32 * MAX_EVALS + 4 * MAX_EVAL_ACTORS);
+        assert_eq!(std::mem::size_of::<WeightsHeader>(), 64 + 32 * MAX_EVALS + 4 * MAX_EVAL_ACTORS);
         assert_eq!(&EPISODE_MAGIC.to_le_bytes(), b"ERHE");
     }
 
@@ -1263,7 +1279,7 @@ pub(crate) mod tests {
         ) {
             let h = WeightsHeader {
                 magic, version: WIRE_VERSION, task, obs_dim: dims.0, policy_version: 1,
-                goal_dim: dims.1, n_params, payload_len: len, episode_quota: 0, learner: 1,
+                goal_dim: dims.1, n_params, payload_len: len, episode_quota: 0, learner: 1, credit_serial: 2,
                 n_evals: evals.0, n_eval_actors: evals.1,
                 evals: [EvalSlot { epoch: 1, version: 2, done: evals.2, episodes: evals.3, reserved: 0 }; MAX_EVALS],
                 eval_actors: [0; MAX_EVAL_ACTORS],

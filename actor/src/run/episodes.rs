@@ -161,7 +161,7 @@ impl<'a> Actor<'a> {
         self.drain(OUTBOX_BOUND)
     }
 
-    /// Takes the newest weights message, if one arrived (every message grants a share).
+    /// Takes the newest weights message, if one arrived (it may grant a share).
     fn take_newer_weights(&mut self) -> Result<(), RunError> {
         if let Some(mut w) = self.follow.latest(self.weights, None)? {
             self.summary.weights_versions += u64::from(self.state.apply(&mut w)?);
@@ -209,8 +209,8 @@ impl<'a> Actor<'a> {
     }
 
     /// Out of credit: delivers what is queued (the learner needs it to make new weights), then
-    /// waits for a newer weights message (any message: a restarted learner may reuse a version
-    /// number, and the learner's heartbeat re-sends the same one).
+    /// waits for a weights message that grants a share (a newer credit serial or another
+    /// learner; the heartbeat re-sends the same version with a newer serial).
     fn wait_for_credit(&mut self) -> Result<Next, RunError> {
         if !self.drain(0)? {
             return Ok(Next::Stopped);

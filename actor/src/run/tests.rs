@@ -82,6 +82,7 @@ fn loop_runs_its_evaluation_share_first_then_stamped_training_episodes() {
         learner: 0xAB,
         policy: snapshot(n, cfg.task, 0.01),
         episode_quota: 0,
+        credit_serial: 0,
         // Actor 5 shares with actor 2 (slot 0): it runs indices 1, 3 and 5, of which 3 is done.
         evals: vec![EvalRequest { epoch: 4, version: 16, episodes: 6, done: 1 << 3, policy: eval_policy.clone() }],
         eval_actors: vec![2, 5],
@@ -143,6 +144,7 @@ fn evaluation_episodes_are_not_repeated_and_only_listed_actors_run_them() {
         learner: 9,
         policy: snapshot(n, cfg.task, 0.1),
         episode_quota: 0,
+        credit_serial: 0,
         evals: vec![EvalRequest { epoch: 0, version: 3, episodes: 2, done: 0, policy: snapshot(n, cfg.task, 0.2) }],
         eval_actors: vec![1],
     };

@@ -59,22 +59,28 @@ impl WeightsState {
             policy,
             version: first.version,
             learner: first.learner,
-            credit: Credit::first(setup.max_episodes_per_version, setup.lead_episodes, first.episode_quota),
+            credit: Credit::first(
+                setup.max_episodes_per_version,
+                setup.lead_episodes,
+                first.episode_quota,
+                first.learner,
+                first.credit_serial,
+            ),
             evals: std::mem::take(&mut first.evals),
             eval_actors: std::mem::take(&mut first.eval_actors),
             ran: Vec::new(),
         })
     }
 
-    /// Takes a newer message (every message grants a share, releasing the per-version wait);
-    /// returns whether its version differs from the one held.
+    /// Takes a newer message (one that advances the learner's credit serial grants a share,
+    /// releasing the per-version wait); returns whether its version differs from the one held.
     pub(super) fn apply(&mut self, w: &mut WeightsMsg) -> Result<bool, RunError> {
         let (o, g) = stats_of(&mut w.policy);
         self.policy.update(&w.policy.params, o, g)?;
         let changed = w.version != self.version || w.learner != self.learner;
         self.version = w.version;
         self.learner = w.learner;
-        self.credit.on_weights(w.episode_quota);
+        self.credit.on_weights(w.episode_quota, w.learner, w.credit_serial);
         self.evals = std::mem::take(&mut w.evals);
         self.eval_actors = std::mem::take(&mut w.eval_actors);
         // Forget what was run for requests that are closed.

@@ -42,6 +42,10 @@ pub(crate) struct Learner<'a, S: EpisodeSource, P: WeightsPublisher> {
     session: Session<'a>,
     actors: ActorBook,
     broadcast: Broadcast,
+    /// Advances with each message that grants the actors a share ([`WeightsMsg::credit_serial`]).
+    ///
+    /// [`WeightsMsg::credit_serial`]: erher_common::wire::WeightsMsg::credit_serial
+    credit_serial: u64,
     intake: Intake,
     /// The budget or target stop being drained, and since when.
     draining: Option<(StopReason, Instant)>,
@@ -152,7 +156,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         tch::set_num_threads(trainer.ddpg.intra_op_threads());
         let session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
         let actors = ActorBook::new();
-        publisher.publish(&weights_msg(&trainer, &actors, &session, opts.learner))?;
+        publisher.publish(&weights_msg(&trainer, &actors, &session, opts.learner, 0))?;
         let ledgers = ledgers::ledger_dir(run_dir);
         std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
         let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.episodes_per_cycle()) as u64;
@@ -175,6 +179,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
             session,
             actors,
             broadcast: Broadcast::new(),
+            credit_serial: 0,
             intake,
             draining: None,
             clocks: Clocks {
@@ -312,6 +317,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         if self.broadcast.updates >= self.cfg.actors.weights_every_updates
             && self.broadcast.updates >= broadcast_plan(self.cfg, active(&self.actors)).every_updates
         {
+            self.credit_serial += 1;
             self.new_version()?;
         }
         let due = self.trainer.updates_due();
@@ -322,7 +328,9 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     }
 
     /// At the epoch's last episode: its row, which waits for the evaluation of the version
-    /// published now.
+    /// published now. That message announces the evaluation and grants no training episodes (it
+    /// repeats the credit serial): one more share per epoch would queue up at a busy learner, and
+    /// policy lag would grow with every epoch.
     fn end_epoch_if_due(&mut self) -> Result<(), TransportError> {
         if self.draining.is_some() || self.trainer.counters().episodes < self.intake.next_row_at {
             return Ok(());
@@ -353,11 +361,14 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
 
     /// Caught up, with nothing received: makes sure actors waiting for newer weights get them (a
     /// new version after any training or data, else the same one now and then: the heartbeat
-    /// that releases an actor whose episodes were lost), then waits briefly for data.
+    /// that releases an actor whose episodes were lost), then waits briefly for data. Both grant
+    /// the actors a share: nothing is queued here, so a share cannot add to a queue.
     fn idle(&mut self) -> Result<(), TransportError> {
         if self.draining.is_none() && (self.broadcast.updates > 0 || self.broadcast.episodes > 0) {
+            self.credit_serial += 1;
             self.new_version()?;
         } else if active(&self.actors) > 0 && self.broadcast.at.elapsed() > HEARTBEAT {
+            self.credit_serial += 1;
             self.resend()?;
         }
         let t0 = Instant::now();
@@ -374,7 +385,8 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
 
     /// Publishes the current version (again), and starts counting from zero.
     fn resend(&mut self) -> Result<(), TransportError> {
-        self.publisher.publish(&weights_msg(&self.trainer, &self.actors, &self.session, self.id))?;
+        let msg = weights_msg(&self.trainer, &self.actors, &self.session, self.id, self.credit_serial);
+        self.publisher.publish(&msg)?;
         self.broadcast = Broadcast::new();
         Ok(())
     }

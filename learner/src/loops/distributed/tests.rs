@@ -78,11 +78,11 @@ fn fake_actor(
         }
     };
     let task = cfg.task;
-    let mut credit = Credit::for_config(cfg, w.episode_quota);
+    let mut credit = Credit::for_config(cfg, w.episode_quota, w.learner, w.credit_serial);
     let (mut seq, mut ran) = (0u64, Vec::<(u64, u32)>::new());
     let take = |w: &mut WeightsMsg, n: WeightsMsg, credit: &mut Credit, st: &mut FakeStats| {
         st.resends += u64::from(n.version == w.version);
-        credit.on_weights(n.episode_quota);
+        credit.on_weights(n.episode_quota, n.learner, n.credit_serial);
         *w = n;
     };
     while !stop.load(Ordering::Relaxed) {
@@ -293,5 +293,28 @@ fn a_flooding_actor_is_held_back_and_the_ratio_holds() {
     for (e, r) in rows.iter().enumerate() {
         assert_eq!(r["env_steps"], (300 * (e + 1)).to_string(), "{r:?}");
         assert_eq!(r["eval_episodes"], "4", "{r:?}");
+    }
+}
+
+/// The fake actors make episodes far faster than the learner trains on them, so every episode
+/// waits at the learner: its lag is what the flow control lets queue up. Each plan version grants
+/// what the learner consumes in it, and the version announcing an epoch's evaluation grants
+/// nothing, so the lag stays flat over 30 epochs (before, that announcement granted a share per
+/// epoch that never drained, and with 2 actors the rounded-up quotas made a surplus per version:
+/// the lag climbed epoch by epoch to what the queue holds: 1.8–2.5 versions over the last 10
+/// epochs with one actor, 1.7–3.3 with two; now 0.17 and 0–0.33).
+#[test]
+fn policy_lag_stays_flat_when_the_actors_outpace_the_learner() {
+    // One actor, 2 episodes per version; two actors, 3 per version, whose shares of 1.5 round up
+    // to 2 (the version now stretches to the 4 episodes).
+    for (actors, every) in [(&[0][..], 4), (&[0, 1], 6)] {
+        let mut cfg = small_config();
+        cfg.actors.weights_every_updates = every;
+        cfg.budget.episodes = Some(180);
+        let (s, _, dir) = serve_with_actors(&cfg, actors);
+        let lags: Vec<f64> = rows(dir.path()).iter().map(|r| r["policy_lag"].parse().unwrap()).collect();
+        assert_eq!(lags.len(), 30, "{s:?}");
+        let late = lags[20..].iter().sum::<f64>() / 10.0;
+        assert!(late <= 1.0, "{} actor(s): lag per epoch {lags:?}", actors.len());
     }
 }

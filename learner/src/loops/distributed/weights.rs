@@ -23,14 +23,22 @@ pub(super) fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
 }
 
 /// Builds the weights message of the trainer's current policy, with each actor's quota of
-/// training episodes for this version (see [`erher_common::quota`]) and the open evaluations.
-pub(super) fn weights_msg(t: &Trainer, actors: &ActorBook, session: &Session<'_>, learner: u64) -> WeightsMsg {
+/// training episodes for this version and the learner's credit serial (see
+/// [`erher_common::quota`]) and the open evaluations.
+pub(super) fn weights_msg(
+    t: &Trainer,
+    actors: &ActorBook,
+    session: &Session<'_>,
+    learner: u64,
+    credit_serial: u64,
+) -> WeightsMsg {
     WeightsMsg {
         task: t.cfg.task,
         version: t.counters().policy_version,
         learner,
         policy: policy_snapshot(t),
         episode_quota: broadcast_plan(&t.cfg, active(actors)).quota,
+        credit_serial,
         evals: session.eval_requests(),
         eval_actors: evaluators(actors),
     }
