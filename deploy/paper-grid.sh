@@ -15,8 +15,9 @@
 #   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
 #   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
 #                         code 0.4, paper linear 0.35 -> 0.1 over the budget (3 seeds)
-#   hand-reach-pilot      HER, seed 0, 2,000,000 env steps: where it plateaus sets HAND_REACH_BUDGET
-#   hand-reach            HER, paper 0.05 0.1, code 0.05 (5 seeds), budget HAND_REACH_BUDGET (env)
+#   hand-reach-pilot      HER, seed 0, 2,000,000 env steps: where it plateaus sets the budget below
+#   hand-reach            HER, paper 0.05 0.1, code 0.05 (5 seeds), budget HAND_REACH_BUDGET (env),
+#                         else deploy/plateau.py's from the committed pilot run (its rule is there)
 #   fetch-pick-and-place 2,000,000 env steps, 3 seeds: HER, paper 0.3
 set -euo pipefail
 {
@@ -42,11 +43,17 @@ for t in "${task_list[@]}"; do
     fetch-push) a=(--budget 800000 --seeds 5 --cells HER,paper:0.2,code:0.2,paper:0.3@3,code:0.4@3,paper:sched:linear:0.35:0.1@3) ;;
     hand-reach-pilot) cfg=hand-reach; a=(--budget 2000000 --seeds 1 --cells HER) ;;
     hand-reach)
-      if ((status)) && [ -z "${HAND_REACH_BUDGET:-}" ]; then
-        echo "paper-grid: hand-reach: no HAND_REACH_BUDGET yet (the hand-reach-pilot chooses it); nothing to show"; continue
+      budget="${HAND_REACH_BUDGET:-}"
+      pilot=deploy/results/paper-grid/hand-reach-pilot/HER-s0
+      if [ -z "$budget" ] && [ -f "$pilot/summary.json" ]; then
+        budget="$(python3 deploy/plateau.py "$pilot" | sed -n 's/^budget=//p')"
+        echo "paper-grid: hand-reach: budget $budget env steps (deploy/plateau.py $pilot)"
       fi
-      [ -n "${HAND_REACH_BUDGET:-}" ] || { echo "paper-grid: hand-reach needs HAND_REACH_BUDGET (env steps; chosen from one HER seed's plateau)" >&2; exit 2; }
-      a=(--budget "$HAND_REACH_BUDGET" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
+      if ((status)) && [ -z "$budget" ]; then
+        echo "paper-grid: hand-reach: no budget yet (the hand-reach-pilot chooses it); nothing to show"; continue
+      fi
+      [ -n "$budget" ] || { echo "paper-grid: hand-reach needs the finished hand-reach-pilot (its plateau sets the budget) or HAND_REACH_BUDGET (env steps)" >&2; exit 2; }
+      a=(--budget "$budget" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
     fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
     *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach-pilot, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
   esac

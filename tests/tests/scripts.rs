@@ -240,6 +240,53 @@ fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_coun
     assert!(!o.status.success() && err.contains("HER-s0") && err.contains("ER_paper_<X>-s<seed>"), "{err}");
 }
 
+/// `deploy/plateau.py` (the HandReach grid's budget from the HER pilot): a curve that rises and
+/// levels off gets its plateau (the first 5-evaluation mean within 0.05 of the highest, 0.76
+/// against 0.8, at 480,000 env steps here) times 1.5 rounded up to 200,000, capped at the run's length; a
+/// curve still rising at its end gets the run's length; a bad metrics.csv is refused naming it.
+#[test]
+fn plateau_picks_the_budget_from_where_the_curve_levels_off() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, evals: &[f64]| {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir(&dir).unwrap();
+        let mut csv = String::from("epoch,env_steps,eval_success,eval_complete\n");
+        for (i, e) in evals.iter().enumerate() {
+            csv += &format!("{i},{},{e},true\n", 40_000 * (i + 1));
+        }
+        // An incomplete evaluation is skipped.
+        csv += &format!("{},{},0.0,false\n", evals.len(), 40_000 * (evals.len() + 1));
+        std::fs::write(dir.join("metrics.csv"), csv).unwrap();
+        let o = Command::new("python3").arg(root.join("deploy/plateau.py")).arg(&dir).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let out = String::from_utf8_lossy(&o.stdout).into_owned();
+        let budget: u64 = out.lines().last().and_then(|l| l.strip_prefix("budget=")).unwrap().parse().unwrap();
+        (budget, out)
+    };
+    // The lost pilot's 16 evaluations (deploy/results/paper-grid/cut-short.md), then 0.8 to
+    // 1,200,000: level 0.8; the window ending at 480,000 (0.76) is the first within 0.05 of it:
+    // x 1.5 = 720,000, rounded up to 800,000.
+    let mut flat = vec![0.0, 0.0, 0.1, 0.0, 0.2, 0.2, 0.5, 0.7, 0.8, 0.6, 0.7, 1.0, 0.8, 0.6, 0.6, 0.4];
+    flat.extend([0.8; 14]);
+    let (budget, out) = run("flat", &flat);
+    assert_eq!(budget, 800_000, "{out}");
+    assert!(out.contains("from 480000 env steps"), "{out}");
+    // Still rising at the end: the run's length.
+    let rising: Vec<f64> = (0..20).map(|i| f64::from(i) / 20.0).collect();
+    let (budget, out) = run("rising", &rising);
+    assert_eq!(budget, 800_000, "{out}");
+    assert!(out.contains("may still be rising"), "{out}");
+
+    let bad = tmp.path().join("bad");
+    std::fs::create_dir(&bad).unwrap();
+    std::fs::write(bad.join("metrics.csv"), "epoch,env_steps,eval_success\n0,forty,0.5\n").unwrap();
+    let o = Command::new("python3").arg(root.join("deploy/plateau.py")).arg(&bad).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("bad/metrics.csv: line 2"), "{err}");
+}
+
 /// `deploy/race.sh` refuses a missing `--config`, a config without a task line and a bad
 /// `--first-seed`, naming the flag (exit 2).
 #[test]
