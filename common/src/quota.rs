@@ -55,7 +55,7 @@ pub fn broadcast_plan(cfg: &Config, n_actors: usize) -> BroadcastPlan {
     BroadcastPlan { every_updates, quota }
 }
 
-/// Training episodes an actor may make per weights version: the learner's `quota` (its share
+/// Training episodes an actor may make per grant (one per plan version): the learner's `quota` (its share
 /// of what the learner consumes) and the config's `max` (0 = no limit), whichever is smaller.
 pub fn per_version_limit(max: u32, quota: u32) -> u32 {
     match (max, quota) {
@@ -189,8 +189,8 @@ mod tests {
     }
 
     #[test]
-    fn each_message_grants_a_share_and_the_lead_caps_what_is_held() {
-        // Lockstep: every message gives exactly one share, whatever was left.
+    fn each_grant_adds_a_share_and_the_lead_caps_what_is_held() {
+        // Lockstep: every grant gives exactly one share, whatever was left.
         assert_eq!(grant(0, 2, 0), 2);
         assert_eq!(grant(1, 2, 0), 2);
         // A lead of 1: one episode in hand at most, however many messages arrive unused.

@@ -307,8 +307,9 @@ pub struct ZenohWeightsSubscriber {
     rejected: u64,
     last_arrival: Option<Instant>,
     last_ask: Option<Instant>,
-    /// `(learner, version)` last handed out: an older version of the same learner is skipped.
-    last: Option<(u64, u64)>,
+    /// `(learner, version, credit serial)` last handed out: an older version of the same learner
+    /// is skipped.
+    last: Option<(u64, u64, u64)>,
     payload: Vec<f32>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
@@ -398,14 +399,17 @@ impl WeightsSubscriber for ZenohWeightsSubscriber {
         self.last_arrival = Some(Instant::now());
         match self.decode(&bytes) {
             Ok(msg) => {
-                // Every publish counts (it releases an actor's per-version wait); an answer to a
-                // query only if it brings something newer, so asking never lifts the quota.
-                let seen = self.last.is_some_and(|(l, v)| l == msg.learner && msg.version <= v);
-                let older = self.last.is_some_and(|(l, v)| l == msg.learner && msg.version < v);
+                // Every publish counts (the actor's credit decides whether it grants); an answer to
+                // a query only if it brings a newer version or credit serial (a heartbeat keeps
+                // the version and advances the serial: it must release a waiting actor even when
+                // only the answer to its query got through).
+                let seen =
+                    self.last.is_some_and(|(l, v, s)| l == msg.learner && msg.version <= v && msg.credit_serial <= s);
+                let older = self.last.is_some_and(|(l, v, _)| l == msg.learner && msg.version < v);
                 if older || (answer && seen) {
                     return Ok(None);
                 }
-                self.last = Some((msg.learner, msg.version));
+                self.last = Some((msg.learner, msg.version, msg.credit_serial));
                 Ok(Some(msg))
             }
             Err(error) => {

@@ -340,7 +340,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         let row = self.session.end_epoch(&mut self.trainer, lag);
         let version = self.trainer.counters().policy_version + 1;
         self.session.open_eval_for_actors(row, version, policy_snapshot(&self.trainer));
-        self.new_version()
+        self.announce()
     }
 
     /// The periodic chores: the publisher's tick, the source's housekeeping, the evaluation duty
@@ -362,7 +362,8 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// Caught up, with nothing received: makes sure actors waiting for newer weights get them (a
     /// new version after any training or data, else the same one now and then: the heartbeat
     /// that releases an actor whose episodes were lost), then waits briefly for data. Both grant
-    /// the actors a share: nothing is queued here, so a share cannot add to a queue.
+    /// the actors a share: the learner has taken all that reached it and has no update due, so
+    /// the share goes to actors that are waiting or mid-rollout, not to a queue at the learner.
     fn idle(&mut self) -> Result<(), TransportError> {
         if self.draining.is_none() && (self.broadcast.updates > 0 || self.broadcast.episodes > 0) {
             self.credit_serial += 1;
@@ -375,6 +376,15 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         self.source.wait(Duration::from_millis(20))?;
         self.idle += t0.elapsed();
         Ok(())
+    }
+
+    /// Publishes the trainer's policy as a new version that grants nothing (the one announcing an
+    /// epoch's evaluation): the updates and episodes counted toward the next plan version and the
+    /// heartbeat's clock go on, so the next granting message comes when it would have without it.
+    fn announce(&mut self) -> Result<(), TransportError> {
+        self.trainer.publish_version();
+        let msg = weights_msg(&self.trainer, &self.actors, &self.session, self.id, self.credit_serial);
+        self.publisher.publish(&msg)
     }
 
     /// Publishes the trainer's policy as a new version.
