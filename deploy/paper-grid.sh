@@ -19,6 +19,10 @@
 #   hand-reach            HER, paper 0.05 0.1, code 0.05 (5 seeds), budget HAND_REACH_BUDGET (env),
 #                         else deploy/plateau.py's from the committed pilot run (its rule is there)
 #   fetch-pick-and-place 2,000,000 env steps, 3 seeds: HER, paper 0.3
+#   fetch-push-distributed  item 8's cross-check: FetchPush HER and the best ranked cell, 2 seeds
+#                         each, with deploy/launch.sh (1 actor) instead of the serial mode;
+#                         the cell is PUSH_BEST_CELL (a cell spec, e.g. code:0.2), else the ranked
+#                         cell of highest mean area in the finished FetchPush grid's summary.csv
 set -euo pipefail
 {
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -35,9 +39,38 @@ while (($#)); do
     *) echo "paper-grid: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done
+# The FetchPush grid's ranked cell of highest mean area, as a cell spec; fails naming why while
+# the grid has not finished its 24 runs.
+best_push_cell() {
+  python3 - deploy/results/paper-grid/fetch-push/summary.csv <<'EOF'
+import csv, re, sys
+path = sys.argv[1]
+try:
+    rows = list(csv.DictReader(open(path, newline="")))
+    runs = sum(int(r["runs"]) for r in rows)
+    ranked = [(float(r["auc_mean"]), r["group"]) for r in rows if r["group"] != "HER"]
+except (OSError, KeyError, ValueError) as e:
+    sys.exit(f"paper-grid: {path}: {e}")
+if runs < 24 or not ranked:
+    sys.exit(f"paper-grid: fetch-push-distributed: {path} has {runs} of the grid's 24 runs, so its best "
+             "ranked cell is not known yet (or set PUSH_BEST_CELL, e.g. code:0.2)")
+group = max(ranked)[1]
+m = re.fullmatch(r"ER_(paper|code)_([0-9.]+)", group)
+if group == "ER_paper_sched":
+    print("paper:sched:linear:0.35:0.1")
+elif m:
+    print(f"{m.group(1)}:{m.group(2)}")
+else:
+    sys.exit(f"paper-grid: {path}: unknown group {group}")
+EOF
+}
+
 IFS=',' read -r -a task_list <<< "$tasks"
 for t in "${task_list[@]}"; do
   cfg="$t"
+  # One update lane per serial run whatever --jobs is: lanes change a run's bits, and the
+  # FetchReach cells ran with one (two runs side by side on two cores).
+  how=(--mode serial --no-render --lanes 1)
   case "$t" in
     fetch-reach) a=(--budget 20000 --seeds 5 --cells HER,paper:0.1,paper:0.2,paper:0.3,code:0.1,code:0.2,code:0.3,code:0.4) ;;
     fetch-push) a=(--budget 800000 --seeds 5 --cells HER,paper:0.2,code:0.2,paper:0.3@3,code:0.4@3,paper:sched:linear:0.35:0.1@3) ;;
@@ -55,16 +88,24 @@ for t in "${task_list[@]}"; do
       [ -n "$budget" ] || { echo "paper-grid: hand-reach needs the finished hand-reach-pilot (its plateau sets the budget) or HAND_REACH_BUDGET (env steps)" >&2; exit 2; }
       a=(--budget "$budget" --seeds 5 --cells HER,paper:0.05,paper:0.1,code:0.05) ;;
     fetch-pick-and-place) a=(--budget 2000000 --seeds 3 --cells HER,paper:0.3) ;;
-    *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach-pilot, hand-reach, fetch-pick-and-place)" >&2; exit 2 ;;
+    fetch-push-distributed)
+      cfg=fetch-push
+      best="${PUSH_BEST_CELL:-}"
+      if [ -z "$best" ] && ! best="$(best_push_cell 2>&1)"; then
+        if ((status)); then echo "$best; nothing to show"; continue; fi
+        echo "$best" >&2; exit 2
+      fi
+      echo "paper-grid: fetch-push-distributed: HER and $best"
+      how=(--mode distributed --no-render --actors 1 --jobs 1)
+      a=(--budget 800000 --seeds 2 --cells "HER,$best") ;;
+    *) echo "paper-grid: unknown task $t (fetch-reach, fetch-push, hand-reach-pilot, hand-reach, fetch-pick-and-place, fetch-push-distributed)" >&2; exit 2 ;;
   esac
   if ((status)); then
     bash deploy/experiment.sh --config "configs/paper/$cfg.toml" "${a[@]}" --out "runs/paper-grid/$t" \
       --results "deploy/results/paper-grid/$t" --status
     continue
   fi
-  # One update lane per run whatever --jobs is: lanes change a run's bits, and the FetchReach cells
-  # ran with one (two runs side by side on two cores).
-  bash deploy/experiment.sh --config "configs/paper/$cfg.toml" --mode serial --no-render --lanes 1 "${a[@]}" "${extra[@]}" \
+  bash deploy/experiment.sh --config "configs/paper/$cfg.toml" "${how[@]}" "${a[@]}" "${extra[@]}" \
     --out "runs/paper-grid/$t" --results "deploy/results/paper-grid/$t" "${commit[@]}"
 done
 exit 0

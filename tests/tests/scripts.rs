@@ -287,6 +287,37 @@ fn plateau_picks_the_budget_from_where_the_curve_levels_off() {
     assert!(err.contains("bad/metrics.csv: line 2"), "{err}");
 }
 
+/// `deploy/paper-grid.sh --tasks fetch-push-distributed` (issue 24's distributed cross-check):
+/// with `PUSH_BEST_CELL` it lists HER and that cell, 2 seeds each, seed-major; `--status` runs
+/// nothing. (Without it the cell comes from the finished FetchPush grid, which this test does not
+/// wait for.)
+#[test]
+fn paper_grid_lists_the_distributed_cross_check_runs_without_running_them() {
+    let root = erher_tests::workspace_root();
+    let o = Command::new("bash")
+        .args(["deploy/paper-grid.sh", "--status", "--tasks", "fetch-push-distributed"])
+        .env("PUSH_BEST_CELL", "code:0.2")
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("HER and code:0.2") && out.contains("4 runs:"), "{out}");
+    let runs: Vec<&str> =
+        out.lines().filter_map(|l| l.split_whitespace().next()).filter(|w| w.contains("-s")).collect();
+    assert_eq!(runs, ["HER-s0", "ER_code_0.2-s0", "HER-s1", "ER_code_0.2-s1"], "{out}");
+    let o = Command::new("bash")
+        .args(["deploy/paper-grid.sh", "--tasks", "fetch-puhs"])
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(2) && err.contains("fetch-puhs") && err.contains("fetch-push-distributed"),
+        "{err}"
+    );
+}
+
 /// `deploy/race.sh` refuses a missing `--config`, a config without a task line and a bad
 /// `--first-seed`, naming the flag (exit 2).
 #[test]
