@@ -36,6 +36,8 @@ fn episode(task: TaskId, meta: EpisodeMeta, success: bool) -> Episode {
 struct FakeStats {
     train: u64,
     eval: u64,
+    /// Evaluation episodes run per evaluated epoch, and with how many evaluators listed.
+    eval_by_epoch: std::collections::BTreeMap<u64, (u32, usize)>,
     quota_waits: u64,
     /// Training episodes made but never sent (lost in flight on purpose).
     lost: u32,
@@ -106,6 +108,8 @@ fn fake_actor(
             Some((epoch, version, index)) => {
                 ran.push((epoch, index));
                 st.eval += 1;
+                let e = st.eval_by_epoch.entry(epoch).or_insert((0, w.eval_actors.len()));
+                e.0 += 1;
                 episode(task, meta(EpisodeKind::Eval(EvalTag { epoch, index }), version), index % 2 == 0)
             }
             None if quirks.obey_quota && !credit.allows() => {
@@ -241,9 +245,21 @@ fn two_actors_share_each_evaluation_without_running_an_episode_twice() {
     let rows = rows(dir.path());
     assert_eq!(rows.len(), 3);
     assert!(rows.iter().all(|r| r["eval_episodes"] == "4" && r["eval_complete"] == "true"), "{rows:?}");
-    // Each evaluation's 4 episodes split 2 + 2 (the share follows the ids).
-    assert_eq!((stats[0].eval, stats[1].eval), (6, 6), "{stats:?}");
     assert_eq!(s.evals.len(), 3);
+    // Each evaluation's 4 episodes ran once in all; split 2 + 2 (the share follows the ids) when
+    // both actors were listed as evaluators. An actor is listed once the learner has heard from
+    // it, which under load may come after the first epoch's end (then the other runs all 4).
+    let mut shared = 0;
+    for epoch in 0..3 {
+        let ran: Vec<(u32, usize)> =
+            stats.iter().map(|st| st.eval_by_epoch.get(&epoch).copied().unwrap_or((0, 0))).collect();
+        assert_eq!(ran[0].0 + ran[1].0, 4, "epoch {epoch}: {stats:?}");
+        if ran.iter().all(|&(n, listed)| n > 0 && listed == 2) {
+            assert_eq!((ran[0].0, ran[1].0), (2, 2), "epoch {epoch}: {stats:?}");
+            shared += 1;
+        }
+    }
+    assert!(shared >= 1, "no evaluation was shared: {stats:?}");
 }
 
 /// An actor id that sends training episodes but never its evaluation share (issue 25: the
