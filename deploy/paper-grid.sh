@@ -23,6 +23,7 @@
 #                         each, with deploy/launch.sh (1 actor) instead of the serial mode;
 #                         the cell is PUSH_BEST_CELL (a cell spec, e.g. code:0.2), else the ranked
 #                         cell of highest mean area in the finished FetchPush grid's summary.csv
+#                         (a tie: the first in its order); --bin does not apply (launch.sh builds)
 set -euo pipefail
 {
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -54,7 +55,7 @@ except (OSError, KeyError, ValueError) as e:
 if runs < 24 or not ranked:
     sys.exit(f"paper-grid: fetch-push-distributed: {path} has {runs} of the grid's 24 runs, so its best "
              "ranked cell is not known yet (or set PUSH_BEST_CELL, e.g. code:0.2)")
-group = max(ranked)[1]
+group = max(ranked, key=lambda r: r[0])[1]  # the first of equal areas, in the file's order
 m = re.fullmatch(r"ER_(paper|code)_([0-9.]+)", group)
 if group == "ER_paper_sched":
     print("paper:sched:linear:0.35:0.1")
@@ -66,6 +67,17 @@ EOF
 }
 
 IFS=',' read -r -a task_list <<< "$tasks"
+# Checked before any task runs (a grid runs for hours before it reaches its last task).
+for t in "${task_list[@]}"; do
+  if [ "$t" = fetch-push-distributed ] && [[ " ${extra[*]} " == *" --bin "* ]]; then
+    echo "paper-grid: --bin applies to the serial tasks; fetch-push-distributed runs deploy/launch.sh, which builds its binaries (run it without --bin)" >&2
+    exit 2
+  fi
+done
+if [ -n "${PUSH_BEST_CELL:-}" ] && ! [[ "$PUSH_BEST_CELL" =~ ^((paper|code):[0-9]*\.?[0-9]+|paper:sched:(linear|exponential):[0-9]*\.?[0-9]+:[0-9]*\.?[0-9]+)$ ]]; then
+  echo "paper-grid: PUSH_BEST_CELL=$PUSH_BEST_CELL: expected one ranked cell spec, paper:X, code:X or paper:sched:KIND:START:END (e.g. code:0.2)" >&2
+  exit 2
+fi
 for t in "${task_list[@]}"; do
   cfg="$t"
   # One update lane per serial run whatever --jobs is: lanes change a run's bits, and the
@@ -79,7 +91,11 @@ for t in "${task_list[@]}"; do
       budget="${HAND_REACH_BUDGET:-}"
       pilot=deploy/results/paper-grid/hand-reach-pilot/HER-s0
       if [ -z "$budget" ] && [ -f "$pilot/summary.json" ]; then
-        budget="$(python3 deploy/plateau.py "$pilot" | sed -n 's/^budget=//p')"
+        if ! budget="$(python3 deploy/plateau.py "$pilot" | sed -n 's/^budget=//p')" || [ -z "$budget" ]; then
+          echo "paper-grid: hand-reach: deploy/plateau.py $pilot gave no budget (above)" >&2
+          if ((status)); then continue; fi
+          exit 2
+        fi
         echo "paper-grid: hand-reach: budget $budget env steps (deploy/plateau.py $pilot)"
       fi
       if ((status)) && [ -z "$budget" ]; then
@@ -105,7 +121,9 @@ for t in "${task_list[@]}"; do
       --results "deploy/results/paper-grid/$t" --status
     continue
   fi
-  bash deploy/experiment.sh --config "configs/paper/$cfg.toml" "${how[@]}" "${a[@]}" "${extra[@]}" \
+  # The task's own flags last: experiment.sh keeps a flag's last value (--jobs 1 for the
+  # distributed cross-check whatever --jobs the serial tasks got).
+  bash deploy/experiment.sh --config "configs/paper/$cfg.toml" "${a[@]}" "${extra[@]}" "${how[@]}" \
     --out "runs/paper-grid/$t" --results "deploy/results/paper-grid/$t" "${commit[@]}"
 done
 exit 0

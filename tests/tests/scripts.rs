@@ -241,9 +241,10 @@ fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_coun
 }
 
 /// `deploy/plateau.py` (the HandReach grid's budget from the HER pilot): a curve that rises and
-/// levels off gets its plateau (the first 5-evaluation mean within 0.05 of the highest, 0.76
-/// against 0.8, at 480,000 env steps here) times 1.5 rounded up to 200,000, capped at the run's length; a
-/// curve still rising at its end gets the run's length; a bad metrics.csv is refused naming it.
+/// levels off gets its plateau (the first 5-evaluation mean within 0.1 of the last 10
+/// evaluations' mean) times 1.5 rounded up to 200,000, capped at the run's length; a curve still
+/// rising at its end, or too short to tell, gets the run's length; a bad metrics.csv is refused
+/// naming it.
 #[test]
 fn plateau_picks_the_budget_from_where_the_curve_levels_off() {
     let root = erher_tests::workspace_root();
@@ -264,27 +265,41 @@ fn plateau_picks_the_budget_from_where_the_curve_levels_off() {
         let budget: u64 = out.lines().last().and_then(|l| l.strip_prefix("budget=")).unwrap().parse().unwrap();
         (budget, out)
     };
-    // The lost pilot's 16 evaluations (deploy/results/paper-grid/cut-short.md), then 0.8 to
-    // 1,200,000: level 0.8; the window ending at 480,000 (0.76) is the first within 0.05 of it:
-    // x 1.5 = 720,000, rounded up to 800,000.
-    let mut flat = vec![0.0, 0.0, 0.1, 0.0, 0.2, 0.2, 0.5, 0.7, 0.8, 0.6, 0.7, 1.0, 0.8, 0.6, 0.6, 0.4];
+    // The lost pilot's 16 evaluations (deploy/results/paper-grid/cut-short.md): too short to tell.
+    let lost = [0.0, 0.0, 0.1, 0.0, 0.2, 0.2, 0.5, 0.7, 0.8, 0.6, 0.7, 1.0, 0.8, 0.6, 0.6, 0.4];
+    let (budget, out) = run("lost", &lost);
+    assert_eq!(budget, 640_000, "{out}");
+    assert!(out.contains("too short to tell"), "{out}");
+    // Then 0.8 to 1,200,000: level 0.8; the window ending at 480,000 (0.76) is the first within
+    // 0.1 of it: x 1.5 = 720,000, rounded up to 800,000.
+    let mut flat = lost.to_vec();
     flat.extend([0.8; 14]);
     let (budget, out) = run("flat", &flat);
     assert_eq!(budget, 800_000, "{out}");
     assert!(out.contains("from 480000 env steps"), "{out}");
+    // A late plateau (0.8 from 1,840,000 of 2,800,000): 2,000,000 x 1.5 is past the run's end.
+    let late: Vec<f64> = (0..70).map(|i| if i < 45 { 0.0 } else { 0.8 }).collect();
+    let (budget, out) = run("late", &late);
+    assert_eq!(budget, 2_800_000, "{out}");
+    assert!(out.contains("from 2000000 env steps") && !out.contains("rising"), "{out}");
     // Still rising at the end: the run's length.
     let rising: Vec<f64> = (0..20).map(|i| f64::from(i) / 20.0).collect();
     let (budget, out) = run("rising", &rising);
     assert_eq!(budget, 800_000, "{out}");
     assert!(out.contains("may still be rising"), "{out}");
 
-    let bad = tmp.path().join("bad");
-    std::fs::create_dir(&bad).unwrap();
-    std::fs::write(bad.join("metrics.csv"), "epoch,env_steps,eval_success\n0,forty,0.5\n").unwrap();
-    let o = Command::new("python3").arg(root.join("deploy/plateau.py")).arg(&bad).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("bad/metrics.csv: line 2"), "{err}");
+    for (name, csv, want) in [
+        ("bad", "epoch,env_steps,eval_success\n0,forty,0.5\n", "bad/metrics.csv: line 2"),
+        ("back", "epoch,env_steps,eval_success\n0,80000,0.5\n1,40000,0.5\n", "back/metrics.csv: line 3"),
+    ] {
+        let dir = tmp.path().join(name);
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::write(dir.join("metrics.csv"), csv).unwrap();
+        let o = Command::new("python3").arg(root.join("deploy/plateau.py")).arg(&dir).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(want), "{err}");
+    }
 }
 
 /// `deploy/paper-grid.sh --tasks fetch-push-distributed` (issue 24's distributed cross-check):
