@@ -29,7 +29,9 @@
 # summary.csv and comparison.png up to date; --commit also commits DIR to git after each run.
 # --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
 # kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>. --bin DIR takes
-# erher-learner and erher-actor from DIR instead of building them (serial mode).
+# erher-learner and erher-actor from DIR instead of building them. Either way every run of the
+# grid, serial or through deploy/launch.sh (its --bin), runs the grid's own copy in DIR/.bin, so
+# a rebuild or an edit while it runs changes none of its runs, resumed ones included.
 # --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
 # (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
 # the env steps its newest checkpoint resumes from) or not started, then the env steps left.
@@ -226,7 +228,6 @@ bash deploy/setup.sh
 source "${ERHER_DEPS:-.deps}/env.sh"
 if [ -n "$prebuilt" ]; then
   [ -x "$prebuilt/erher-learner" ] && [ -x "$prebuilt/erher-actor" ] || die "--bin $prebuilt: no erher-learner and erher-actor there"
-  [ "$mode" = serial ] || die "--bin needs --mode serial (launch.sh builds its own)"
   from=$prebuilt
 else
   cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
@@ -309,7 +310,7 @@ start_run() {
         --threads "$threads" "${a[@]}" "${sets[@]}" "${bud[@]}" "${ck[@]}" >"$log" 2>&1 &
     fi
   else
-    local la=(--no-render "${bud[@]}" "${ck[@]}")
+    local la=(--no-render --bin "$bin" "${bud[@]}" "${ck[@]}")
     [ -n "$actors" ] && la+=(--actors "$actors")
     [ "$profile" = debug ] && la+=(--debug)
     if [ -e "$dir" ]; then

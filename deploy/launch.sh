@@ -6,10 +6,14 @@
 #                    [--target-success X] [--threads N] [--precision auto|fp32|bf16]
 #                    [--workers-equivalent N] [--rule R] [--her-mode M] [--debug]
 #                    [--resume RUN_DIR] [--no-render] [--listen tcp/ADDR:PORT] [--set KEY=VALUE]...
+#                    [--bin DIR]
 #
 # Defaults: FetchReach, N = max(1, cores - 1) actors, configs/<task>.toml, a new folder under
 # runs/. With --config FILE the task is the file's (a --task that contradicts it is an error).
-# Installs what is missing (deploy/setup.sh) and builds the release binaries first.
+# Installs what is missing (deploy/setup.sh) and builds the release binaries first; --bin DIR
+# runs the erher-learner and erher-actor in DIR instead and builds nothing (deploy/experiment.sh
+# passes its grid's own copy, so that an edit or rebuild while a grid runs changes none of its
+# runs, resumed ones included).
 # Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff 1, 2, 4, 8,
 # 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
 # and removes the run's shared memory. At the end it plots RUN/curve.png and renders 3 episodes
@@ -24,10 +28,10 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1; listen=""
+task=""; actors=""; config=""; run_dir=""; profile=release; resume=""; render=1; listen=""; prebuilt=""
 learner_args=()
 value_flags="--task --actors --config --run-dir --resume --threshold --seed --env-steps --episodes --wall-secs \
---target-success --threads --rule --her-mode --precision --workers-equivalent --listen --set"
+--target-success --threads --rule --her-mode --precision --workers-equivalent --listen --set --bin"
 while (($#)); do
   case "$1" in
     --debug) profile=debug; shift; continue ;;
@@ -43,6 +47,7 @@ while (($#)); do
     --run-dir) run_dir="$2" ;;
     --resume) resume="$2" ;;
     --listen) listen="$2" ;;
+    --bin) prebuilt="$2" ;;
     *) learner_args+=("$1" "$2") ;;
   esac
   shift 2
@@ -66,6 +71,9 @@ if [ -n "$resume" ] && { [ -n "$config" ] || [ -n "$task" ] || [ -n "$run_dir" ]
   exit 2
 fi
 if [ -n "$config" ] && [ ! -f "$config" ]; then echo "launch: --config $config: no such file" >&2; exit 2; fi
+if [ -n "$prebuilt" ] && ! { [ -x "$prebuilt/erher-learner" ] && [ -x "$prebuilt/erher-actor" ]; }; then
+  echo "launch: --bin $prebuilt: expected a folder with the erher-learner and erher-actor binaries" >&2; exit 2
+fi
 
 bash deploy/setup.sh
 # shellcheck source=/dev/null
@@ -84,12 +92,17 @@ fi
 task_args=(); [ -n "$task" ] && task_args=(--task "$task")
 [ -n "$task" ] || task=$(sed -n 's/^task *= *"\([a-z-]*\)".*/\1/p' "$config" | head -n1)
 [ -n "$task" ] || task=run
-cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
-# shellcheck source=cargo-features.sh
-source deploy/cargo-features.sh
-# With --listen the remote transport too (deploy/cargo-features.sh: why it is opt-in).
-erher_build "$profile" "$([ -n "$listen" ] && echo 1 || echo 0)" "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
-bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
+if [ -n "$prebuilt" ]; then
+  bin="$(cd "$prebuilt" && pwd)"
+  echo "launch: the binaries in $bin (--bin; nothing built)"
+else
+  cargo_flags=(--quiet); [ "$profile" = release ] && cargo_flags+=(--release)
+  # shellcheck source=cargo-features.sh
+  source deploy/cargo-features.sh
+  # With --listen the remote transport too (deploy/cargo-features.sh: why it is opt-in).
+  erher_build "$profile" "$([ -n "$listen" ] && echo 1 || echo 0)" "${cargo_flags[@]}" -p erher-learner -p erher-actor --bins
+  bin="${CARGO_TARGET_DIR:-$repo/target}/$profile"  # where cargo just built them
+fi
 
 run_id="r$(date +%s)-$$"
 [ -n "$run_dir" ] || run_dir="runs/$task-$(date +%Y%m%d-%H%M%S)-$$"

@@ -23,7 +23,7 @@
 #                         each, with deploy/launch.sh (1 actor) instead of the serial mode;
 #                         the cell is PUSH_BEST_CELL (a cell spec, e.g. code:0.2), else the ranked
 #                         cell of highest mean area in the finished FetchPush grid's summary.csv
-#                         (a tie: the first in its order); --bin does not apply (launch.sh builds)
+#                         (a tie: the first in its order)
 set -euo pipefail
 {
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -67,13 +67,6 @@ EOF
 }
 
 IFS=',' read -r -a task_list <<< "$tasks"
-# Checked before any task runs (a grid runs for hours before it reaches its last task).
-for t in "${task_list[@]}"; do
-  if [ "$t" = fetch-push-distributed ] && [[ " ${extra[*]} " == *" --bin "* ]]; then
-    echo "paper-grid: --bin applies to the serial tasks; fetch-push-distributed runs deploy/launch.sh, which builds its binaries (run it without --bin)" >&2
-    exit 2
-  fi
-done
 if [ -n "${PUSH_BEST_CELL:-}" ] && ! [[ "$PUSH_BEST_CELL" =~ ^((paper|code):[0-9]*\.?[0-9]+|paper:sched:(linear|exponential):[0-9]*\.?[0-9]+:[0-9]*\.?[0-9]+)$ ]]; then
   echo "paper-grid: PUSH_BEST_CELL=$PUSH_BEST_CELL: expected one ranked cell spec, paper:X, code:X or paper:sched:KIND:START:END (e.g. code:0.2)" >&2
   exit 2

@@ -806,8 +806,8 @@ fn sigterm_checkpoints_and_resume_continues_with_the_same_actor() {
 }
 
 /// Bad launcher input is refused with exit 2 and a message naming the flag, before any process of
-/// a run starts: an unknown flag, an actor count out of range, and a run folder that already
-/// holds a run (which must be resumed, not overwritten).
+/// a run starts: an unknown flag, an actor count out of range, a run folder that already holds a
+/// run (which must be resumed, not overwritten), and a `--bin` folder without the binaries.
 #[test]
 fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
     let tmp = tempfile::tempdir().unwrap();
@@ -822,6 +822,7 @@ fn launch_refuses_bad_flags_and_an_occupied_run_dir() {
         (&["--actors", "1", "--run-dir", occupied_s][..], "already holds a run"),
         (&["--resume", occupied_s, "--task", "fetch-push"][..], "drop --config, --task and --run-dir"),
         (&["--resume", occupied_s, "--config", "configs/fetch-reach.toml"][..], "drop --config, --task and --run-dir"),
+        (&["--actors", "1", "--bin", occupied_s][..], "erher-learner and erher-actor binaries"),
     ] {
         let mut cmd = Command::new("bash");
         cmd.current_dir(erher_tests::workspace_root()).arg("deploy/launch.sh").args(args);

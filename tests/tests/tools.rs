@@ -568,7 +568,7 @@ fn serial_on_a_terminal_shows_a_live_progress_line() {
 }
 
 /// The distributed mode: every run goes through `deploy/launch.sh` (a learner and one actor over
-/// iceoryx2), and the summary covers both cells.
+/// iceoryx2) with the grid's own copy of the binaries, and the summary covers both cells.
 #[test]
 fn experiment_runs_a_short_distributed_grid() {
     erher_tests::runtime_bins().unwrap();
@@ -592,6 +592,10 @@ fn experiment_runs_a_short_distributed_grid() {
             serde_json::from_str(&std::fs::read_to_string(run.join("transport.json")).unwrap()).unwrap();
         assert!(t["accepted"].as_u64().unwrap() >= 40 && t["rejected"] == 0, "{name}: {t}");
         assert!(run.join("actor-0.log").exists(), "{name}");
+        // launch.sh ran the grid's own copy of the binaries (its --bin), not a fresh build.
+        let log = std::fs::read_to_string(out.join(format!("{name}.out"))).unwrap();
+        let bin = out.join(".bin").canonicalize().unwrap();
+        assert!(log.contains(&format!("the binaries in {} (--bin", bin.display())), "{name}: {log}");
     }
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
     let rows = md_table(&md, "Runs");

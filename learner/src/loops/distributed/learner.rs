@@ -317,7 +317,6 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         if self.broadcast.updates >= self.cfg.actors.weights_every_updates
             && self.broadcast.updates >= broadcast_plan(self.cfg, active(&self.actors)).every_updates
         {
-            self.credit_serial += 1;
             self.new_version()?;
         }
         let due = self.trainer.updates_due();
@@ -366,10 +365,8 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// the share goes to actors that are waiting or mid-rollout, not to a queue at the learner.
     fn idle(&mut self) -> Result<(), TransportError> {
         if self.draining.is_none() && (self.broadcast.updates > 0 || self.broadcast.episodes > 0) {
-            self.credit_serial += 1;
             self.new_version()?;
         } else if active(&self.actors) > 0 && self.broadcast.at.elapsed() > HEARTBEAT {
-            self.credit_serial += 1;
             self.resend()?;
         }
         let t0 = Instant::now();
@@ -387,14 +384,17 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         self.publisher.publish(&msg)
     }
 
-    /// Publishes the trainer's policy as a new version.
+    /// Publishes the trainer's policy as a new version that grants the actors a share.
     fn new_version(&mut self) -> Result<(), TransportError> {
         self.trainer.publish_version();
         self.resend()
     }
 
-    /// Publishes the current version (again), and starts counting from zero.
+    /// Publishes the current version (again) with a new credit serial, so that it grants the
+    /// actors a share, and starts counting from zero. The only place the serial advances: every
+    /// granting message comes through here, and [`Self::announce`] (which grants nothing) does not.
     fn resend(&mut self) -> Result<(), TransportError> {
+        self.credit_serial += 1;
         let msg = weights_msg(&self.trainer, &self.actors, &self.session, self.id, self.credit_serial);
         self.publisher.publish(&msg)?;
         self.broadcast = Broadcast::new();
