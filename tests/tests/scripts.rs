@@ -333,8 +333,9 @@ fn paper_grid_lists_the_distributed_cross_check_runs_without_running_them() {
     );
 }
 
-/// `deploy/race.sh` refuses a missing `--config`, a config without a task line and a bad
-/// `--first-seed`, naming the flag (exit 2).
+/// `deploy/race.sh` refuses a missing `--config`, a config without a task line, a bad
+/// `--first-seed` or `--name`, `--commit` without `--results` and a `--bin` folder without the
+/// binaries, naming the flag (exit 2).
 #[test]
 fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
     let root = erher_tests::workspace_root();
@@ -342,10 +343,14 @@ fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
     let taskless = tmp.path().join("taskless.toml");
     std::fs::write(&taskless, "seed = 1\n").unwrap();
     let missing = tmp.path().join("missing.toml");
-    let cases: [(&[&std::ffi::OsStr], &str); 3] = [
+    let cases: [(&[&std::ffi::OsStr], &str); 7] = [
         (&["--config".as_ref(), missing.as_os_str()], "missing.toml: no such file"),
         (&["--config".as_ref(), taskless.as_os_str()], "no task = "),
         (&["--first-seed".as_ref(), "-1".as_ref()], "--first-seed must be a whole number"),
+        (&["--name".as_ref(), "u-20".as_ref()], "--name must be letters, digits"),
+        (&["--name".as_ref(), "baseline".as_ref()], "--name must be letters, digits"),
+        (&["--commit".as_ref()], "--commit needs --results"),
+        (&["--bin".as_ref(), tmp.path().as_os_str()], "erher-learner and erher-actor binaries"),
     ];
     for (args, want) in cases {
         let o = Command::new("bash").arg(root.join("deploy/race.sh")).args(args).current_dir(&root).output().unwrap();
@@ -353,6 +358,53 @@ fn race_sh_refuses_a_bad_config_or_first_seed_naming_it() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
         assert!(err.contains(want), "{args:?}: {err}");
     }
+}
+
+/// `deploy/race.sh --results DIR` (a search spread over sessions): a finished run is kept in
+/// DIR/NAME-s<seed>/ with DIR/race.txt over every kept run; the same command again runs only the
+/// seeds not kept yet (a kept seed is not run again), and the report covers both.
+#[test]
+fn race_sh_keeps_finished_runs_and_runs_only_the_seeds_not_kept() {
+    let (learner, _) = erher_tests::runtime_bins().unwrap();
+    let bin = learner.parent().unwrap().to_path_buf();
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let results = tmp.path().join("kept");
+    let race = |seeds: &str, out: &str| {
+        let o = Command::new("bash")
+            .arg(root.join("deploy/race.sh"))
+            .args(["--task", "fetch-reach", "--seeds", seeds, "--max-env-steps", "1000", "--name", "tiny"])
+            .arg("--results")
+            .arg(&results)
+            .arg("--out")
+            .arg(tmp.path().join(out))
+            .arg("--bin")
+            .arg(&bin)
+            .args(["--", "--set", "ddpg.hidden=64", "--threads", "1"])
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        let (so, se) =
+            (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned());
+        assert!(o.status.success(), "stdout:\n{so}\nstderr:\n{se}");
+        (so, se)
+    };
+    let (_, err) = race("1", "first");
+    assert!(err.contains("tiny seed 0 kept in"), "{err}");
+    for f in ["config.toml", "metrics.csv", "summary.json"] {
+        assert!(results.join("tiny-s0").join(f).is_file(), "{f} not kept");
+    }
+    let report = std::fs::read_to_string(results.join("race.txt")).unwrap();
+    assert!(report.contains("tiny (target 0.9)") && report.contains("median over 1 seed(s)"), "{report}");
+    let first = std::fs::read(results.join("tiny-s0/metrics.csv")).unwrap();
+
+    let (out, err) = race("2", "second");
+    assert!(err.contains("tiny seed 0: kept in") && err.contains("not run again"), "{err}");
+    assert!(!tmp.path().join("second/tiny-s0").exists(), "seed 0 ran again");
+    assert!(tmp.path().join("second/tiny-s1").is_dir() && results.join("tiny-s1/summary.json").is_file(), "{err}");
+    assert_eq!(std::fs::read(results.join("tiny-s0/metrics.csv")).unwrap(), first, "the kept run changed");
+    let report = std::fs::read_to_string(results.join("race.txt")).unwrap();
+    assert!(report.contains("median over 2 seed(s)") && out.contains("median over 2 seed(s)"), "{report}\n{out}");
 }
 
 /// `erher_build` (deploy/cargo-features.sh, what every script builds with) asks cargo for the
