@@ -407,6 +407,56 @@ fn race_sh_keeps_finished_runs_and_runs_only_the_seeds_not_kept() {
     assert!(report.contains("median over 2 seed(s)") && out.contains("median over 2 seed(s)"), "{report}\n{out}");
 }
 
+/// `deploy/fast-search.sh` (issue 27): `--status` lists each candidate's learner flags and its
+/// kept and missing seeds without running anything (the ranked candidate takes `--ranked`), and
+/// bad input is refused naming the flag (exit 2).
+#[test]
+fn fast_search_status_lists_the_candidates_and_bad_input_is_refused() {
+    let root = erher_tests::workspace_root();
+    let run = |args: &[&str]| {
+        let o = Command::new("bash")
+            .arg(root.join("deploy/fast-search.sh"))
+            .args(args)
+            .current_dir(&root)
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stdout).into_owned(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (code, out, err) =
+        run(&["--status", "--stage", "confirm", "--candidates", "her_u20,ranked", "--ranked", "paper:0.3"]);
+    assert_eq!(code, Some(0), "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    assert!(lines[0].starts_with("fast-search: her_u20 (--threshold none --set train.updates_per_cycle=20)"), "{out}");
+    assert!(lines[1].starts_with("fast-search: ranked (--rule paper --threshold 0.3)"), "{out}");
+    for l in &lines {
+        // Each confirmation seed is either kept or not run, once.
+        let seeds: Vec<&str> = l.split([' ', ';']).filter(|w| ["200", "201", "202"].contains(w)).collect();
+        assert_eq!(seeds.len(), 3, "{l}");
+        assert!(!l.contains("100"), "a screening seed in the confirmation: {l}");
+    }
+    let (code, out, _) = run(&["--status"]);
+    assert_eq!(code, Some(0));
+    assert_eq!(out.lines().count(), 9, "{out}");
+    assert!(out.contains("ranked (--rule released-code --threshold 0.2)"), "{out}");
+    for (args, want) in [
+        (&["--stage", "confirm"][..], "--stage confirm needs --candidates"),
+        (&["--stage", "sreen"][..], "--stage sreen: expected screen or confirm"),
+        (&["--stage", "screen", "--candidates", "her,her_u30"][..], "unknown candidate her_u30"),
+        (&["--status", "--ranked", "code:x"][..], "--ranked code:x: expected paper:X or code:X"),
+        (&["--stages"][..], "unknown flag --stages"),
+        (&[][..], "--stage screen or --stage confirm"),
+    ] {
+        let (code, _, err) = run(args);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
 /// `erher_build` (deploy/cargo-features.sh, what every script builds with) asks cargo for the
 /// remote transport only when told to, and from then on in every build of that target folder,
 /// also when not told to; another profile's folder is not affected; a failed build writes no

@@ -1,0 +1,109 @@
+#!/usr/bin/env bash
+# Issue 27's search for a fast FetchPush config: wall time to the first eval >= 0.9 on this
+# machine (1 actor and the learner, deploy/race.sh), one candidate setting after another, each
+# run kept in deploy/results/fast-search/<candidate>-s<seed>/ and committed as it finishes.
+#
+#   deploy/fast-search.sh --stage screen [--candidates a,b,...] [--ranked SPEC] [--no-commit]
+#   deploy/fast-search.sh --stage confirm --candidates a,b,c [--ranked SPEC] [--no-commit]
+#   deploy/fast-search.sh --status [--ranked SPEC]
+#
+# screen: every candidate (or those listed) on seed 100, stopped at 1,800 s or 930,000 env steps
+# (1.5x plain HER's median 620,000 in this regime: the issue's bound on env steps).
+# confirm: the listed candidates on seeds 200, 201, 202, which no screening run used, stopped at
+# 2,700 s or 930,000 env steps. The same command again runs only what is not kept yet (a run cut
+# short runs again from zero, deploy/race.sh --results); --status runs nothing and lists each
+# candidate's kept and missing seeds. Wall time is the objective, so it refuses to start while
+# another erher-learner runs on this machine (the paper grid, say): its time would be shared.
+#
+# The candidates, fixed on 2026-12-22 before any search run: configs/fetch-push.toml's regime
+# (workers_equivalent 8: batch 2,048, 16 episodes and 40 updates per cycle; fp32, 2 lanes), as
+# plain HER unless named otherwise, one knob at a time, and the two that cut the most compute
+# together:
+#   her            the regime as it is (the reference, on fresh seeds)
+#   her_u20        train.updates_per_cycle = 20 (half the learning per env step)
+#   her_u10        train.updates_per_cycle = 10 (a quarter)
+#   her_w4         train.workers_equivalent = 4 (batch 1,024, 8 episodes per cycle: the same
+#                  samples per env step in updates twice as frequent and half as large)
+#   her_w16        train.workers_equivalent = 16 (batch 4,096, 32 episodes per cycle)
+#   her_h128       ddpg.hidden = 128 (~3.5x fewer FLOPs per sample than 256)
+#   her_polyak09   ddpg.polyak = 0.9 (targets follow twice as fast as 0.95)
+#   her_u20_h128   updates_per_cycle = 20 and hidden = 128
+#   ranked         the best ranked cell of the paper grid (--ranked SPEC: paper:X or code:X;
+#                  default code:0.2, the released code's rule at 0.2), otherwise as `her`
+set -euo pipefail
+{
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+stage=""; candidates=""; ranked="code:0.2"; commit=(--commit); status=0
+while (($#)); do
+  case "$1" in
+    --stage|--candidates|--ranked)
+      [ $# -ge 2 ] && [ -n "$2" ] || { echo "fast-search: $1 needs a value (see --help)" >&2; exit 2; }
+      case "$1" in --stage) stage="$2" ;; --candidates) candidates="$2" ;; --ranked) ranked="$2" ;; esac
+      shift 2 ;;
+    --no-commit) commit=(); shift ;;
+    --status) status=1; shift ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
+    *) echo "fast-search: unknown flag $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+all=(her her_u20 her_u10 her_w4 her_w16 her_h128 her_polyak09 her_u20_h128 ranked)
+# The learner flags of a candidate (after race.sh's `--`).
+flags() {
+  case "$1" in
+    her) echo "--threshold none" ;;
+    her_u20) echo "--threshold none --set train.updates_per_cycle=20" ;;
+    her_u10) echo "--threshold none --set train.updates_per_cycle=10" ;;
+    her_w4) echo "--threshold none --workers-equivalent 4" ;;
+    her_w16) echo "--threshold none --workers-equivalent 16" ;;
+    her_h128) echo "--threshold none --set ddpg.hidden=128" ;;
+    her_polyak09) echo "--threshold none --set ddpg.polyak=0.9" ;;
+    her_u20_h128) echo "--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128" ;;
+    ranked) echo "--rule $rule_name --threshold $ranked_x" ;;
+    *) return 1 ;;
+  esac
+}
+[[ "$ranked" =~ ^(paper|code):([0-9]*\.?[0-9]+)$ ]] \
+  || { echo "fast-search: --ranked $ranked: expected paper:X or code:X (e.g. code:0.2)" >&2; exit 2; }
+ranked_x=${BASH_REMATCH[2]}; rule_name=paper; [ "${BASH_REMATCH[1]}" = code ] && rule_name=released-code
+if ((status)); then
+  [ -n "$stage" ] || stage=all
+fi
+case "$stage" in
+  screen) seeds=(100); wall=1800 ;;
+  confirm) seeds=(200 201 202); wall=2700
+    [ -n "$candidates" ] || { echo "fast-search: --stage confirm needs --candidates (the best 2-3 of the screen)" >&2; exit 2; } ;;
+  all) seeds=(100 200 201 202); wall="" ;;
+  "") echo "fast-search: --stage screen or --stage confirm (see --help)" >&2; exit 2 ;;
+  *) echo "fast-search: --stage $stage: expected screen or confirm" >&2; exit 2 ;;
+esac
+if [ -n "$candidates" ]; then IFS=',' read -r -a list <<< "$candidates"; else list=("${all[@]}"); fi
+for c in "${list[@]}"; do
+  flags "$c" >/dev/null || { echo "fast-search: --candidates: unknown candidate $c (${all[*]})" >&2; exit 2; }
+done
+results=deploy/results/fast-search
+if ((status)); then
+  for c in "${list[@]}"; do
+    kept=(); missing=()
+    for s in "${seeds[@]}"; do
+      if [ -f "$results/$c-s$s/summary.json" ]; then kept+=("$s"); else missing+=("$s"); fi
+    done
+    echo "fast-search: $c ($(flags "$c")): kept seeds ${kept[*]:-none}; not run ${missing[*]:-none}"
+  done
+  exit 0
+fi
+if others=$(pgrep -a -f '(^|/)erher-learner (serial|train) ' 2>/dev/null) && [ -n "$others" ]; then
+  echo "fast-search: another erher-learner runs here (wall time would be shared with it):" >&2
+  echo "$others" >&2
+  exit 2
+fi
+for c in "${list[@]}"; do
+  read -r -a f <<< "$(flags "$c")"
+  for s in "${seeds[@]}"; do
+    bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" \
+      --max-env-steps 930000 --results "$results" "${commit[@]}" -- "${f[@]}" --wall-secs "$wall"
+  done
+done
+echo "fast-search: every run kept so far: $results/race.txt"
+exit 0
+}
