@@ -219,7 +219,7 @@ if ((status)); then
       fi
     done
   done
-  echo "experiment: $total runs: $n_done done, $n_prog in progress, $n_new not started${b:+; $left env steps left}"
+  echo "experiment: $total $( ((total == 1)) && echo run || echo runs): $n_done done, $n_prog in progress, $n_new not started${b:+; $left env steps left}"
   exit 0
 fi
 
@@ -339,7 +339,7 @@ for ((s = first_seed; s < first_seed + seeds; s++)); do
     queue+=("$l $s")
   done
 done
-say "$task: $total runs, $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)"
+say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)"
 
 next=0
 while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; do
