@@ -13,6 +13,8 @@
 # that dies (backoff 1, 2, 4, 8, 16 s; gives up at the 6th death within 30 s), forwards
 # Ctrl-C/SIGTERM, and runs until signalled: a lost link or a restarted learner needs no restart.
 set -euo pipefail
+# Read whole before it runs (the braces): an edit while it runs changes nothing of this run.
+{
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
@@ -111,3 +113,4 @@ for p in "${actor_pid[@]}"; do
 done
 echo "actors: stopped; ledgers in $log_dir/ledger" >&2
 exit $failed
+}

@@ -25,6 +25,8 @@
 # secret, so remote actors carry on without a restart.
 # --set KEY=VALUE overrides one config key (repeatable; see `erher-learner train --help`).
 set -euo pipefail
+# Read whole before it runs (the braces): an edit while it runs changes nothing of this run.
+{
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
@@ -252,3 +254,4 @@ if [ -f "$run_dir/summary.json" ]; then
   echo "launch: done ($why): $(field env_steps) env steps in $(field wall_secs | cut -d. -f1) s, final eval success $(field final_eval_success)"
 fi
 exit $failed
+}

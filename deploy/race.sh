@@ -22,6 +22,8 @@
 # binaries in DIR instead of building them.
 # Defaults: fetch-push, target 0.9, 2 seeds, 1 actor, budget 2,000,000 env steps per run.
 set -euo pipefail
+# Read whole before it runs (the braces): an edit while it runs changes nothing of this run.
+{
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
@@ -152,3 +154,5 @@ run_group "$name"
 ((baseline)) && run_group baseline --workers-equivalent 1 --precision fp32
 "$bin/erher-learner" race-report --target "$target" "${labels[@]}" | tee "$out/race.txt"
 echo "race: report in $out/race.txt${results:+; every run kept in $results: $results/race.txt}"
+exit 0
+}
