@@ -457,6 +457,34 @@ fn fast_search_status_lists_the_candidates_and_bad_input_is_refused() {
     }
 }
 
+/// The README quotes the finished FetchReach grid as `deploy/readme-table.py` prints it from the
+/// committed results: every row of the table (one per cell, figures from summary.csv and each
+/// run's summary.json) is in the README as it is; a results folder without summary.csv is
+/// refused naming the file (exit 2).
+#[test]
+fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
+    let root = erher_tests::workspace_root();
+    let o = Command::new("python3")
+        .arg(root.join("deploy/readme-table.py"))
+        .arg(root.join("deploy/results/paper-grid/fetch-reach"))
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<&str> = table.lines().collect();
+    assert_eq!(lines.len(), 2 + 8, "a header, a rule and the 8 cells:\n{table}");
+    assert!(lines[3].starts_with("| `ER_paper_0.1` | 0, 1, 2, 3, 4 | "), "{table}");
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    for l in &lines {
+        assert!(readme.contains(l), "the README's FetchReach table lacks (or differs from) this row:\n{l}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let o = Command::new("python3").arg(root.join("deploy/readme-table.py")).arg(tmp.path()).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("summary.csv"), "{err}");
+}
+
 /// `erher_build` (deploy/cargo-features.sh, what every script builds with) asks cargo for the
 /// remote transport only when told to, and from then on in every build of that target folder,
 /// also when not told to; another profile's folder is not affected; a failed build writes no
