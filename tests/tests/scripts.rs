@@ -485,6 +485,54 @@ fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
     assert!(err.contains("summary.csv"), "{err}");
 }
 
+/// `deploy/late-phase.py` (the paper's variance claim) on hand-made runs of budget 400 with
+/// evaluations at 100..400 env steps: only the last quarter (> 300) counts, incomplete ones
+/// not at all. HER's late means 1, 1, 0.5 give a between-seed sd of 0.289 (sqrt(1/12)) and a
+/// within-run sd of 0.167 (0, 0, 0.5 averaged); X's 0, 0, 0 give 0 and 0; the permutation p of
+/// two fully separated groups of 3 is 2 of the 20 splits. A missing column is refused naming
+/// the file and line (exit 2).
+#[test]
+fn late_phase_gives_hand_computed_spreads_and_a_permutation_p() {
+    let root = erher_tests::workspace_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let write = |name: &str, late: [f64; 4]| {
+        let d = tmp.path().join(name);
+        std::fs::create_dir(&d).unwrap();
+        std::fs::write(d.join("config.toml"), "task = \"fetch-push\"\n[budget]\nenv_steps = 400\n").unwrap();
+        let mut csv = String::from("epoch,env_steps,eval_success,eval_complete\n");
+        // Early evaluations (ignored: not in the last quarter) and an incomplete late one.
+        csv.push_str("0,100,0.3,true\n1,200,0.7,true\n2,300,0.9,true\n3,310,1.0,false\n");
+        for (i, v) in late.iter().enumerate() {
+            csv.push_str(&format!("{},{},{v},true\n", i + 4, 325 + 25 * i));
+        }
+        std::fs::write(d.join("metrics.csv"), csv).unwrap();
+    };
+    write("HER-s0", [1.0; 4]);
+    write("HER-s1", [1.0; 4]);
+    write("HER-s2", [1.0, 0.0, 1.0, 0.0]);
+    for s in 0..3 {
+        write(&format!("X-s{s}"), [0.0; 4]);
+    }
+    let o = Command::new("python3").arg(root.join("deploy/late-phase.py")).arg(tmp.path()).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<&str> = out.lines().skip(2).collect();
+    assert_eq!(
+        rows,
+        [
+            "| HER | 0, 1, 2 | 0.833 | 0.289 | 0.167 | (baseline) |  |",
+            "| X | 0, 1, 2 | 0.000 | 0.000 | 0.000 | 0.00 | 0.100 |"
+        ],
+        "{out}"
+    );
+
+    std::fs::write(tmp.path().join("X-s2/metrics.csv"), "epoch,eval_success,eval_complete\n0,0.5,true\n").unwrap();
+    let o = Command::new("python3").arg(root.join("deploy/late-phase.py")).arg(tmp.path()).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("X-s2/metrics.csv: line 2"), "{err}");
+}
+
 /// `erher_build` (deploy/cargo-features.sh, what every script builds with) asks cargo for the
 /// remote transport only when told to, and from then on in every build of that target folder,
 /// also when not told to; another profile's folder is not affected; a failed build writes no
