@@ -1,5 +1,6 @@
-//! The `erher-actor` CLI surface and the benchmark: `--help` documents the subcommands, bad
-//! arguments exit with code 2, and `bench` measures what it claims on a short run.
+//! The `erher-actor` CLI surface and the benchmarks: `--help` documents the subcommands, bad
+//! arguments exit with code 2, and `bench` (the actor's and the learner's) measures what it
+//! claims on a short run.
 
 #![allow(clippy::unwrap_used)]
 
@@ -47,4 +48,30 @@ fn bench_measures_env_and_raw_steps() {
         let table = bench::format_table(&[row]);
         assert!(table.contains(task.spec().gym_id), "{table}");
     }
+}
+
+/// `erher-learner bench` times the update beside the libtorch eager baseline on every machine
+/// (no Python needed): each row has both rates, and the ratio it prints is theirs.
+#[test]
+fn learner_bench_prints_the_update_beside_the_libtorch_eager_baseline() {
+    let o = Command::new(erher_tests::learner_bin().unwrap())
+        .args(["bench", "--task", "fetch-reach", "--batch", "64", "--precision", "fp32", "--threads", "1"])
+        .args(["--seconds", "0.05", "--no-buffer", "--python", "/nonexistent/python"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    let row: Vec<&str> = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("64 fp32"))
+        .expect("a batch-64 row")
+        .split_whitespace()
+        .collect();
+    assert_eq!(row.len(), 10, "{out}");
+    let (erher, eager): (f64, f64) = (row[3].parse().unwrap(), row[4].parse().unwrap());
+    assert!(erher > 0.0 && eager > 0.0, "{out}");
+    let ratio: f64 = row[5].trim_end_matches('x').parse().unwrap();
+    assert!((ratio - erher / eager).abs() < 0.01, "{out}");
+    assert_eq!(&row[6..8], ["-", "-"], "no PyTorch here: {out}");
+    assert!(out.contains("the libtorch eager baseline ran"), "{out}");
 }

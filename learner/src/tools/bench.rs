@@ -1,10 +1,11 @@
 //! `erher-learner bench`: the learner's hot paths, each beside a baseline measured in the same run.
 //!
 //! - the DDPG update in samples/s (batch × updates/s) for every `--batch` × `--precision` ×
-//!   `--threads`, beside the same update in PyTorch eager from Python (`deploy/bench_ddpg.py`, fp32
-//!   or bf16 autocast, run when a Python that imports torch is found), with the ratio and the
-//!   fraction of the CPU's peak (AMX for bf16, the AVX-512 or AVX2 FMA units for fp32) the
-//!   update's FLOPs reach;
+//!   `--threads`, beside the same update in libtorch eager ops through tch
+//!   ([`super::bench_eager`], on every machine) and in PyTorch eager from Python
+//!   (`deploy/bench_ddpg.py`, fp32 or bf16 autocast, run when a Python that imports torch is
+//!   found), with the ratios and the fraction of the CPU's peak (AMX for bf16, the AVX-512 or AVX2
+//!   FMA units for fp32) the update's FLOPs reach;
 //! - insert throughput (transitions/s through relabelling and ranking) and sample throughput
 //!   (rows/s), and their share of the learner's time at the configured update ratio.
 //!
@@ -26,6 +27,7 @@ use crate::batch::Batch;
 use crate::ddpg::ResolvedPrecision;
 use crate::ddpg::precision::{bench_batch, bench_ddpg};
 use crate::her::replay::{ReplayBuffer, ReplayConfig};
+use crate::tools::bench_eager::EagerUpdate;
 
 /// `erher-learner bench` flags.
 #[derive(Debug, Clone, clap::Args)]
@@ -150,6 +152,8 @@ impl ErherUpdate {
 
     /// Samples/s over `seconds` of updates.
     fn rate(&mut self, seconds: f64) -> f64 {
+        // The eager baseline timed between two repeats sets libtorch's threads its own way.
+        tch::set_num_threads(self.d.intra_op_threads());
         let (t0, mut k) = (Instant::now(), 0usize);
         while t0.elapsed().as_secs_f64() < seconds {
             self.step();
@@ -204,24 +208,29 @@ fn pytorch_samples_per_sec(
     Some(v["updates_per_sec"].as_f64()? * cfg.batch_size() as f64)
 }
 
-/// Median samples/s of erher and of PyTorch (if it runs) for one row, their repeats interleaved
-/// so that a drift in the machine's speed touches both sides alike.
+/// Median samples/s of one row: erher, libtorch eager (with `threads` intra-op threads, as a
+/// libtorch user sets them) and PyTorch (if it runs), their repeats interleaved so that a drift in
+/// the machine's speed touches every side alike.
 fn row_rates(
     cfg: &Config,
     precision: ResolvedPrecision,
     threads: usize,
     seconds: f64,
     py: Option<&Path>,
-) -> (f64, Option<f64>) {
+) -> (f64, f64, Option<f64>) {
     let mut e = ErherUpdate::new(cfg, precision);
-    let (mut es, mut ps) = (Vec::new(), Vec::new());
+    tch::set_num_threads(threads as i32);
+    let mut eager = EagerUpdate::new(cfg, precision);
+    let (mut es, mut gs, mut ps) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..3 {
         es.push(e.rate(seconds));
+        tch::set_num_threads(threads as i32);
+        gs.push(eager.rate(seconds));
         if let Some(p) = py.and_then(|py| pytorch_samples_per_sec(py, cfg, precision, threads, seconds)) {
             ps.push(p);
         }
     }
-    (median(es), (!ps.is_empty()).then(|| median(ps)))
+    (median(es), median(gs), (!ps.is_empty()).then(|| median(ps)))
 }
 
 /// Insert throughput (transitions/s) and sample throughput (rows/s) for one mode and rule.
@@ -272,13 +281,22 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let amx_peak = cpu.amx_peak_flops_per_core();
     let fma = cpu.fma_peak_flops_per_core();
     println!(
-        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.1} s, erher and PyTorch interleaved); {}",
+        "\nDDPG update, samples/s = batch x updates/s (median of 3 x {:.1} s, erher, libtorch eager and PyTorch interleaved); {}",
         args.seconds,
         peak_line(amx_peak, fma, cpu.mhz)
     );
     println!(
-        "{:>6} {:>9} {:>7} {:>13} {:>15} {:>7} {:>10} {:>8}",
-        "batch", "precision", "threads", "erher smp/s", "pytorch smp/s", "ratio", "GFLOP/s", "of peak"
+        "{:>6} {:>9} {:>7} {:>13} {:>13} {:>9} {:>15} {:>7} {:>10} {:>8}",
+        "batch",
+        "precision",
+        "threads",
+        "erher smp/s",
+        "eager smp/s",
+        "vs eager",
+        "pytorch smp/s",
+        "ratio",
+        "GFLOP/s",
+        "of peak"
     );
     let flops = update_flops_per_sample(&cfg);
     for &threads in &args.threads {
@@ -286,7 +304,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         for &batch in &args.batch {
             for &precision in &args.precision {
                 cfg.ddpg.batch_size = batch;
-                let (e, p) = row_rates(&cfg, precision, threads, args.seconds, py.as_deref());
+                let (e, g, p) = row_rates(&cfg, precision, threads, args.seconds, py.as_deref());
                 let gflops = e * flops / 1e9;
                 let peak = match precision {
                     ResolvedPrecision::Bf16 => amx_peak,
@@ -298,15 +316,16 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
                     Some(p) => (format!("{p:.0}"), format!("{:.2}x", e / p)),
                     None => ("-".to_string(), "-".to_string()),
                 };
+                let vs_eager = format!("{:.2}x", e / g);
                 println!(
-                    "{batch:>6} {precision:>9} {threads:>7} {e:>13.0} {ps:>15} {ratio:>7} {gflops:>10.1} {of_peak:>8}"
+                    "{batch:>6} {precision:>9} {threads:>7} {e:>13.0} {g:>13.0} {vs_eager:>9} {ps:>15} {ratio:>7} {gflops:>10.1} {of_peak:>8}"
                 );
             }
         }
     }
     if py.is_none() {
         println!(
-            "(PyTorch baseline skipped: no Python that imports torch; deploy/setup-pytorch-bench.sh installs one)"
+            "(PyTorch baseline skipped: no Python that imports torch; deploy/setup-pytorch-bench.sh installs one; the libtorch eager baseline ran)"
         );
     }
     if args.no_buffer {
