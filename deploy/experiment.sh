@@ -6,7 +6,7 @@
 #                        [--config FILE] [--mode serial|distributed] [--jobs N] [--actors N]
 #                        [--out DIR] [--results DIR] [--commit] [--checkpoint-minutes M]
 #                        [--set KEY=VALUE]... [--no-render] [--debug] [--bin DIR] [--lanes N]
-#                        [--status]
+#                        [--slots DIR[:K]] [--status]
 #   (--thresholds none,0.1,0.3 [--rule paper|released-code] is the older spelling of --cells)
 #
 # CELLS is a comma list; each cell is one of (folder label in brackets):
@@ -32,6 +32,11 @@
 # erher-learner and erher-actor from DIR instead of building them. Either way every run of the
 # grid, serial or through deploy/launch.sh (its --bin), runs the grid's own copy in DIR/.bin, so
 # a rebuild or an edit while it runs changes none of its runs, resumed ones included.
+# --slots DIR[:K] shares the machine with other grids given the same DIR: a run starts only once
+# it holds a slot (one of K lock files in DIR, default K = the CPU count; a serial run takes one
+# per update lane, a distributed one two, for its learner and its actor) and keeps it until its
+# last process ends, so two grids started side by side (FetchPush and the HandReach pilot, say)
+# never run more than K runs' worth at once and each takes a slot the moment the other frees one.
 # --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
 # (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
 # the env steps its newest checkpoint resumes from) or not started, then the env steps left.
@@ -47,10 +52,10 @@ die() { echo "experiment: $*" >&2; exit 2; }
 say() { echo "experiment: $*" >&2; }
 task=""; seeds=""; first_seed=0; cells=""; thresholds=""; rule=paper; budget=""; mode=serial
 actors=""; out=""; results=""; commit=0; jobs=""; ckpt_minutes=3; config=""; render=1
-profile=release; sets=(); prebuilt=""; lanes=""; status=0
+profile=release; sets=(); prebuilt=""; lanes=""; status=0; slots=""
 while (($#)); do
   case "$1" in
-    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin|--lanes)
+    --task|--seeds|--first-seed|--cells|--thresholds|--rule|--budget|--mode|--actors|--out|--results|--jobs|--checkpoint-minutes|--config|--set|--bin|--lanes|--slots)
       [ $# -ge 2 ] && [ -n "$2" ] || die "$1 needs a value"
       case "$1" in
         --task) task="$2" ;; --seeds) seeds="$2" ;; --first-seed) first_seed="$2" ;;
@@ -58,6 +63,7 @@ while (($#)); do
         --budget) budget="$2" ;; --mode) mode="$2" ;; --actors) actors="$2" ;; --out) out="$2" ;;
         --results) results="$2" ;; --jobs) jobs="$2" ;; --checkpoint-minutes) ckpt_minutes="$2" ;;
         --config) config="$2" ;; --set) sets+=(--set "$2") ;; --bin) prebuilt="$2" ;; --lanes) lanes="$2" ;;
+        --slots) slots="$2" ;;
       esac
       shift 2 ;;
     --commit) commit=1; shift ;;
@@ -112,6 +118,17 @@ threads=$(( cores / jobs )); ((threads >= 1)) || threads=1
 # (and a resumed run keeps them) so every cell of it is the same function of (config, seed).
 if [ -n "$lanes" ]; then
   threads=$(count --lanes "$lanes"); ((threads >= 1 && threads <= 64)) || die "--lanes must be 1..64, got $lanes"
+fi
+
+# The shared slots: DIR/slot-0 .. slot-(K-1), lock files a run holds for as long as it runs.
+slot_dir=""; slot_count=0; per_run=1
+if [ -n "$slots" ]; then
+  slot_dir=${slots%:*}; slot_count=$cores
+  [ "$slot_dir" = "$slots" ] || slot_count=$(count "--slots $slots: K" "${slots##*:}")
+  [ -n "$slot_dir" ] || die "--slots $slots: expected DIR or DIR:K"
+  ((slot_count >= 1 && slot_count <= 256)) || die "--slots $slots: K must be 1..256"
+  if [ "$mode" = serial ]; then per_run=$threads; else per_run=2; fi
+  ((per_run <= slot_count)) || per_run=$slot_count
 fi
 
 if [ -n "$thresholds" ]; then
@@ -339,17 +356,47 @@ for ((s = first_seed; s < first_seed + seeds; s++)); do
     queue+=("$l $s")
   done
 done
-say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)"
+say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)${slot_dir:+; sharing $slot_count slots in $slot_dir, $per_run per run}"
+
+# With --slots: takes per_run free slots (each a lock on its own descriptor, which the run's
+# processes inherit, so the lock lasts until the last of them ends), or none at all.
+held=()
+take_slots() {
+  held=()
+  ((slot_count)) || return 0
+  mkdir -p "$slot_dir"
+  local i fd
+  for ((i = 0; i < slot_count && ${#held[@]} < per_run; i++)); do
+    exec {fd}>>"$slot_dir/slot-$i"
+    if flock -n "$fd"; then held+=("$fd"); else exec {fd}>&-; fi
+  done
+  ((${#held[@]} == per_run)) && return 0
+  drop_slots; return 1
+}
+# The grid's own copies of the slot descriptors: closed once the run holds them (or on failure).
+drop_slots() { local fd; for fd in "${held[@]}"; do exec {fd}>&-; done; held=(); }
+poll=${ERHER_SLOT_POLL_SECS:-20}; said_waiting=0
 
 next=0
 while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; do
+  short=0
   while ((stopping == 0 && next < ${#queue[@]} && ${#running[@]} < jobs)); do
+    if ! take_slots; then short=1; break; fi
     read -r l s <<< "${queue[$next]}"; next=$((next + 1))
     start_run "$l" "$s"
+    drop_slots; said_waiting=0
   done
-  pid=""; rc=0
-  wait -n -p pid "${!running[@]}" || rc=$?
+  pid=""; rc=0; timer=""
+  # Waiting for a slot: wake up every poll seconds to try again, or when a run of this grid ends.
+  if ((short)); then
+    ((said_waiting)) || say "waiting for a free slot in $slot_dir ($slot_count slots, $per_run per run)"
+    said_waiting=1
+    sleep "$poll" & timer=$!
+  fi
+  wait -n -p pid "${!running[@]}" $timer || rc=$?
+  if [ -n "$timer" ]; then kill "$timer" 2>/dev/null || true; wait "$timer" 2>/dev/null || true; fi
   [ -n "${pid:-}" ] || continue   # a signal interrupted the wait (wait -p leaves pid unset)
+  [ "$pid" != "$timer" ] || continue
   name=${running[$pid]}; unset "running[$pid]"
   if finished "$out/$name"; then
     done_now=$((done_now + 1))

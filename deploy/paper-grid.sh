@@ -3,6 +3,7 @@
 # paper's Table I configs (configs/paper/), one task after another, resumable.
 #
 #   deploy/paper-grid.sh [--tasks fetch-reach,fetch-push,...] [--no-commit] [--jobs N] [--bin DIR]
+#                        [--slots DIR[:K]]
 #   deploy/paper-grid.sh --status [--tasks ...]
 #
 # Runs go to runs/paper-grid/<task>/ (checkpoints, never committed); each finished run's
@@ -11,7 +12,11 @@
 # --no-commit). Run it again after any interruption: finished runs are kept, unfinished ones resume
 # from their newest checkpoint. --status runs nothing: each run of the tasks as done, in progress
 # (its newest epoch, last evaluation and the env steps it resumes from) or not started, and the env
-# steps left (deploy/experiment.sh --status). The cells and budgets are the issue's, in its order:
+# steps left (deploy/experiment.sh --status). --slots DIR[:K] shares the machine with another grid
+# given the same DIR (deploy/experiment.sh --slots): start the HandReach pilot and FetchPush as two
+# processes with `--slots runs/paper-grid/.slots` and the pilot takes a core as soon as one is
+# free, FetchPush the other, and both cores once the pilot is done.
+# The cells and budgets are the issue's, in its order:
 #   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
 #   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
 #                         code 0.4, paper linear 0.35 -> 0.1 over the budget (3 seeds)
@@ -34,6 +39,7 @@ while (($#)); do
     --tasks) [ $# -ge 2 ] || { echo "paper-grid: --tasks needs a value" >&2; exit 2; }; tasks="$2"; shift 2 ;;
     --jobs) [ $# -ge 2 ] || { echo "paper-grid: --jobs needs a value" >&2; exit 2; }; extra+=(--jobs "$2"); shift 2 ;;
     --bin) [ $# -ge 2 ] || { echo "paper-grid: --bin needs a value" >&2; exit 2; }; extra+=(--bin "$2"); shift 2 ;;
+    --slots) [ $# -ge 2 ] || { echo "paper-grid: --slots needs a value" >&2; exit 2; }; extra+=(--slots "$2"); shift 2 ;;
     --no-commit) commit=(); shift ;;
     --status) status=1; shift ;;
     -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;

@@ -544,6 +544,51 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     }
 }
 
+/// `--slots DIR:1`: two grids started side by side (each would run 2 at a time on its own) share
+/// one slot, so their three runs run one after another: each starts (its config.toml) after the
+/// one before it ended (its summary.json), and the grid that waited says so.
+#[test]
+fn two_grids_sharing_one_slot_never_run_at_once() {
+    erher_tests::learner_bin().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let slots = format!("{}:1", tmp.path().join("slots").display());
+    let spawn = |cells: &str, out: &Path| {
+        let root = erher_tests::workspace_root();
+        let mut cmd = Command::new("bash");
+        cmd.arg(root.join("deploy/experiment.sh"))
+            .args(["--task", "fetch-reach", "--seeds", "1", "--cells", cells, "--budget", "1000", "--no-render"])
+            .args(["--set", "ddpg.hidden=64", "--slots", &slots])
+            .arg("--out")
+            .arg(out)
+            .env("ERHER_SLOT_POLL_SECS", "1")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        if erher_tests::debug_build() {
+            cmd.arg("--debug");
+        }
+        if let Some(target) = erher_tests::profile_dir().and_then(|p| p.parent().map(PathBuf::from)) {
+            cmd.env("CARGO_TARGET_DIR", target);
+        }
+        cmd.spawn().unwrap()
+    };
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let ga = spawn("HER,paper:0.3", &a);
+    let gb = spawn("HER", &b);
+    let (oa, ob) = (ga.wait_with_output().unwrap(), gb.wait_with_output().unwrap());
+    let logs = format!("{}{}", String::from_utf8_lossy(&oa.stderr), String::from_utf8_lossy(&ob.stderr));
+    assert!(oa.status.success() && ob.status.success(), "{logs}");
+    let mut spans: Vec<(std::time::SystemTime, std::time::SystemTime, String)> =
+        [a.join("HER-s0"), a.join("ER_paper_0.3-s0"), b.join("HER-s0")]
+            .iter()
+            .map(|d| (mtime(&d.join("config.toml")), mtime(&d.join("summary.json")), d.display().to_string()))
+            .collect();
+    spans.sort();
+    for w in spans.windows(2) {
+        assert!(w[1].0 >= w[0].1, "{} started before {} ended:\n{logs}", w[1].2, w[0].2);
+    }
+    assert!(logs.contains("waiting for a free slot") && logs.contains("sharing 1 slots"), "{logs}");
+}
+
 /// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
 /// against the budget and the latest epoch's success rates and rates. The log file gets the
 /// same tracing lines without the bar.
