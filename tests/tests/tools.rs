@@ -363,6 +363,14 @@ fn experiment_rejects_bad_flags_with_exit_2() {
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER,none"][..], "listed twice"),
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--jobs", "0"][..], "--jobs"),
         (&["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--status"][..], "--out"),
+        (
+            &["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--slots", "/tmp/s:0"][..],
+            "--slots /tmp/s:0: K must be 1..256",
+        ),
+        (
+            &["--task", "fetch-reach", "--seeds", "2", "--cells", "HER", "--slots", "/tmp/s:two"][..],
+            "--slots /tmp/s:two: K must be a whole number",
+        ),
     ] {
         let o = experiment(args, None);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
