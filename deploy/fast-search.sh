@@ -97,11 +97,23 @@ if others=$(pgrep -a -f '(^|/)erher-learner (serial|train) ' 2>/dev/null) && [ -
   echo "$others" >&2
   exit 2
 fi
+bash deploy/setup.sh
+# shellcheck source=/dev/null
+source "${ERHER_DEPS:-.deps}/env.sh"
+# shellcheck source=cargo-features.sh
+source deploy/cargo-features.sh
+erher_build release 0 --quiet --release -p erher-learner -p erher-actor --bins
+# The search's own copy of the binaries: an edit or a rebuild while it runs changes none of its runs.
+bin_dir=runs/fast-search/.bin; mkdir -p "$bin_dir"
+for b in erher-learner erher-actor; do
+  cp "${CARGO_TARGET_DIR:-$repo/target}/release/$b" "$bin_dir/$b.tmp" && mv "$bin_dir/$b.tmp" "$bin_dir/$b"
+done
 for c in "${list[@]}"; do
   read -r -a f <<< "$(flags "$c")"
   for s in "${seeds[@]}"; do
-    bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" \
-      --max-env-steps 930000 --results "$results" "${commit[@]}" -- "${f[@]}" --wall-secs "$wall"
+    bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" --bin "$bin_dir" \
+      --max-env-steps 930000 --results "$results" "${commit[@]}" --out "runs/fast-search/$c-s$s-$(date +%Y%m%d-%H%M%S)" \
+      -- "${f[@]}" --wall-secs "$wall"
   done
 done
 echo "fast-search: every run kept so far: $results/race.txt"
