@@ -30,13 +30,17 @@
 # --mode serial (default) uses `erher-learner serial`, a pure function of (config, seed, CPU
 # kind); distributed uses deploy/launch.sh. Default DIR: runs/grid-<task>-<time>. --bin DIR takes
 # erher-learner and erher-actor from DIR instead of building them. Either way every run of the
-# grid, serial or through deploy/launch.sh (its --bin), runs the grid's own copy in DIR/.bin, so
-# a rebuild or an edit while it runs changes none of its runs, resumed ones included.
+# grid, serial or through deploy/launch.sh (its --bin), runs the grid's own copy in the --out
+# folder's .bin/, so a rebuild or an edit while it runs changes none of its runs, resumed ones
+# included.
 # --slots DIR[:K] shares the machine with other grids given the same DIR: a run starts only once
-# it holds a slot (one of K lock files in DIR, default K = the CPU count; a serial run takes one
-# per update lane, a distributed one two, for its learner and its actor) and keeps it until its
-# last process ends, so two grids started side by side (FetchPush and the HandReach pilot, say)
-# never run more than K runs' worth at once and each takes a slot the moment the other frees one.
+# it holds its slots (of K lock files in DIR, default K = the CPU count; a serial run takes one
+# per update lane, a distributed one all K, for its learner's lanes and its actors) and keeps them
+# until its last process ends, so grids started side by side (FetchPush and the HandReach pilot,
+# say) never run more than K slots' worth at once. First come, first served: a grid waiting for
+# slots registers in DIR, and another grid does not start a run while an earlier waiter (a live
+# process) is still waiting, so the waiter gets the next slot freed, within its poll (20 s, or
+# ERHER_SLOT_POLL_SECS).
 # --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
 # (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
 # the env steps its newest checkpoint resumes from) or not started, then the env steps left.
@@ -127,9 +131,14 @@ if [ -n "$slots" ]; then
   [ "$slot_dir" = "$slots" ] || slot_count=$(count "--slots $slots: K" "${slots##*:}")
   [ -n "$slot_dir" ] || die "--slots $slots: expected DIR or DIR:K"
   ((slot_count >= 1 && slot_count <= 256)) || die "--slots $slots: K must be 1..256"
-  if [ "$mode" = serial ]; then per_run=$threads; else per_run=2; fi
+  if [ "$mode" = serial ]; then per_run=$threads; else per_run=$slot_count; fi
   ((per_run <= slot_count)) || per_run=$slot_count
+  mkdir -p "$slot_dir" 2>/dev/null && touch "$slot_dir/slot-0" 2>/dev/null \
+    || die "--slots $slots: cannot make the slot files in $slot_dir"
 fi
+poll=${ERHER_SLOT_POLL_SECS:-20}
+[[ "$poll" =~ ^[0-9]+(\.[0-9]+)?$ ]] && awk -v p="$poll" 'BEGIN { exit !(p > 0) }' \
+  || die "ERHER_SLOT_POLL_SECS must be a positive number of seconds, got $poll"
 
 if [ -n "$thresholds" ]; then
   [ -z "$cells" ] || die "give --cells or --thresholds, not both"
@@ -356,32 +365,49 @@ for ((s = first_seed; s < first_seed + seeds; s++)); do
     queue+=("$l $s")
   done
 done
-say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)${slot_dir:+; sharing $slot_count slots in $slot_dir, $per_run per run}"
+say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#queue[@]})) already done, ${#queue[@]} to run, $jobs at a time (config $config)${slot_dir:+; sharing the slots in $slot_dir (slots: $slot_count, per run: $per_run)}"
 
 # With --slots: takes per_run free slots (each a lock on its own descriptor, which the run's
-# processes inherit, so the lock lasts until the last of them ends), or none at all.
-held=()
+# processes inherit, so the lock lasts until the last of them ends), or none at all. A grid that
+# finds none registers as a waiter (DIR/wait-<pid>, its mtime the time it started waiting); a
+# grid yields to any earlier waiter that is still alive.
+held=(); waiter=""
 take_slots() {
   held=()
   ((slot_count)) || return 0
-  mkdir -p "$slot_dir"
-  local i fd
+  local i fd w mine=""
+  [ -n "$waiter" ] && mine=$waiter
+  for w in "$slot_dir"/wait-*; do
+    [ -e "$w" ] && [ "$w" != "$mine" ] || continue
+    if ! kill -0 "${w##*/wait-}" 2>/dev/null; then rm -f "$w"; continue; fi   # its grid is gone
+    if [ -z "$mine" ] || [ "$w" -ot "$mine" ]; then wait_for_slot; return 1; fi
+  done
   for ((i = 0; i < slot_count && ${#held[@]} < per_run; i++)); do
     exec {fd}>>"$slot_dir/slot-$i"
     if flock -n "$fd"; then held+=("$fd"); else exec {fd}>&-; fi
   done
-  ((${#held[@]} == per_run)) && return 0
-  drop_slots; return 1
+  if ((${#held[@]} == per_run)); then
+    [ -z "$waiter" ] || rm -f "$waiter"
+    waiter=""; return 0
+  fi
+  drop_slots; wait_for_slot; return 1
+}
+wait_for_slot() {
+  [ -n "$waiter" ] && return 0
+  waiter="$slot_dir/wait-$$"; touch "$waiter"
 }
 # The grid's own copies of the slot descriptors: closed once the run holds them (or on failure).
 drop_slots() { local fd; for fd in "${held[@]}"; do exec {fd}>&-; done; held=(); }
-poll=${ERHER_SLOT_POLL_SECS:-20}; said_waiting=0
+said_waiting=0
+trap '[ -z "$waiter" ] || rm -f "$waiter"' EXIT
 
 next=0
 while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; do
   short=0
   while ((stopping == 0 && next < ${#queue[@]} && ${#running[@]} < jobs)); do
     if ! take_slots; then short=1; break; fi
+    # A signal that came while it took the slots: start nothing more.
+    if ((stopping)); then drop_slots; break; fi
     read -r l s <<< "${queue[$next]}"; next=$((next + 1))
     start_run "$l" "$s"
     drop_slots; said_waiting=0
@@ -389,7 +415,7 @@ while ((stopping == 0)) && { ((next < ${#queue[@]})) || ((${#running[@]})); }; d
   pid=""; rc=0; timer=""
   # Waiting for a slot: wake up every poll seconds to try again, or when a run of this grid ends.
   if ((short)); then
-    ((said_waiting)) || say "waiting for a free slot in $slot_dir ($slot_count slots, $per_run per run)"
+    ((said_waiting)) || say "waiting for a free slot in $slot_dir (slots: $slot_count, per run: $per_run)"
     said_waiting=1
     sleep "$poll" & timer=$!
   fi

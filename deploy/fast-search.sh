@@ -10,9 +10,10 @@
 # screen: every candidate (or those listed) on seed 100, stopped at 1,800 s or 930,000 env steps
 # (1.5x plain HER's median 620,000 in this regime: the issue's bound on env steps).
 # confirm: the listed candidates on seeds 200, 201, 202, which no screening run used, stopped at
-# 2,700 s or 930,000 env steps. The same command again runs only what is not kept yet (a run cut
-# short runs again from zero, deploy/race.sh --results); --status runs nothing and lists each
-# candidate's kept and missing seeds. Wall time is the objective, so it refuses to start while
+# 2,700 s or 930,000 env steps. Each stage keeps its runs in deploy/results/fast-search/<stage>/
+# with its own race.txt. The same command again runs only what is not kept yet (a run cut short
+# runs again from zero, deploy/race.sh --results); Ctrl-C stops the search; --status runs nothing
+# and lists each candidate's kept and missing seeds per stage. Wall time is the objective, so it refuses to start while
 # another erher-learner runs on this machine (the paper grid, say): its time would be shared.
 #
 # The candidates, fixed on 2026-12-22 before any search run: configs/fetch-push.toml's regime
@@ -70,28 +71,36 @@ if ((status)); then
   [ -n "$stage" ] || stage=all
 fi
 case "$stage" in
-  screen) seeds=(100); wall=1800 ;;
-  confirm) seeds=(200 201 202); wall=2700
-    [ -n "$candidates" ] || { echo "fast-search: --stage confirm needs --candidates (the best 2-3 of the screen)" >&2; exit 2; } ;;
-  all) seeds=(100 200 201 202); wall="" ;;
+  screen|all) ;;
+  confirm) [ -n "$candidates" ] || { echo "fast-search: --stage confirm needs --candidates (the best 2-3 of the screen)" >&2; exit 2; } ;;
   "") echo "fast-search: --stage screen or --stage confirm (see --help)" >&2; exit 2 ;;
   *) echo "fast-search: --stage $stage: expected screen or confirm" >&2; exit 2 ;;
 esac
+# Each stage keeps its runs apart (deploy/results/fast-search/<stage>/, with its own race.txt), so a
+# confirmed candidate's median is over the fresh seeds only, not the one it was chosen on.
+seeds_of() { case "$1" in screen) echo 100 ;; confirm) echo 200 201 202 ;; esac; }
+wall_of() { case "$1" in screen) echo 1800 ;; confirm) echo 2700 ;; esac; }
 if [ -n "$candidates" ]; then IFS=',' read -r -a list <<< "$candidates"; else list=("${all[@]}"); fi
 for c in "${list[@]}"; do
   flags "$c" >/dev/null || { echo "fast-search: --candidates: unknown candidate $c (${all[*]})" >&2; exit 2; }
 done
-results=deploy/results/fast-search
+results_root=deploy/results/fast-search
 if ((status)); then
+  stages=(screen confirm); [ "$stage" = all ] || stages=("$stage")
   for c in "${list[@]}"; do
-    kept=(); missing=()
-    for s in "${seeds[@]}"; do
-      if [ -f "$results/$c-s$s/summary.json" ]; then kept+=("$s"); else missing+=("$s"); fi
+    line="fast-search: $c ($(flags "$c")):"
+    for st in "${stages[@]}"; do
+      kept=(); missing=()
+      for s in $(seeds_of "$st"); do
+        if [ -f "$results_root/$st/$c-s$s/summary.json" ]; then kept+=("$s"); else missing+=("$s"); fi
+      done
+      line+=" $st kept ${kept[*]:-none}, not run ${missing[*]:-none};"
     done
-    echo "fast-search: $c ($(flags "$c")): kept seeds ${kept[*]:-none}; not run ${missing[*]:-none}"
+    echo "${line%;}"
   done
   exit 0
 fi
+[ "$stage" != all ] || { echo "fast-search: --stage screen or --stage confirm (all is for --status)" >&2; exit 2; }
 if others=$(pgrep -a -f '(^|/)erher-learner (serial|train) ' 2>/dev/null) && [ -n "$others" ]; then
   echo "fast-search: another erher-learner runs here (wall time would be shared with it):" >&2
   echo "$others" >&2
@@ -108,14 +117,25 @@ bin_dir=runs/fast-search/.bin; mkdir -p "$bin_dir"
 for b in erher-learner erher-actor; do
   cp "${CARGO_TARGET_DIR:-$repo/target}/release/$b" "$bin_dir/$b.tmp" && mv "$bin_dir/$b.tmp" "$bin_dir/$b"
 done
+results="$results_root/$stage"; read -r -a seeds <<< "$(seeds_of "$stage")"; wall=$(wall_of "$stage")
+# Ctrl-C or SIGTERM: the race under way stops (and with it its launch) and so does the search.
+stopping=0; race_pid=""
+trap 'stopping=1; [ -z "$race_pid" ] || kill -TERM "$race_pid" 2>/dev/null || true' INT TERM
 for c in "${list[@]}"; do
   read -r -a f <<< "$(flags "$c")"
   for s in "${seeds[@]}"; do
     bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" --bin "$bin_dir" \
-      --max-env-steps 930000 --results "$results" "${commit[@]}" --out "runs/fast-search/$c-s$s-$(date +%Y%m%d-%H%M%S)" \
-      -- "${f[@]}" --wall-secs "$wall"
+      --max-env-steps 930000 --results "$results" "${commit[@]}" --out "runs/fast-search/$stage/$c-s$s-$(date +%Y%m%d-%H%M%S)" \
+      -- "${f[@]}" --wall-secs "$wall" &
+    race_pid=$!
+    while :; do
+      rc=0; wait "$race_pid" || rc=$?
+      kill -0 "$race_pid" 2>/dev/null || break
+    done
+    race_pid=""
+    if ((stopping || rc == 130)); then echo "fast-search: stopped by a signal" >&2; exit 130; fi
   done
 done
-echo "fast-search: every run kept so far: $results/race.txt"
+echo "fast-search: every run of the $stage kept so far: $results/race.txt"
 exit 0
 }

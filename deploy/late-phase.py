@@ -9,8 +9,9 @@ of its budget (env steps > 0.75 x budget):
 - late mean: each run's mean eval success there, then the mean over the cell's seeds;
 - between seeds: the standard deviation over seeds of those run means (the paper's spread of
   runs of different seeds; n - 1 in the denominator);
-- within runs: each run's standard deviation of its evaluations there, averaged over seeds
-  (how much a curve still jumps once it has converged).
+- within runs: each run's standard deviation of its evaluations there (the population form, n in
+  the denominator: those evaluations are all there is), averaged over seeds (how much a curve
+  still jumps once it has converged).
 Against the baseline cell: the ratio of the between-seed standard deviations and a two-sided
 permutation p of the difference in late means (every split of the pooled run means; up to
 200,000, else random splits with a fixed seed). Descriptive figures: a ratio of standard
@@ -41,8 +42,10 @@ def load(run):
     try:
         budget = tomllib.loads(cfg_path.read_text()).get("budget", {}).get("env_steps")
         rows = list(csv.DictReader(csv_path.open(newline="")))
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        die(f"{cfg_path if isinstance(e, tomllib.TOMLDecodeError) else csv_path}: {e}")
+    except tomllib.TOMLDecodeError as e:
+        die(f"{cfg_path}: {e}")
+    except OSError as e:
+        die(f"{e.filename or run}: {e.strerror}")
     points = []
     for i, r in enumerate(rows, start=2):
         if r.get("eval_complete") != "true" or r.get("eval_success", "") == "":
@@ -63,7 +66,8 @@ def perm_p(a, b, limit=200_000):
     pooled, n = a + b, len(a)
     obs = abs(statistics.fmean(a) - statistics.fmean(b))
     total = math.comb(len(pooled), n)
-    if total <= limit:
+    exact = total <= limit
+    if exact:
         splits = (list(c) for c in itertools.combinations(range(len(pooled)), n))
     else:
         rng = random.Random(0)
@@ -75,7 +79,8 @@ def perm_p(a, b, limit=200_000):
         x = [pooled[i] for i in idx]
         y = [pooled[i] for i in range(len(pooled)) if i not in chosen]
         hits += abs(statistics.fmean(x) - statistics.fmean(y)) >= obs - 1e-12
-    return hits / total
+    # Random splits: the observed split counts as one of them, so p is never 0.
+    return hits / total if exact else (hits + 1) / (total + 1)
 
 
 def main():

@@ -87,9 +87,15 @@ source deploy/cargo-features.sh
 if [ -n "$prebuilt" ]; then
   bin="$(cd "$prebuilt" && pwd)"
 else
-  erher_build release 0 --quiet --release -p erher-learner -p erher-actor --bins
+  # With `-- --listen ...` the remote transport too, as launch.sh would build it.
+  remote=0; [[ " ${extra[*]} " == *" --listen "* ]] && remote=1
+  erher_build release "$remote" --quiet --release -p erher-learner -p erher-actor --bins
   bin="${CARGO_TARGET_DIR:-$repo/target}/release"
 fi
+# Ctrl-C or SIGTERM stops the launch under way (launch.sh forwards it to its learner and actors,
+# which write their final checkpoint) and then this script, instead of going on to the next seed.
+stopping=0; launch_pid=""
+trap 'stopping=1; [ -z "$launch_pid" ] || kill -TERM "$launch_pid" 2>/dev/null || true' INT TERM
 
 finished() {  # a run that ended by itself (not by a signal)
   [ -f "$1/summary.json" ] \
@@ -100,9 +106,10 @@ finished() {  # a run that ended by itself (not by a signal)
 results_report() {
   local groups=() g d
   declare -A members=()
-  for d in "$results"/*-s[0-9]*/; do
-    [ -f "$d/summary.json" ] || continue
-    d=${d%/}; g=$(basename "$d"); g=${g%-s[0-9]*}
+  for d in "$results"/*/; do
+    d=${d%/}
+    [[ "$(basename "$d")" =~ ^(.+)-s([0-9]+)$ ]] && [ -f "$d/summary.json" ] || continue
+    g=${BASH_REMATCH[1]}
     [ -n "${members[$g]:-}" ] || groups+=("$g")
     members[$g]="${members[$g]:+${members[$g]},}$d"
   done
@@ -111,6 +118,20 @@ results_report() {
   for g in "${groups[@]}"; do args+=(--label "$g=${members[$g]}"); done
   "$bin/erher-learner" race-report --target "$target" "${args[@]}" >"$results/race.txt.tmp"
   mv "$results/race.txt.tmp" "$results/race.txt"
+}
+
+# Commits DIR, retrying while another git command (a grid's own commit) holds the index.
+commit_results() {
+  local i
+  for i in 1 2 3 4 5 6 7 8 9 10; do
+    git add -- "$results" 2>/dev/null || true
+    git diff --cached --quiet -- "$results" && return 0  # nothing new to commit
+    if git commit -q -m "race: $1 seed $2 ($task, target $target)" -- "$results" >/dev/null 2>&1; then
+      echo "race: committed $results/$1-s$2" >&2; return 0
+    fi
+    sleep 3
+  done
+  echo "race: could not commit $results/$1-s$2 (the run is kept there; commit it by hand)" >&2
 }
 
 run_group() {  # name, then extra learner flags
@@ -123,10 +144,21 @@ run_group() {  # name, then extra learner flags
       dirs+=("$kept"); continue
     fi
     echo "race: $name seed $s → $dir" >&2
-    local t0=$SECONDS
-    deploy/launch.sh --task "$task" "${config_args[@]}" --seed "$s" --actors "$actors" --target-success "$target" \
-      --env-steps "$max_steps" --run-dir "$dir" --no-render --bin "$bin" "$@" "${extra[@]}" >"$dir.launch.log" 2>&1 \
-      || echo "race: $name seed $s: launch.sh failed (see $dir.launch.log)" >&2
+    local t0=$SECONDS rc=0
+    bash deploy/launch.sh --task "$task" "${config_args[@]}" --seed "$s" --actors "$actors" --target-success "$target" \
+      --env-steps "$max_steps" --run-dir "$dir" --no-render --bin "$bin" "$@" "${extra[@]}" >"$dir.launch.log" 2>&1 &
+    launch_pid=$!
+    # A trapped signal ends `wait` early: wait again until the launcher has really ended.
+    while :; do
+      rc=0; wait "$launch_pid" || rc=$?
+      kill -0 "$launch_pid" 2>/dev/null || break
+    done
+    launch_pid=""
+    if ((stopping || rc == 130)); then
+      echo "race: $name seed $s stopped by a signal (not kept); stopping" >&2
+      exit 130
+    fi
+    ((rc == 0)) || echo "race: $name seed $s: launch.sh failed (exit $rc; see $dir.launch.log)" >&2
     echo "race: $name seed $s took $((SECONDS - t0)) s end to end (launcher included)" >&2
     if [ -n "$kept" ]; then
       if finished "$dir"; then
@@ -135,10 +167,7 @@ run_group() {  # name, then extra learner flags
         rm -rf "$kept"; mv "$kept.tmp" "$kept"
         results_report
         echo "race: $name seed $s kept in $kept" >&2
-        if ((commit)); then
-          git add -- "$results" && git commit -q -m "race: $name seed $s ($task, target $target)" -- "$results" \
-            || echo "race: $name seed $s: git commit failed (the run is kept in $kept)" >&2
-        fi
+        ((commit)) && commit_results "$name" "$s"
         dirs+=("$kept"); continue
       fi
       echo "race: $name seed $s did not finish (cut short): not kept; it runs again from zero next time" >&2
@@ -151,7 +180,10 @@ run_group() {  # name, then extra learner flags
 
 labels=()
 run_group "$name"
-((baseline)) && run_group baseline --workers-equivalent 1 --precision fp32
+# The old 1-CPU regime with the same `--` flags: named after the group when --name is given, so a
+# search's kept baselines do not stand in for each other's.
+base_name=baseline; [ "$name" = erher ] || base_name="${name}_baseline"
+((baseline)) && run_group "$base_name" --workers-equivalent 1 --precision fp32
 "$bin/erher-learner" race-report --target "$target" "${labels[@]}" | tee "$out/race.txt"
 echo "race: report in $out/race.txt${results:+; every run kept in $results: $results/race.txt}"
 exit 0

@@ -6,7 +6,8 @@ the README quotes the committed figures instead of copying them by hand.
     deploy/readme-table.py deploy/results/paper-grid/fetch-push
 
 One row per cell in summary.csv's order: the seeds, env steps to the first and the sustained 0.9
-(median [min-max]; "not by the budget (k/n)" when a run never got there), each seed's final
+(median [min-max], ∞ for a run that never got there; "not by the budget (k/n)" when the median
+did not), each seed's final
 evaluation, the mean area under the eval curve, its difference to HER with the bootstrap 95 %
 interval, the Mann-Whitney p and the verdict. Exits 2 naming the file on missing or bad input.
 """
@@ -23,10 +24,11 @@ def die(msg):
 
 
 def steps(v):
-    """An env-step count as the README writes it: 560k, or 1.2M."""
+    """An env-step count as the README writes it: 560k, 1.2M, or ∞ for a run that never got
+    there (summarize's +∞: the range of a cell some of whose runs did not reach the level)."""
     x = float(v)
     if math.isinf(x):
-        return None
+        return "∞"
     return f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k"
 
 

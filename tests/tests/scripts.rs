@@ -460,7 +460,8 @@ fn fast_search_status_lists_the_candidates_and_bad_input_is_refused() {
 /// The README quotes the finished FetchReach grid as `deploy/readme-table.py` prints it from the
 /// committed results: every row of the table (one per cell, figures from summary.csv and each
 /// run's summary.json) is in the README as it is; a results folder without summary.csv is
-/// refused naming the file (exit 2).
+/// refused naming the file (exit 2); a cell only some of whose runs reached 0.9 shows ∞ at the
+/// top of its range (hand-made summary.csv).
 #[test]
 fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
     let root = erher_tests::workspace_root();
@@ -483,6 +484,33 @@ fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("summary.csv"), "{err}");
+
+    // A cell two of whose three runs reached 0.9: a finite median, ∞ at the top of its range.
+    let cols = "group,seeds,reached_0_9,sustained_0_9,first_0_9_median,first_0_9_min,first_0_9_max,\
+                sustained_0_9_median,sustained_0_9_min,sustained_0_9_max,auc_mean,baseline,auc_diff_mean,\
+                auc_diff_ci_low,auc_diff_ci_high,mann_whitney_p,verdict";
+    let csv = format!(
+        "{cols}\nHER,0 1,2,2,500000,400000,600000,560000,560000,560000,0.4,,,,,,\n\
+         X,0 1 2,2,0,600000,440000,inf,inf,inf,inf,0.3,HER,-0.1,-0.2,0.05,0.4,not separable at n=3/2 seeds\n"
+    );
+    std::fs::write(tmp.path().join("summary.csv"), csv).unwrap();
+    for (run, fin) in [("HER-s0", 1.0), ("HER-s1", 1.0), ("X-s0", 1.0), ("X-s1", 0.9), ("X-s2", 0.5)] {
+        std::fs::create_dir(tmp.path().join(run)).unwrap();
+        std::fs::write(tmp.path().join(run).join("summary.json"), format!("{{\"final_eval_success\": {fin}}}"))
+            .unwrap();
+    }
+    let o = Command::new("python3").arg(root.join("deploy/readme-table.py")).arg(tmp.path()).output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<&str> = out.lines().skip(2).collect();
+    assert_eq!(
+        rows,
+        [
+            "| HER | 0, 1 | 500k [400k–600k] | 560k [560k–560k] | 1.0, 1.0 | 0.400 | (baseline) |  |  |",
+            "| `X` | 0, 1, 2 | 600k [440k–∞] (2/3) | not by the budget (0/3) | 1.0, 0.9, 0.5 | 0.300 | −0.100 [−0.200, +0.050] | 0.400 | not separable at n=3/2 seeds |",
+        ],
+        "{out}"
+    );
 }
 
 /// `deploy/late-phase.py` (the paper's variance claim) on hand-made runs of budget 400 with

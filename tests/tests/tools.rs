@@ -552,39 +552,47 @@ fn experiment_runs_a_short_serial_grid_and_summarizes_it() {
     }
 }
 
-/// `--slots DIR:1`: two grids started side by side (each would run 2 at a time on its own) share
-/// one slot, so their three runs run one after another: each starts (its config.toml) after the
-/// one before it ended (its summary.json), and the grid that waited says so.
+/// `--slots DIR:1`: two grids share one slot. Grid A (two runs, one at a time) starts first;
+/// grid B (one run) starts once A's first run is under way, so B must wait, and it waits before
+/// A asks for its second slot: first come, first served, B's run comes between A's two. No two
+/// runs overlap (each starts, its config.toml, after the one before it ended, its summary.json).
+/// Without the slots A and B would run at once; without the waiters A would take its second slot
+/// the moment its first run ended.
 #[test]
-fn two_grids_sharing_one_slot_never_run_at_once() {
-    erher_tests::learner_bin().unwrap();
+fn two_grids_sharing_one_slot_run_one_at_a_time_first_come_first_served() {
+    let (learner, _) = erher_tests::runtime_bins().unwrap();
+    let bin = learner.parent().unwrap().to_path_buf();
     let tmp = tempfile::tempdir().unwrap();
     let slots = format!("{}:1", tmp.path().join("slots").display());
-    let spawn = |cells: &str, out: &Path| {
+    let spawn = |cells: &str, out: &Path, budget: &str| {
         let root = erher_tests::workspace_root();
         let mut cmd = Command::new("bash");
         cmd.arg(root.join("deploy/experiment.sh"))
-            .args(["--task", "fetch-reach", "--seeds", "1", "--cells", cells, "--budget", "1000", "--no-render"])
-            .args(["--set", "ddpg.hidden=64", "--slots", &slots])
+            .args(["--task", "fetch-reach", "--seeds", "1", "--cells", cells, "--budget", budget, "--no-render"])
+            .args(["--set", "ddpg.hidden=64", "--jobs", "1", "--slots", &slots])
+            .arg("--bin")
+            .arg(&bin)
             .arg("--out")
             .arg(out)
-            .env("ERHER_SLOT_POLL_SECS", "1")
+            .env("ERHER_SLOT_POLL_SECS", "0.5")
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped());
-        if erher_tests::debug_build() {
-            cmd.arg("--debug");
-        }
-        if let Some(target) = erher_tests::profile_dir().and_then(|p| p.parent().map(PathBuf::from)) {
-            cmd.env("CARGO_TARGET_DIR", target);
-        }
         cmd.spawn().unwrap()
     };
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let ga = spawn("HER,paper:0.3", &a);
-    let gb = spawn("HER", &b);
+    // A's first run long enough (3,000 env steps) for B to start and wait while it runs.
+    let ga = spawn("HER,paper:0.3", &a, "3000");
+    let t0 = std::time::Instant::now();
+    while !a.join("HER-s0/config.toml").exists() {
+        assert!(t0.elapsed() < std::time::Duration::from_secs(120), "grid A's first run never started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let gb = spawn("HER", &b, "1000");
     let (oa, ob) = (ga.wait_with_output().unwrap(), gb.wait_with_output().unwrap());
-    let logs = format!("{}{}", String::from_utf8_lossy(&oa.stderr), String::from_utf8_lossy(&ob.stderr));
+    let (la, lb) = (String::from_utf8_lossy(&oa.stderr).into_owned(), String::from_utf8_lossy(&ob.stderr).into_owned());
+    let logs = format!("A:\n{la}\nB:\n{lb}");
     assert!(oa.status.success() && ob.status.success(), "{logs}");
+    assert!(lb.contains("waiting for a free slot") && lb.contains("(slots: 1, per run: 1)"), "{logs}");
     let mut spans: Vec<(std::time::SystemTime, std::time::SystemTime, String)> =
         [a.join("HER-s0"), a.join("ER_paper_0.3-s0"), b.join("HER-s0")]
             .iter()
@@ -594,7 +602,17 @@ fn two_grids_sharing_one_slot_never_run_at_once() {
     for w in spans.windows(2) {
         assert!(w[1].0 >= w[0].1, "{} started before {} ended:\n{logs}", w[1].2, w[0].2);
     }
-    assert!(logs.contains("waiting for a free slot") && logs.contains("sharing 1 slots"), "{logs}");
+    let order: Vec<&str> = spans.iter().map(|s| s.2.as_str()).collect();
+    let want = [a.join("HER-s0"), b.join("HER-s0"), a.join("ER_paper_0.3-s0")].map(|p| p.display().to_string());
+    assert_eq!(order, want, "{logs}");
+    assert!(
+        !tmp.path().join("slots").read_dir().unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with("wait-")),
+        "a waiter file was left"
+    );
 }
 
 /// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
@@ -647,7 +665,8 @@ fn experiment_runs_a_short_distributed_grid() {
         assert!(run.join("actor-0.log").exists(), "{name}");
         // launch.sh ran the grid's own copy of the binaries (its --bin), not a fresh build.
         let log = std::fs::read_to_string(out.join(format!("{name}.out"))).unwrap();
-        let bin = out.join(".bin").canonicalize().unwrap();
+        // The path as experiment.sh writes it (`cd` + `pwd`: logical, symlinks kept).
+        let bin = out.join(".bin");
         assert!(log.contains(&format!("the binaries in {} (--bin", bin.display())), "{name}: {log}");
     }
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
