@@ -14,8 +14,9 @@
 # (its newest epoch, last evaluation and the env steps it resumes from) or not started, and the env
 # steps left (deploy/experiment.sh --status). --slots DIR[:K] shares the machine with another grid
 # given the same DIR (deploy/experiment.sh --slots): start the HandReach pilot and FetchPush as two
-# processes with `--slots runs/paper-grid/.slots` and the pilot takes a core as soon as one is
-# free, FetchPush the other, and both cores once the pilot is done.
+# processes with `--slots runs/paper-grid/.slots`, the pilot first: it takes a core, FetchPush the
+# other, and FetchPush both once the pilot is done (a grid that waits for a slot gets the next one
+# freed, first come, first served).
 # The cells and budgets are the issue's, in its order:
 #   fetch-reach           20,000 env steps, 5 seeds: HER; paper 0.1 0.2 0.3; code 0.1 0.2 0.3 0.4
 #   fetch-push           800,000 env steps: HER, paper 0.2, code 0.2 (5 seeds); paper 0.3,
