@@ -14,9 +14,8 @@
 # runs the erher-learner and erher-actor in DIR instead and builds nothing (deploy/experiment.sh
 # passes its grid's own copy, so that an edit or rebuild while a grid runs changes none of its
 # runs, resumed ones included).
-# Forwards Ctrl-C/SIGTERM to every child (and exits 130 after such a stop), restarts an actor that
-# dies (with backoff 1, 2, 4, 8, 16 s; gives up at the 6th death within 30 s of its start), exits
-# non-zero if any part failed,
+# Forwards Ctrl-C/SIGTERM to every child, restarts an actor that dies (with backoff 1, 2, 4, 8,
+# 16 s; gives up at the 6th death within 30 s of its start), exits non-zero if any part failed,
 # and removes the run's shared memory. At the end it plots RUN/curve.png and renders 3 episodes
 # of the trained policy into RUN/policy.gif (unless --no-render).
 # --listen also takes actors on other machines over Zenoh (nothing listens without it): it makes
@@ -140,8 +139,7 @@ stop_all() {
   stopping=1
   for p in "${actor_pid[@]}" $learner_pid; do kill -TERM "$p" 2>/dev/null || true; done
 }
-signalled=0
-trap 'echo "launch: stopping (signal)" >&2; signalled=1; stop_all' INT TERM
+trap 'echo "launch: stopping (signal)" >&2; stop_all' INT TERM
 
 if [ -n "$resume" ]; then
   "$bin/erher-learner" train --resume "$resume" --run-id "$run_id" "${remote_args[@]}" "${learner_args[@]}" 8<&- &
@@ -255,8 +253,7 @@ if [ -f "$run_dir/summary.json" ]; then
   esac
   echo "launch: done ($why): $(field env_steps) env steps in $(field wall_secs | cut -d. -f1) s, final eval success $(field final_eval_success)"
 fi
-# A stop by a signal exits 130 (as a shell's Ctrl-C would), so that a script looping over launches
-# (deploy/race.sh) stops instead of starting the next; the run resumes with --resume.
-if ((signalled && !failed)); then exit 130; fi
+# A stop by a signal is not a failure of the run (exit 0; it resumes with --resume): a script
+# looping over launches tells it by the summary's stop_reason (deploy/race.sh does).
 exit $failed
 }

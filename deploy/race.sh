@@ -154,7 +154,7 @@ run_group() {  # name, then extra learner flags
       kill -0 "$launch_pid" 2>/dev/null || break
     done
     launch_pid=""
-    if ((stopping || rc == 130)); then
+    if ((stopping || rc == 130)) || grep -Eq '"stop_reason": *"signal"' "$dir/summary.json" 2>/dev/null; then
       echo "race: $name seed $s stopped by a signal (not kept); stopping" >&2
       exit 130
     fi
