@@ -499,9 +499,7 @@ fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
         std::fs::write(tmp.path().join(run).join("summary.json"), format!("{{\"final_eval_success\": {fin}}}"))
             .unwrap();
     }
-    let o = Command::new("python3").arg(root.join("deploy/readme-table.py")).arg(tmp.path()).output().unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = table_of("deploy/readme-table.py", tmp.path());
     let rows: Vec<&str> = out.lines().skip(2).collect();
     assert_eq!(
         rows,
@@ -511,6 +509,14 @@ fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
         ],
         "{out}"
     );
+}
+
+/// What a results-table tool of `deploy/` (a Python script taking a results folder) prints,
+/// after checking that it succeeded.
+fn table_of(script: &str, dir: &std::path::Path) -> String {
+    let o = Command::new("python3").arg(erher_tests::workspace_root().join(script)).arg(dir).output().unwrap();
+    assert!(o.status.success(), "{script}: {}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
 /// `deploy/late-phase.py` (the paper's variance claim) on hand-made runs of budget 400 with
@@ -541,9 +547,7 @@ fn late_phase_gives_hand_computed_spreads_and_a_permutation_p() {
     for s in 0..3 {
         write(&format!("X-s{s}"), [0.0; 4]);
     }
-    let o = Command::new("python3").arg(root.join("deploy/late-phase.py")).arg(tmp.path()).output().unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = table_of("deploy/late-phase.py", tmp.path());
     let rows: Vec<&str> = out.lines().skip(2).collect();
     assert_eq!(
         rows,
