@@ -39,8 +39,8 @@
 # until its last process ends, so grids started side by side (FetchPush and the HandReach pilot,
 # say) never run more than K slots' worth at once. First come, first served: a grid waiting for
 # slots registers in DIR, and another grid does not start a run while an earlier waiter (a live
-# process) is still waiting, so the waiter gets the next slot freed, within its poll (20 s, or
-# ERHER_SLOT_POLL_SECS).
+# process, the same one: its boot id and start time are in the file) is still waiting, so the
+# waiter gets the next slot freed, within its poll (20 s, or ERHER_SLOT_POLL_SECS).
 # --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
 # (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
 # the env steps its newest checkpoint resumes from) or not started, then the env steps left.
@@ -370,8 +370,23 @@ say "$task: $total $( ((total == 1)) && echo run || echo runs), $((total - ${#qu
 # With --slots: takes per_run free slots (each a lock on its own descriptor, which the run's
 # processes inherit, so the lock lasts until the last of them ends), or none at all. A grid that
 # finds none registers as a waiter (DIR/wait-<pid>, its mtime the time it started waiting); a
-# grid yields to any earlier waiter that is still alive.
+# grid yields to any earlier waiter that is still alive. A waiter file holds its process's boot
+# id and start time (/proc/PID/stat's field 22), so a grid killed without cleaning up (SIGKILL, a
+# reboot) leaves a file that counts as gone even when its PID now belongs to another process.
 held=(); waiter=""
+# A process's identity beyond its PID: the boot id and its start time in clock ticks since boot.
+proc_stamp() {
+  local stat boot
+  stat=$(cat "/proc/$1/stat" 2>/dev/null) && boot=$(cat /proc/sys/kernel/random/boot_id 2>/dev/null) || return 1
+  stat=${stat##*) }   # the fields after the command name (which may hold spaces and parentheses)
+  # shellcheck disable=SC2086
+  set -- $stat        # now $1 is field 3 (the state), so field 22 is $20
+  echo "$boot ${20}"
+}
+waiter_alive() {
+  local want have
+  want=$(cat "$1" 2>/dev/null) && have=$(proc_stamp "${1##*/wait-}") && [ "$want" = "$have" ]
+}
 take_slots() {
   held=()
   ((slot_count)) || return 0
@@ -379,7 +394,7 @@ take_slots() {
   [ -n "$waiter" ] && mine=$waiter
   for w in "$slot_dir"/wait-*; do
     [ -e "$w" ] && [ "$w" != "$mine" ] || continue
-    if ! kill -0 "${w##*/wait-}" 2>/dev/null; then rm -f "$w"; continue; fi   # its grid is gone
+    if ! waiter_alive "$w"; then rm -f "$w"; continue; fi   # its grid is gone
     if [ -z "$mine" ] || [ "$w" -ot "$mine" ]; then wait_for_slot; return 1; fi
   done
   for ((i = 0; i < slot_count && ${#held[@]} < per_run; i++)); do
@@ -394,7 +409,10 @@ take_slots() {
 }
 wait_for_slot() {
   [ -n "$waiter" ] && return 0
-  waiter="$slot_dir/wait-$$"; touch "$waiter"
+  # Written whole under a name the others skip, then renamed: no grid reads it half-written.
+  proc_stamp $$ > "$slot_dir/.wait-$$" && mv -f "$slot_dir/.wait-$$" "$slot_dir/wait-$$" \
+    || die "--slots: cannot register as a waiter in $slot_dir"
+  waiter="$slot_dir/wait-$$"
 }
 # The grid's own copies of the slot descriptors: closed once the run holds them (or on failure).
 drop_slots() { local fd; for fd in "${held[@]}"; do exec {fd}>&-; done; held=(); }

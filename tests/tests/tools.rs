@@ -615,6 +615,87 @@ fn two_grids_sharing_one_slot_run_one_at_a_time_first_come_first_served() {
     );
 }
 
+/// A waiter file is a live grid only while its PID is the same process: a file left by a grid
+/// that died uncleanly, its PID since taken by another process (a `sleep` here), holds another
+/// start time, so a grid sharing the slot ignores it, removes it and runs. A file with the
+/// `sleep`'s true stamp counts as an earlier waiter: the grid registers and waits (its own
+/// `wait-<pid>` appears) until that process ends, then runs. Without the stamp (a bare `kill -0`)
+/// the first grid would wait for the `sleep` too.
+#[test]
+fn a_waiter_file_whose_pid_was_reused_does_not_hold_a_slot() {
+    use std::time::{Duration, Instant};
+    let (learner, _) = erher_tests::runtime_bins().unwrap();
+    let bin = learner.parent().unwrap().to_path_buf();
+    let tmp = tempfile::tempdir().unwrap();
+    let slot_dir = tmp.path().join("slots");
+    std::fs::create_dir(&slot_dir).unwrap();
+    let stamp = |pid: u32| {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+        let rest = &stat[stat.rfind(") ").unwrap() + 2..];
+        let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap();
+        format!("{} {}\n", boot.trim(), rest.split(' ').nth(19).unwrap())
+    };
+    let grid = |out: &Path| {
+        let root = erher_tests::workspace_root();
+        Command::new("bash")
+            .arg(root.join("deploy/experiment.sh"))
+            .args(["--task", "fetch-reach", "--seeds", "1", "--cells", "HER", "--budget", "1000", "--no-render"])
+            .args(["--set", "ddpg.hidden=64", "--jobs", "1"])
+            .arg("--slots")
+            .arg(format!("{}:1", slot_dir.display()))
+            .arg("--bin")
+            .arg(&bin)
+            .arg("--out")
+            .arg(out)
+            .env("ERHER_SLOT_POLL_SECS", "0.2")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let finish = |mut child: std::process::Child, what: &str| {
+        let t0 = Instant::now();
+        while child.try_wait().unwrap().is_none() {
+            if t0.elapsed() > Duration::from_secs(150) {
+                child.kill().unwrap();
+                panic!("{what}: the grid never finished (waiting for a waiter that is gone?)");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let o = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert!(o.status.success(), "{what}:\n{err}");
+        err
+    };
+    let mut other = Command::new("sleep").arg("300").spawn().unwrap();
+    let fake = slot_dir.join(format!("wait-{}", other.id()));
+
+    // A stale file: the PID is alive, its start time is not the file's.
+    std::fs::write(&fake, format!("{}", stamp(other.id()).replace(' ', " 1"))).unwrap();
+    let err = finish(grid(&tmp.path().join("a")), "stale waiter");
+    assert!(!err.contains("waiting for a free slot"), "{err}");
+    assert!(!fake.exists(), "the stale waiter file was kept");
+    assert!(tmp.path().join("a/HER-s0/summary.json").exists(), "{err}");
+
+    // The same PID with its true stamp: an earlier waiter, alive until the sleep ends.
+    std::fs::write(&fake, stamp(other.id())).unwrap();
+    let g = grid(&tmp.path().join("b"));
+    let mine = slot_dir.join(format!("wait-{}", g.id()));
+    let t0 = Instant::now();
+    while !mine.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the grid did not register as a waiter");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(!tmp.path().join("b/HER-s0/config.toml").exists(), "a run started before the earlier waiter went");
+    other.kill().unwrap();
+    other.wait().unwrap();
+    let err = finish(g, "live waiter");
+    assert!(err.contains("waiting for a free slot"), "{err}");
+    assert!(tmp.path().join("b/HER-s0/summary.json").exists(), "{err}");
+    assert!(!fake.exists() && !mine.exists(), "a waiter file was left");
+}
+
 /// On a terminal (a pseudo-terminal from `script`), `serial` draws the live progress line: steps
 /// against the budget and the latest epoch's success rates and rates. The log file gets the
 /// same tracing lines without the bar.
