@@ -457,28 +457,76 @@ fn fast_search_status_lists_the_candidates_and_bad_input_is_refused() {
     }
 }
 
-/// The README quotes the finished FetchReach grid as `deploy/readme-table.py` prints it from the
-/// committed results: every row of the table (one per cell, figures from summary.csv and each
-/// run's summary.json) is in the README as it is; a results folder without summary.csv is
-/// refused naming the file (exit 2); a cell only some of whose runs reached 0.9 shows ∞ at the
-/// top of its range (hand-made summary.csv).
+/// The README's grid tables are what the committed runs give, for the seeds each row names: for
+/// every task block of "Reproducing Table I and Fig. 3" (FetchReach, FetchPush, ...), its runs of
+/// those seeds (`deploy/results/paper-grid/<task>/<label>-s<seed>/`, linked into a fresh folder)
+/// are summarized again (`erher-learner summarize --baseline HER`, what the grid runs) and
+/// `deploy/readme-table.py` and `deploy/late-phase.py` on that folder must print the README's
+/// rows as they are. So a table may lag a grid still running (its seeds column says which runs it
+/// covers) but never misquote them. At least FetchReach's and FetchPush's tables are checked.
 #[test]
-fn the_readme_quotes_the_fetch_reach_grid_as_the_committed_results_give_it() {
+fn the_readmes_grid_tables_are_what_the_committed_runs_of_their_seeds_give() {
     let root = erher_tests::workspace_root();
-    let o = Command::new("python3")
-        .arg(root.join("deploy/readme-table.py"))
-        .arg(root.join("deploy/results/paper-grid/fetch-reach"))
-        .output()
-        .unwrap();
-    let table = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let lines: Vec<&str> = table.lines().collect();
-    assert_eq!(lines.len(), 2 + 8, "a header, a rule and the 8 cells:\n{table}");
-    assert!(lines[3].starts_with("| `ER_paper_0.1` | 0, 1, 2, 3, 4 | "), "{table}");
+    let learner = erher_tests::learner_bin().unwrap();
     let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
-    for l in &lines {
-        assert!(readme.contains(l), "the README's FetchReach table lacks (or differs from) this row:\n{l}");
+    let section = &readme[readme.find("## Reproducing Table I and Fig. 3").unwrap()..];
+    let section = &section[..section[3..].find("\n## ").map_or(section.len(), |i| i + 3)];
+    // The Markdown table (header, rule and rows, indentation trimmed) that starts with `header` in `block`.
+    let table = |block: &str, header: &str| -> Option<Vec<String>> {
+        let mut lines = block.lines().map(str::trim).skip_while(|l| !l.starts_with(header));
+        let head = lines.next()?.to_string();
+        let rows = lines.take_while(|l| l.starts_with('|')).map(String::from);
+        Some(std::iter::once(head).chain(rows).collect())
+    };
+    let mut checked = Vec::new();
+    for (bullet, task) in [
+        ("- **FetchReach", "fetch-reach"),
+        ("- **FetchPush", "fetch-push"),
+        ("- **HandReach", "hand-reach"),
+        ("- **FetchPickAndPlace", "fetch-pick-and-place"),
+    ] {
+        let Some(at) = section.find(bullet) else { continue };
+        let block = &section[at..];
+        let block = &block[..block[1..].find("\n- ").map_or(block.len(), |i| i + 1)];
+        let Some(main) = table(block, "| cell | seeds | first 0.9") else { continue };
+        let results = root.join("deploy/results/paper-grid").join(task);
+        let tmp = tempfile::tempdir().unwrap();
+        let mut args = vec!["summarize".to_string(), "--out".to_string(), tmp.path().display().to_string()];
+        for row in &main[2..] {
+            let cols: Vec<&str> = row.split('|').map(str::trim).collect();
+            let label = cols[1].trim_matches('`');
+            let mut dirs = Vec::new();
+            for seed in cols[2].split(", ") {
+                let run = format!("{label}-s{seed}");
+                assert!(results.join(&run).is_dir(), "README {task}: {run} is not in {}", results.display());
+                std::os::unix::fs::symlink(results.join(&run), tmp.path().join(&run)).unwrap();
+                dirs.push(tmp.path().join(&run).display().to_string());
+            }
+            args.extend(["--label".to_string(), format!("{label}={}", dirs.join(","))]);
+        }
+        args.extend(["--baseline".into(), "HER".into()]);
+        let o = Command::new(&learner).args(&args).output().unwrap();
+        assert!(o.status.success(), "summarize {task}: {}", String::from_utf8_lossy(&o.stderr));
+        let got: Vec<String> = table_of("deploy/readme-table.py", tmp.path()).lines().map(String::from).collect();
+        assert_eq!(main, got, "README {task}: the table differs from readme-table.py on the seeds it names");
+        checked.push(format!("{task} results"));
+        if let Some(late) = table(block, "| cell | seeds | late mean") {
+            let got: Vec<String> = table_of("deploy/late-phase.py", tmp.path()).lines().map(String::from).collect();
+            assert_eq!(late, got, "README {task}: the late-phase table differs from late-phase.py on those seeds");
+            checked.push(format!("{task} late phase"));
+        }
     }
+    for want in ["fetch-reach results", "fetch-push results", "fetch-push late phase"] {
+        assert!(checked.iter().any(|c| c == want), "no {want} table found in the README; checked {checked:?}");
+    }
+}
+
+/// `deploy/readme-table.py`: a results folder without summary.csv is refused naming the file
+/// (exit 2); a cell only some of whose runs reached 0.9 shows ∞ at the top of its range
+/// (hand-made summary.csv).
+#[test]
+fn readme_table_refuses_a_folder_without_a_summary_and_marks_runs_that_never_got_there() {
+    let root = erher_tests::workspace_root();
     let tmp = tempfile::tempdir().unwrap();
     let o = Command::new("python3").arg(root.join("deploy/readme-table.py")).arg(tmp.path()).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
