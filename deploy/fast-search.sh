@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Issue 27's search for a fast FetchPush config: wall time to the first eval >= 0.9 on this
-# machine (1 actor and the learner, deploy/race.sh), one candidate setting after another, each
+# machine (the learner and 1 actor, 2 for her_u20_h128_a2; deploy/race.sh), one candidate setting after another, each
 # run kept in deploy/results/fast-search/<candidate>-s<seed>/ and committed as it finishes.
 #
 #   deploy/fast-search.sh --stage screen [--candidates a,b,...] [--ranked SPEC] [--no-commit]
@@ -29,6 +29,9 @@
 #   her_h128       ddpg.hidden = 128 (~3.5x fewer FLOPs per sample than 256)
 #   her_polyak09   ddpg.polyak = 0.9 (targets follow twice as fast as 0.95)
 #   her_u20_h128   updates_per_cycle = 20 and hidden = 128
+#   her_u20_h128_a2  the same with 2 actors (added later on 2026-12-22, still before any run:
+#                  at ~37 MFLOP of learning per env step the learner needs less than the actor's
+#                  0.87 ms of MuJoCo per env step, so one actor would leave a core half idle)
 #   ranked         the best ranked cell of the paper grid (--ranked SPEC: paper:X or code:X;
 #                  default code:0.2, the released code's rule at 0.2), otherwise as `her`
 set -euo pipefail
@@ -48,7 +51,7 @@ while (($#)); do
     *) echo "fast-search: unknown flag $1 (see --help)" >&2; exit 2 ;;
   esac
 done
-all=(her her_u20 her_u10 her_w4 her_w16 her_h128 her_polyak09 her_u20_h128 ranked)
+all=(her her_u20 her_u10 her_w4 her_w16 her_h128 her_polyak09 her_u20_h128 her_u20_h128_a2 ranked)
 # The learner flags of a candidate (after race.sh's `--`).
 flags() {
   case "$1" in
@@ -59,11 +62,13 @@ flags() {
     her_w16) echo "--threshold none --workers-equivalent 16" ;;
     her_h128) echo "--threshold none --set ddpg.hidden=128" ;;
     her_polyak09) echo "--threshold none --set ddpg.polyak=0.9" ;;
-    her_u20_h128) echo "--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128" ;;
+    her_u20_h128|her_u20_h128_a2) echo "--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128" ;;
     ranked) echo "--rule $rule_name --threshold $ranked_x" ;;
     *) return 1 ;;
   esac
 }
+# The actors of a candidate (race.sh --actors): one, but for the two-actor candidate.
+actors_of() { case "$1" in *_a2) echo 2 ;; *) echo 1 ;; esac; }
 [[ "$ranked" =~ ^(paper|code):([0-9]*\.?[0-9]+)$ ]] \
   || { echo "fast-search: --ranked $ranked: expected paper:X or code:X (e.g. code:0.2)" >&2; exit 2; }
 ranked_x=${BASH_REMATCH[2]}; rule_name=paper; [ "${BASH_REMATCH[1]}" = code ] && rule_name=released-code
@@ -88,7 +93,7 @@ results_root=deploy/results/fast-search
 if ((status)); then
   stages=(screen confirm); [ "$stage" = all ] || stages=("$stage")
   for c in "${list[@]}"; do
-    line="fast-search: $c ($(flags "$c")):"
+    n=$(actors_of "$c"); line="fast-search: $c ($(flags "$c")$( ((n == 1)) || echo "; $n actors")):"
     for st in "${stages[@]}"; do
       kept=(); missing=()
       for s in $(seeds_of "$st"); do
@@ -124,7 +129,7 @@ trap 'stopping=1; [ -z "$race_pid" ] || kill -TERM "$race_pid" 2>/dev/null || tr
 for c in "${list[@]}"; do
   read -r -a f <<< "$(flags "$c")"
   for s in "${seeds[@]}"; do
-    bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" --bin "$bin_dir" \
+    bash deploy/race.sh --task fetch-push --target 0.9 --seeds 1 --first-seed "$s" --name "$c" --bin "$bin_dir" --actors "$(actors_of "$c")" \
       --max-env-steps 930000 --results "$results" "${commit[@]}" --out "runs/fast-search/$stage/$c-s$s-$(date +%Y%m%d-%H%M%S)" \
       -- "${f[@]}" --wall-secs "$wall" &
     race_pid=$!
