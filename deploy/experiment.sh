@@ -43,7 +43,8 @@
 # waiter gets the next slot freed, within its poll (20 s, or ERHER_SLOT_POLL_SECS).
 # --status (with --out DIR) runs, builds and writes nothing: it prints each run of the grid as done
 # (its final eval; from DIR or --results), in progress (its newest epoch and last evaluation, and
-# the env steps its newest checkpoint resumes from) or not started, then the env steps left.
+# the env steps its newest checkpoint resumes from) or not started, then the env steps left and
+# the time they take, one run at a time, at the pace of the runs in progress' newest epochs.
 # Exits 2 on bad flags, 1 if any run failed (after summarizing the runs that finished).
 set -euo pipefail
 # The whole script is one brace group, read before it runs: editing this file while a grid runs
@@ -208,7 +209,7 @@ json_num() { sed -n "s/.*\"$2\": *\([0-9.eE+-]*\).*/\1/p" "$1" | head -n1; }
 if ((status)); then
   [ -n "$status_out" ] || die "--status needs --out DIR (the grid's runs folder)"
   b=${budget:-$(sed -n 's/^env_steps *= *\([0-9_]*\).*/\1/p' "$config" | tr -d _ | tail -n1)}
-  n_done=0; n_prog=0; n_new=0; left=0; total=0
+  n_done=0; n_prog=0; n_new=0; left=0; total=0; pace_steps=""; pace_secs=""
   echo "experiment: $task, runs in $out${results:+, results in $results}, budget ${b:-unknown} env steps per run"
   for ((s = first_seed; s < first_seed + seeds; s++)); do
     for l in "${labels[@]}"; do
@@ -223,19 +224,26 @@ if ((status)); then
         n_prog=$((n_prog + 1))
         ck=$(compgen -G "$out/$name/checkpoint/ckpt-*.erher" | sed 's/.*ckpt-0*\([0-9][0-9]*\)\.erher$/\1/' | sort -n | tail -n1 || true)
         # The newest row, and the env steps of the row whose updates match the newest checkpoint.
-        read -r epoch steps ev from < <(awk -F, -v ck="${ck:-none}" '
+        # Also the newest epoch's pace: its env steps and wall seconds since the row before.
+        read -r epoch steps ev from ds dw < <(awk -F, -v ck="${ck:-none}" '
           NR == 1 { for (i = 1; i <= NF; i++) c[$i] = i; next }
-          { e = $c["epoch"]; st = $c["env_steps"]; if ($c["eval_success"] != "") v = $c["eval_success"]
+          { ds = $c["env_steps"] - st; dw = $c["wall_secs"] - w; w = $c["wall_secs"]
+            e = $c["epoch"]; st = $c["env_steps"]; if ($c["eval_success"] != "") v = $c["eval_success"]
             if ($c["updates"] == ck) r = st }
-          END { print (e == "" ? "none" : e), st + 0, (v == "" ? "none" : v), (r == "" ? "none" : r) }' \
-          "$out/$name/metrics.csv" 2>/dev/null || echo none 0 none none)
+          END { if (NR < 3 || dw <= 0) { ds = 0; dw = 0 }
+                print (e == "" ? "none" : e), st + 0, (v == "" ? "none" : v), (r == "" ? "none" : r), ds, dw }' \
+          "$out/$name/metrics.csv" 2>/dev/null || echo none 0 none none 0 0)
+        pace=""
+        if [ "$dw" != 0 ]; then
+          pace=" ($ds in the last epoch's $(printf '%.0f' "$dw") s)"; pace_steps+=" $ds"; pace_secs+=" $dw"
+        fi
         if [ "$from" != none ]; then resume="$from env steps"
         elif [ -n "$ck" ]; then resume="a checkpoint newer than its rows"; from=0
         else resume="nothing (no checkpoint: it starts again)"; from=0; fi
         if [ "$epoch" = none ]; then
           printf '  %-22s in progress  no epoch finished yet; resumes from %s\n' "$name" "$resume"
         else
-          printf '  %-22s in progress  epoch %s, %s env steps, last eval %s; resumes from %s\n' "$name" "$epoch" "$steps" "$ev" "$resume"
+          printf '  %-22s in progress  epoch %s, %s env steps%s, last eval %s; resumes from %s\n' "$name" "$epoch" "$steps" "$pace" "$ev" "$resume"
         fi
         [ -z "$b" ] || left=$((left + b - from))
       else
@@ -245,7 +253,15 @@ if ((status)); then
       fi
     done
   done
-  echo "experiment: $total $( ((total == 1)) && echo run || echo runs): $n_done done, $n_prog in progress, $n_new not started${b:+; $left env steps left}"
+  # The time left at the pace of the runs in progress (each run's own; runs side by side share it).
+  eta=""
+  if [ -n "$b" ] && [ -n "$pace_steps" ] && ((left > 0)); then
+    eta=$(awk -v s="$pace_steps" -v w="$pace_secs" -v left="$left" 'BEGIN {
+      n = split(s, a, " "); split(w, b, " "); for (i = 1; i <= n; i++) { ts += a[i]; tw += b[i] }
+      r = ts / tw; t = left / r
+      printf ", ~%s of one run at a time at the last epochs\x27 %.0f env steps/s per run", (t < 3600 ? sprintf("%d min", int(t / 60 + 0.999)) : sprintf("%.1f h", t / 3600)), r }')
+  fi
+  echo "experiment: $total $( ((total == 1)) && echo run || echo runs): $n_done done, $n_prog in progress, $n_new not started${b:+; $left env steps left}$eta"
   exit 0
 fi
 

@@ -381,8 +381,9 @@ fn experiment_rejects_bad_flags_with_exit_2() {
 
 /// `--status` reads a grid's folders and runs nothing: a run finished in the runs folder or only
 /// in the results (a replaced machine) is done, one with rows but a signal stop is in progress
-/// from its newest checkpoint's row (by its update count), one without a folder is not started;
-/// the env steps left are the budget minus where each run resumes.
+/// from its newest checkpoint's row (by its update count), with its newest epoch's pace, one
+/// without a folder is not started; the env steps left are the budget minus where each run
+/// resumes, and the time they take at that pace.
 #[test]
 fn experiment_status_reports_each_run_and_the_env_steps_left_without_running_anything() {
     let tmp = tempfile::tempdir().unwrap();
@@ -430,10 +431,17 @@ fn experiment_status_reports_each_run_and_the_env_steps_left_without_running_any
     // checkpoint is 80 updates, epoch 1's row.
     assert_eq!(
         words(line("HER-s1")),
-        "in progress epoch 2, 1500 env steps, last eval 0.4; resumes from 1000 env steps"
+        "in progress epoch 2, 1500 env steps (500 in the last epoch's 1 s), last eval 0.4; resumes from 1000 env steps"
     );
     assert_eq!(words(line("ER_paper_0.3-s1")), "not started");
-    assert!(so.contains("4 runs: 2 done, 1 in progress, 1 not started; 5000 env steps left"), "{so}");
+    // 5,000 env steps left at HER-s1's newest pace, 500 env steps in 1 s: 10 s, shown as a minute.
+    assert!(
+        so.contains(
+            "4 runs: 2 done, 1 in progress, 1 not started; 5000 env steps left, \
+             ~1 min of one run at a time at the last epochs' 500 env steps/s per run"
+        ),
+        "{so}"
+    );
     // Seed-major order, as the grid runs them.
     let order: Vec<&str> =
         so.lines().filter(|l| l.starts_with("  ")).filter_map(|l| l.split_whitespace().next()).collect();
