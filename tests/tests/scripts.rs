@@ -216,7 +216,10 @@ fn a_launch_that_loses_its_run_folder_starts_no_actor_there() {
 /// `deploy/ranker-share.py` (the README's FetchPush mechanism table): the keep share it predicts
 /// for the paper rule at 0.2 from the task's reset distribution (0.614 with 400,000 samples; the
 /// exact value is ~0.61), beside the shares of the run's metrics.csv; a folder not named like a
-/// paper-rule cell is refused, naming it.
+/// paper-rule cell is refused, naming it. For PickAndPlace (half the goals raised by U(0, 0.45))
+/// at 0.3 it predicts 0.729 (a midpoint-rule integration over the same distribution, written
+/// apart from the script, gives 0.7290), and a run whose config.toml names another task than
+/// `--task` is refused, naming the file.
 #[test]
 fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_counts() {
     let root = erher_tests::workspace_root();
@@ -232,6 +235,26 @@ fn ranker_share_predicts_the_untouched_object_keep_share_and_reads_the_runs_coun
     let predicted: f64 = cells[3].parse().unwrap();
     assert!((predicted - 0.614).abs() < 0.01, "{row}");
     assert_eq!(cells[4], "0.600 0.650", "{row}");
+
+    let o = Command::new("python3")
+        .arg(root.join("deploy/ranker-share.py"))
+        .args(["--task", "fetch-pick-and-place", "--predict", "0.3"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let row = out.lines().find(|l| l.starts_with("| fetch-pick-and-place | 0.3 |")).unwrap_or_else(|| panic!("{out}"));
+    let predicted: f64 = row.split('|').map(str::trim).nth(3).unwrap().parse().unwrap();
+    assert!((predicted - 0.729).abs() < 0.01, "{row}");
+    std::fs::write(run.join("config.toml"), "task = \"fetch-push\"\n").unwrap();
+    let o = Command::new("python3")
+        .arg(root.join("deploy/ranker-share.py"))
+        .args(["--task", "fetch-pick-and-place"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("ER_paper_0.2-s3/config.toml: task fetch-push"), "{err}");
 
     let her = tmp.path().join("HER-s0");
     std::fs::create_dir(&her).unwrap();
