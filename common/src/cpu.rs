@@ -77,9 +77,12 @@ impl CpuInfo {
         }
     }
 
-    /// `model (unit, N logical CPUs)`: the line every benchmark and race prints.
+    /// `model (family F model M, unit, N logical CPUs)`: the line every benchmark, race and run
+    /// summary prints. The family and model tell apart CPUs a hypervisor lists under one name
+    /// (an "AMD EPYC" may be a Zen 3, 4 or 5); they are left out when `/proc/cpuinfo` has none.
     pub fn describe(&self) -> String {
-        format!("{} ({}, {} logical CPUs)", self.model, self.best_unit(), self.logical)
+        let fm = self.family_model.map(|(f, m)| format!("family {f} model {m}, ")).unwrap_or_default();
+        format!("{} ({fm}{}, {} logical CPUs)", self.model, self.best_unit(), self.logical)
     }
 
     /// Peak bf16 FLOP/s of one core's AMX unit (1,024 FLOP per cycle: one 16×16×32 tile
@@ -150,7 +153,8 @@ model name\t: AMD EPYC 7B13\ncpu MHz\t\t: 2445.406\nflags\t\t: fpu sse avx avx2 
         let e = CpuInfo::parse(EPYC);
         assert!(!e.amx_bf16 && !e.avx512_bf16 && !e.avx512f && e.avx2_fma);
         assert_eq!((e.best_unit(), e.amx_peak_flops_per_core()), ("AVX2", None));
-        assert!(e.describe().starts_with("AMD EPYC 7B13 (AVX2, 1 logical"));
+        assert_eq!(e.describe(), "AMD EPYC 7B13 (family 25 model 1, AVX2, 1 logical CPUs)");
+        assert_eq!(x.describe(), "Intel(R) Xeon(R) Processor (AMX-BF16, 2 logical CPUs)", "no family listed");
         assert_eq!((e.vendor.as_str(), e.family_model), ("AuthenticAMD", Some((25, 1))));
     }
 
