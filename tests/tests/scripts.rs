@@ -466,8 +466,16 @@ fn fast_search_status_lists_the_candidates_and_bad_input_is_refused() {
     assert_eq!(code, Some(0));
     assert_eq!(out.lines().count(), 10, "{out}");
     assert!(out.contains("ranked (--rule released-code --threshold 0.2)"), "{out}");
-    assert!(out.contains("her_u20_h128_a2 (--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128; 2 actors)"), "{out}");
-    assert!(!out.contains("her_u20_h128 (--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128;"), "{out}");
+    assert!(
+        out.contains(
+            "her_u20_h128_a2 (--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128; 2 actors)"
+        ),
+        "{out}"
+    );
+    assert!(
+        !out.contains("her_u20_h128 (--threshold none --set train.updates_per_cycle=20 --set ddpg.hidden=128;"),
+        "{out}"
+    );
     for (args, want) in [
         (&["--stage", "confirm"][..], "--stage confirm needs --candidates"),
         (&["--stage", "sreen"][..], "--stage sreen: expected screen or confirm"),

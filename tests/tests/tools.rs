@@ -679,7 +679,7 @@ fn a_waiter_file_whose_pid_was_reused_does_not_hold_a_slot() {
     let fake = slot_dir.join(format!("wait-{}", other.id()));
 
     // A stale file: the PID is alive, its start time is not the file's.
-    std::fs::write(&fake, format!("{}", stamp(other.id()).replace(' ', " 1"))).unwrap();
+    std::fs::write(&fake, stamp(other.id()).replace(' ', " 1")).unwrap();
     let err = finish(grid(&tmp.path().join("a")), "stale waiter");
     assert!(!err.contains("waiting for a free slot"), "{err}");
     assert!(!fake.exists(), "the stale waiter file was kept");
