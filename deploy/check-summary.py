@@ -11,8 +11,12 @@ divided by it), env steps to the first and sustained (3 evaluations in a row) 0.
 (median, min, max; never reached = inf), and against the baseline the difference of mean areas,
 the two-sided exact Mann-Whitney p of the per-run areas with mid-ranks for ties (the
 permutation distribution of the rank sum; up to 200,000 splits) and a 95 % percentile bootstrap
-interval (10,000 resamples; its own random stream, so within 0.006). Prints every mismatch and
-exits 1 if there is one, else prints how many figures agreed.
+interval: exact (the smallest difference of resampled means whose share of all the ordered
+resamples reaches 2.5 % / 97.5 %, counted here over each group's multisets of its runs with
+their multinomial counts) when erher enumerates it too, i.e. up to 4,000,000 pairs of distinct
+resamples (7 runs against 7), so within 1e-9; else 10,000 random resamples of its own stream,
+within 0.006. Prints every mismatch and exits 1 if there is one, else prints how many figures
+agreed.
 """
 import argparse
 import csv
@@ -96,6 +100,38 @@ def mann_whitney_p(a, b):
     return min(1.0, 2 * min(lo, hi))
 
 
+def multisets(v):
+    """Each distinct resample of v (a multiset of len(v) of its indices) as (mean, count among
+    the len(v)**len(v) ordered resamples)."""
+    n = len(v)
+    out = []
+    for combo in itertools.combinations_with_replacement(range(n), n):
+        counts = [combo.count(i) for i in range(n)]
+        weight = math.factorial(n)
+        for c in counts:
+            weight //= math.factorial(c)
+        out.append((sum(c * x for c, x in zip(counts, v)) / n, weight))
+    return out
+
+
+def exact_bootstrap(a, b):
+    """The 2.5 % and 97.5 % quantiles of mean(b*) - mean(a*) over every pair of resamples, or
+    None when erher would draw at random instead (more than 4,000,000 pairs of multisets)."""
+    if math.comb(2 * len(a) - 1, len(a)) * math.comb(2 * len(b) - 1, len(b)) > 4_000_000:
+        return None
+    atoms = sorted((mb - ma, wa * wb) for ma, wa in multisets(a) for mb, wb in multisets(b))
+    total = sum(w for _, w in atoms)
+
+    def at(q):
+        cum = 0
+        for d, w in atoms:
+            cum += w
+            if cum >= q * total:
+                return d
+
+    return at(0.025), at(0.975)
+
+
 def bootstrap(a, b, resamples=10_000, seed=7):
     rng = random.Random(seed)
     d = sorted(
@@ -163,9 +199,11 @@ def main():
             if p is not None:
                 check(g, "mann_whitney_p", p)
             if len(xs) > 1 and len(base) > 1:
-                lo, hi = bootstrap(base, xs)
-                check(g, "auc_diff_ci_low", lo, tol=0.006)
-                check(g, "auc_diff_ci_high", hi, tol=0.006)
+                exact = exact_bootstrap(base, xs)
+                lo, hi = exact or bootstrap(base, xs)
+                tol = 1e-9 if exact else 0.006
+                check(g, "auc_diff_ci_low", lo, tol=tol)
+                check(g, "auc_diff_ci_high", hi, tol=tol)
     for line in bad:
         print(f"MISMATCH {line}")
     print(f"check-summary: {a.results}: {checked - len(bad)} of {checked} figures agree ({len(groups)} groups)")

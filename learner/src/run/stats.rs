@@ -12,6 +12,10 @@ use rand_chacha::ChaCha8Rng;
 pub(crate) const BOOTSTRAP_RESAMPLES: usize = 10_000;
 /// The fixed seed of the bootstrap's RNG (ChaCha8): the same inputs give the same interval.
 pub(crate) const BOOTSTRAP_SEED: u64 = 0;
+/// [`bootstrap_mean_diff`] enumerates the bootstrap distribution exactly when the two samples
+/// have at most this many pairs of distinct resamples (5 runs against 5: 126 × 126; 7 against 7:
+/// 1,716², about 2.9 million), and draws [`BOOTSTRAP_RESAMPLES`] random resamples otherwise.
+pub(crate) const BOOTSTRAP_EXACT_MAX_PAIRS: u128 = 4_000_000;
 /// Pooled sample sizes up to this use the exact Mann–Whitney distribution, larger ones the normal
 /// approximation.
 pub(crate) const MANN_WHITNEY_EXACT_MAX: usize = 60;
@@ -83,17 +87,43 @@ pub(crate) struct Interval {
     pub(crate) high: f64,
 }
 
-/// The percentile bootstrap of `mean(a) − mean(b)`: `resamples` times, each sample is resampled
-/// with replacement to its own size, independently of the other, and the difference of the
-/// resampled means recorded; the interval is the (1 − level)/2 and (1 + level)/2 quantiles of
-/// those differences ([`quantile_sorted`]). The RNG is ChaCha8 seeded with `seed`, so the interval
-/// is reproducible. `None` with fewer than 2 values in either sample (a one-value sample
-/// resamples to itself: no interval), a non-finite value, no resamples or a level outside (0, 1).
+/// The percentile bootstrap of `mean(a) − mean(b)`: each sample is resampled with replacement to
+/// its own size, independently of the other, and the interval is the (1 − level)/2 and
+/// (1 + level)/2 quantiles of the difference of the resampled means.
+///
+/// For the few runs of a grid cell the distribution is small and discrete (3 runs have 10
+/// distinct resamples), so it is enumerated exactly whenever it has at most
+/// [`BOOTSTRAP_EXACT_MAX_PAIRS`] pairs of distinct resamples: every multiset of each sample with
+/// its multinomial count among the nⁿ ordered resamples, and the quantile q is the smallest
+/// difference whose cumulative share is at least q. The interval is then a function of the data
+/// alone; drawn at random it moved by a whole atom of the distribution with the draws (4 runs
+/// against 3: upper end −0.025 or −0.034 where the exact one is −0.030). Larger samples fall back
+/// to `resamples` draws of ChaCha8 seeded with `seed` ([`quantile_sorted`] of the sorted
+/// differences). `None` with fewer than 2 values in either sample (a one-value sample resamples
+/// to itself: no interval), a non-finite value, no resamples or a level outside (0, 1).
 pub(crate) fn bootstrap_mean_diff(a: &[f64], b: &[f64], resamples: usize, level: f64, seed: u64) -> Option<Interval> {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let level_ok = level > 0.0 && level < 1.0;
     if a.len() < 2 || b.len() < 2 || !finite(a) || !finite(b) || resamples == 0 || !level_ok {
         return None;
+    }
+    let estimate = mean(a)? - mean(b)?;
+    let pairs = distinct_resamples(a.len()).zip(distinct_resamples(b.len())).map(|(x, y)| x.saturating_mul(y));
+    if pairs.is_some_and(|p| p <= BOOTSTRAP_EXACT_MAX_PAIRS) {
+        let (ra, rb) = (resample_means(a), resample_means(b));
+        let mut atoms: Vec<(f64, u128)> =
+            ra.iter().flat_map(|&(ma, wa)| rb.iter().map(move |&(mb, wb)| (ma - mb, wa * wb))).collect();
+        atoms.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let total: u128 = atoms.iter().map(|x| x.1).sum();
+        // The smallest difference whose cumulative count reaches q of the total.
+        let at = |q: f64| {
+            let mut cum = 0u128;
+            atoms.iter().find(|x| {
+                cum += x.1;
+                cum as f64 >= q * total as f64
+            })
+        };
+        return Some(Interval { estimate, low: at((1.0 - level) / 2.0)?.0, high: at((1.0 + level) / 2.0)?.0 });
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut resampled_mean =
@@ -101,10 +131,50 @@ pub(crate) fn bootstrap_mean_diff(a: &[f64], b: &[f64], resamples: usize, level:
     let mut diffs: Vec<f64> = (0..resamples).map(|_| resampled_mean(a) - resampled_mean(b)).collect();
     diffs.sort_by(f64::total_cmp);
     Some(Interval {
-        estimate: mean(a)? - mean(b)?,
+        estimate,
         low: quantile_sorted(&diffs, (1.0 - level) / 2.0)?,
         high: quantile_sorted(&diffs, (1.0 + level) / 2.0)?,
     })
+}
+
+/// How many distinct resamples (multisets of size n from n values) a sample of n has: C(2n − 1, n);
+/// `None` if that overflows.
+fn distinct_resamples(n: usize) -> Option<u128> {
+    let n = n as u128;
+    // C(2n − 1, n) = ∏_{i=1..n} (n − 1 + i) / i, exact at every step.
+    (1..=n).try_fold(1u128, |c, i| c.checked_mul(n - 1 + i).map(|x| x / i))
+}
+
+/// Every distinct resample of `v` (a multiset of v.len() of its values, by index) as its mean and
+/// its multinomial count n! / ∏ cᵢ! among the nⁿ ordered resamples. The mean sums cᵢ·vᵢ in index
+/// order, so the same sample always gives the same floats.
+fn resample_means(v: &[f64]) -> Vec<(f64, u128)> {
+    fn go(v: &[f64], i: usize, left: usize, counts: &mut Vec<usize>, fact: &[u128], out: &mut Vec<(f64, u128)>) {
+        if i + 1 == v.len() {
+            counts.push(left);
+            let n = v.len();
+            let sum: f64 = counts.iter().zip(v).map(|(&c, &x)| c as f64 * x).sum();
+            let weight = counts.iter().fold(fact[n], |w, &c| w / fact[c]);
+            out.push((sum / n as f64, weight));
+            counts.pop();
+            return;
+        }
+        for c in (0..=left).rev() {
+            counts.push(c);
+            go(v, i + 1, left - c, counts, fact, out);
+            counts.pop();
+        }
+    }
+    let n = v.len();
+    let fact: Vec<u128> = (0..=n as u128)
+        .scan(1u128, |f, i| {
+            *f *= i.max(1);
+            Some(*f)
+        })
+        .collect();
+    let mut out = Vec::new();
+    go(v, 0, n, &mut Vec::with_capacity(n), &fact, &mut out);
+    out
 }
 
 /// A two-sided Mann–Whitney U test of `a` against `b`.
@@ -312,6 +382,43 @@ mod tests {
         // The erfc approximation: erfc(0) = 1, erfc(1) = 0.157299…, erfc(-1) = 1.842700…
         assert!(close(erfc(0.0), 1.0, 1e-7) && close(erfc(1.0), 0.157_299_207, 1e-7));
         assert!(close(erfc(-1.0), 1.842_700_793, 1e-7));
+    }
+
+    /// The exact bootstrap against brute force: FetchPush's ER_paper_0.2 (3 runs) against HER
+    /// (4 runs) as the grid had them, every one of the 3³ × 4⁴ = 6,912 ordered pairs of resamples
+    /// enumerated here one by one: the same quantiles (−0.25625 and −0.03, the second where the
+    /// random draws gave −0.025), and the multiset counts add up to the ordered resamples.
+    #[test]
+    fn the_exact_bootstrap_equals_brute_force_over_every_ordered_resample() {
+        let her = [0.365, 0.44, 0.51, 0.275];
+        let paper = [0.21, 0.195, 0.345];
+        let i = bootstrap_mean_diff(&paper, &her, BOOTSTRAP_RESAMPLES, 0.95, BOOTSTRAP_SEED).expect("interval");
+        let mut all = Vec::new();
+        for p in 0..27usize {
+            let mp = (0..3).map(|k| paper[(p / 3usize.pow(k)) % 3]).sum::<f64>() / 3.0;
+            for h in 0..256usize {
+                let mh = (0..4).map(|k| her[(h / 4usize.pow(k)) % 4]).sum::<f64>() / 4.0;
+                all.push(mp - mh);
+            }
+        }
+        all.sort_by(f64::total_cmp);
+        // The smallest value with at least q of the 6,912: the ⌈q·6912⌉-th.
+        let q = |x: f64| all[(x * all.len() as f64).ceil() as usize - 1];
+        assert!(close(i.low, q(0.025), 1e-12) && close(i.high, q(0.975), 1e-12), "{i:?}");
+        assert!(close(i.low, -0.25625, 1e-12) && close(i.high, -0.03, 1e-12), "{i:?}");
+        assert_eq!(resample_means(&her).len(), 35);
+        assert_eq!(resample_means(&her).iter().map(|x| x.1).sum::<u128>(), 256);
+        assert_eq!(distinct_resamples(5), Some(126));
+        assert_eq!(distinct_resamples(7), Some(1716));
+        // 8 runs against 8 (6,435² pairs) draws at random, and so depends on the seed.
+        let (x, y): (Vec<f64>, Vec<f64>) =
+            ((0..8).map(|k| f64::from(k) / 8.0).collect(), (0..8).map(|k| f64::from(k * k) / 64.0).collect());
+        let r = |seed| bootstrap_mean_diff(&x, &y, 2000, 0.95, seed).expect("interval");
+        assert_ne!(r(1), r(2));
+        assert_eq!(
+            bootstrap_mean_diff(&x[..7], &y[..7], 2000, 0.95, 1),
+            bootstrap_mean_diff(&x[..7], &y[..7], 2000, 0.95, 2)
+        );
     }
 
     #[test]

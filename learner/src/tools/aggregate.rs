@@ -159,7 +159,8 @@ pub(crate) fn verdict(baseline: &str, n_cell: usize, n_base: usize, diff: Option
 pub(crate) const SIGNIFICANCE: f64 = 0.05;
 
 /// `cell` against `base`: difference of mean AUC (cell − base) with its percentile-bootstrap
-/// interval ([`CONFIDENCE`], [`BOOTSTRAP_RESAMPLES`] resamples, seed [`BOOTSTRAP_SEED`]), the
+/// interval ([`CONFIDENCE`]; exact for small groups, else [`BOOTSTRAP_RESAMPLES`] resamples, seed
+/// [`BOOTSTRAP_SEED`]: see [`stats::bootstrap_mean_diff`]), the
 /// two-sided Mann–Whitney test of the per-run AUCs, and the [`verdict`].
 pub(crate) fn compare(cell: &GroupStats, base: &GroupStats) -> Comparison {
     let diff = stats::bootstrap_mean_diff(&cell.aucs, &base.aucs, BOOTSTRAP_RESAMPLES, CONFIDENCE, BOOTSTRAP_SEED);
@@ -409,7 +410,8 @@ pub(crate) fn markdown(title: &str, stats: &[GroupStats], baseline: Option<&str>
             let _ = write!(
                 md,
                 " Against {b}: the difference of mean AUC (group − {b}) with a {:.0} % percentile-bootstrap interval \
-                 ({} resamples of each group's runs with replacement, fixed seed), and the \
+                 (each group's runs resampled with replacement: every resample enumerated exactly for the small \
+                 groups of a grid, else {} random resamples with a fixed seed), and the \
                  two-sided Mann–Whitney U p-value of the per-run AUCs (exact for up to {MANN_WHITNEY_EXACT_MAX} \
                  runs pooled, else the normal approximation with tie correction). Better / worse: the interval \
                  excludes 0 and p < 0.05.\n\n",
