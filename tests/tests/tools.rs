@@ -643,10 +643,12 @@ fn a_waiter_file_whose_pid_was_reused_does_not_hold_a_slot() {
         let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap();
         format!("{} {}\n", boot.trim(), rest.split(' ').nth(19).unwrap())
     };
+    // Every process of the test (the sleep, each grid's process group) is killed if it fails.
+    let guard = erher_tests::ProcessGuard::new();
     let grid = |out: &Path| {
         let root = erher_tests::workspace_root();
-        Command::new("bash")
-            .arg(root.join("deploy/experiment.sh"))
+        let mut cmd = Command::new("bash");
+        cmd.arg(root.join("deploy/experiment.sh"))
             .args(["--task", "fetch-reach", "--seeds", "1", "--cells", "HER", "--budget", "1000", "--no-render"])
             .args(["--set", "ddpg.hidden=64", "--jobs", "1"])
             .arg("--slots")
@@ -656,39 +658,33 @@ fn a_waiter_file_whose_pid_was_reused_does_not_hold_a_slot() {
             .arg("--out")
             .arg(out)
             .env("ERHER_SLOT_POLL_SECS", "0.2")
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap()
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        guard.spawn("grid", &mut cmd, true).unwrap()
     };
-    let finish = |mut child: std::process::Child, what: &str| {
-        let t0 = Instant::now();
-        while child.try_wait().unwrap().is_none() {
-            if t0.elapsed() > Duration::from_secs(150) {
-                child.kill().unwrap();
-                panic!("{what}: the grid never finished (waiting for a waiter that is gone?)");
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        let o = child.wait_with_output().unwrap();
-        let err = String::from_utf8_lossy(&o.stderr).into_owned();
-        assert!(o.status.success(), "{what}:\n{err}");
+    let finish = |pid: u32, what: &str| {
+        let status = guard
+            .wait(pid, Duration::from_secs(150), &|| false)
+            .unwrap_or_else(|| panic!("{what}: the grid never finished (waiting for a waiter that is gone?)"));
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut guard.take_stderr(pid).unwrap(), &mut err).unwrap();
+        assert!(status.success(), "{what}:\n{err}");
         err
     };
-    let mut other = Command::new("sleep").arg("300").spawn().unwrap();
-    let fake = slot_dir.join(format!("wait-{}", other.id()));
+    let other = guard.spawn("sleep", Command::new("sleep").arg("300"), false).unwrap();
+    let fake = slot_dir.join(format!("wait-{other}"));
 
     // A stale file: the PID is alive, its start time is not the file's.
-    std::fs::write(&fake, stamp(other.id()).replace(' ', " 1")).unwrap();
+    std::fs::write(&fake, stamp(other).replace(' ', " 1")).unwrap();
     let err = finish(grid(&tmp.path().join("a")), "stale waiter");
     assert!(!err.contains("waiting for a free slot"), "{err}");
     assert!(!fake.exists(), "the stale waiter file was kept");
     assert!(tmp.path().join("a/HER-s0/summary.json").exists(), "{err}");
 
     // The same PID with its true stamp: an earlier waiter, alive until the sleep ends.
-    std::fs::write(&fake, stamp(other.id())).unwrap();
+    std::fs::write(&fake, stamp(other)).unwrap();
     let g = grid(&tmp.path().join("b"));
-    let mine = slot_dir.join(format!("wait-{}", g.id()));
+    let mine = slot_dir.join(format!("wait-{g}"));
     let t0 = Instant::now();
     while !mine.exists() {
         assert!(t0.elapsed() < Duration::from_secs(60), "the grid did not register as a waiter");
@@ -696,8 +692,8 @@ fn a_waiter_file_whose_pid_was_reused_does_not_hold_a_slot() {
     }
     std::thread::sleep(Duration::from_secs(1));
     assert!(!tmp.path().join("b/HER-s0/config.toml").exists(), "a run started before the earlier waiter went");
-    other.kill().unwrap();
-    other.wait().unwrap();
+    assert!(guard.signal(other, libc::SIGKILL), "the sleep ended early");
+    assert!(guard.wait(other, Duration::from_secs(10), &|| false).is_some(), "the sleep was not reaped");
     let err = finish(g, "live waiter");
     assert!(err.contains("waiting for a free slot"), "{err}");
     assert!(tmp.path().join("b/HER-s0/summary.json").exists(), "{err}");
