@@ -44,6 +44,8 @@ pub(crate) struct ActorBook {
     heard: BTreeMap<u32, Instant>,
     /// Which actors the evaluations may count on.
     pub(crate) eval_duty: crate::loops::eval_duty::EvalDuty,
+    /// The evaluator list the weights messages carry.
+    pub(crate) roster: crate::loops::eval_duty::Roster,
 }
 
 /// The accounting of one incarnation.

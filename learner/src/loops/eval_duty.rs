@@ -3,6 +3,9 @@
 //! of the evaluators, so its share goes to the others and the epoch's row completes; it may
 //! evaluate again after [`BENCH`], or as soon as it sends an evaluation episode.
 //!
+//! [`Roster`] keeps the evaluator list steady while an evaluation is open, so that an actor that
+//! joins never reruns an episode another actor already has under way.
+//!
 //! Pure bookkeeping over explicit instants; the learner loop calls [`EvalDuty::review`] about once
 //! a second and [`EvalDuty::delivered`] for every evaluation episode.
 
@@ -61,9 +64,51 @@ impl EvalDuty {
     }
 }
 
+/// The evaluator list the weights messages carry. Episodes are shared by position in it
+/// ([`erher_common::eval::share`]), so a list that changes while an evaluation is open moves
+/// indices between actors, and an index that moved may already be under way at its old owner
+/// (the learner has not received it yet): the new owner runs it again. So while an evaluation is
+/// open the list only loses actors (silent or left out: their episodes must go to the others);
+/// newly heard actors join once no evaluation is open, or at once when nobody else is left.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Roster {
+    listed: Vec<u32>,
+}
+
+impl Roster {
+    /// The list for the next weights message, from the actors that may evaluate now
+    /// (`eligible`, in share order) and whether an evaluation is open.
+    pub(crate) fn update(&mut self, eligible: &[u32], open: bool) -> &[u32] {
+        if open {
+            self.listed.retain(|id| eligible.contains(id));
+        }
+        if !open || self.listed.is_empty() {
+            self.listed.clear();
+            self.listed.extend_from_slice(eligible);
+        }
+        &self.listed
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_roster_takes_newcomers_only_between_evaluations_and_loses_the_silent_at_once() {
+        let mut r = Roster::default();
+        assert_eq!(r.update(&[3], false), [3]);
+        // Actor 1 is heard while actor 3 runs an open evaluation alone: 3 keeps every index.
+        assert_eq!(r.update(&[1, 3], true), [3]);
+        // Once no evaluation is open it joins, in share order.
+        assert_eq!(r.update(&[1, 3], false), [1, 3]);
+        // An actor that falls silent or is left out goes at once, open or not.
+        assert_eq!(r.update(&[1], true), [1]);
+        // With nobody left, whoever is eligible takes over the open evaluation.
+        assert_eq!(r.update(&[4, 5], true), [4, 5]);
+        assert_eq!(r.update(&[], true), [] as [u32; 0]);
+        assert_eq!(r.update(&[2], true), [2]);
+    }
 
     #[test]
     fn an_actor_that_never_evaluates_is_left_out_and_its_share_moves() {

@@ -155,8 +155,8 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
         let (trainer, resumed) = checkpoint::start(cfg, opts.resume)?;
         tch::set_num_threads(trainer.ddpg.intra_op_threads());
         let session = Session::start(cfg, run_dir, &trainer, resumed.as_ref(), opts.session)?;
-        let actors = ActorBook::new();
-        publisher.publish(&weights_msg(&trainer, &actors, &session, opts.learner, 0))?;
+        let mut actors = ActorBook::new();
+        publisher.publish(&weights_msg(&trainer, &mut actors, &session, opts.learner, 0))?;
         let ledgers = ledgers::ledger_dir(run_dir);
         std::fs::create_dir_all(&ledgers).with_context(|| format!("cannot create {}", ledgers.display()))?;
         let episodes_per_epoch = (cfg.train.cycles_per_epoch * cfg.episodes_per_cycle()) as u64;
@@ -380,7 +380,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// heartbeat's clock go on, so the next granting message comes when it would have without it.
     fn announce(&mut self) -> Result<(), TransportError> {
         self.trainer.publish_version();
-        let msg = weights_msg(&self.trainer, &self.actors, &self.session, self.id, self.credit_serial);
+        let msg = weights_msg(&self.trainer, &mut self.actors, &self.session, self.id, self.credit_serial);
         self.publisher.publish(&msg)
     }
 
@@ -395,7 +395,7 @@ impl<'a, S: EpisodeSource, P: WeightsPublisher> Learner<'a, S, P> {
     /// granting message comes through here, and [`Self::announce`] (which grants nothing) does not.
     fn resend(&mut self) -> Result<(), TransportError> {
         self.credit_serial += 1;
-        let msg = weights_msg(&self.trainer, &self.actors, &self.session, self.id, self.credit_serial);
+        let msg = weights_msg(&self.trainer, &mut self.actors, &self.session, self.id, self.credit_serial);
         self.publisher.publish(&msg)?;
         self.broadcast = Broadcast::new();
         Ok(())

@@ -248,7 +248,9 @@ fn two_actors_share_each_evaluation_without_running_an_episode_twice() {
     assert_eq!(s.evals.len(), 3);
     // Each evaluation's 4 episodes ran once in all; split 2 + 2 (the share follows the ids) when
     // both actors were listed as evaluators. An actor is listed once the learner has heard from
-    // it, which under load may come after the first epoch's end (then the other runs all 4).
+    // it and no evaluation is open, which under load may come after the first epoch's end (then
+    // the other runs all 4). Listing it while an evaluation was open made the joiner rerun an
+    // episode the other had under way (a sum of 5: seen once in 7 runs of this binary under load).
     let mut shared = 0;
     for epoch in 0..3 {
         let ran: Vec<(u32, usize)> =

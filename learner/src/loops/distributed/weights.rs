@@ -27,7 +27,7 @@ pub(super) fn policy_snapshot(t: &Trainer) -> PolicySnapshot {
 /// [`erher_common::quota`]) and the open evaluations.
 pub(super) fn weights_msg(
     t: &Trainer,
-    actors: &ActorBook,
+    actors: &mut ActorBook,
     session: &Session<'_>,
     learner: u64,
     credit_serial: u64,
@@ -40,7 +40,7 @@ pub(super) fn weights_msg(
         episode_quota: broadcast_plan(&t.cfg, active(actors)).quota,
         credit_serial,
         evals: session.eval_requests(),
-        eval_actors: evaluators(actors),
+        eval_actors: evaluators(actors, session),
     }
 }
 
@@ -49,17 +49,24 @@ pub(super) fn active(book: &ActorBook) -> usize {
     book.heard_within(ACTIVE_WINDOW).count()
 }
 
-/// The actors that share evaluation episodes: heard from in the last [`EVAL_WINDOW`], at most
-/// [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its episodes go to the
-/// others).
-fn evaluators(book: &ActorBook) -> Vec<u32> {
+/// The actors that may share evaluation episodes: heard from in the last [`EVAL_WINDOW`], not
+/// left out, at most [`MAX_EVAL_ACTORS`], by id (a dead one drops out of the share soon, and its
+/// episodes go to the others).
+fn eligible(book: &ActorBook) -> Vec<u32> {
     book.heard_within(EVAL_WINDOW).filter(|&id| !book.eval_duty.is_benched(id)).take(MAX_EVAL_ACTORS).collect()
+}
+
+/// The evaluators the next weights message names: the eligible ones, except that an actor heard
+/// for the first time waits until no evaluation is open ([`crate::loops::eval_duty::Roster`]).
+fn evaluators(book: &mut ActorBook, session: &Session<'_>) -> Vec<u32> {
+    let eligible = eligible(book);
+    book.roster.update(&eligible, session.evals_open() > 0).to_vec()
 }
 
 /// Leaves out of the evaluators an actor that owes its share for too long (see
 /// [`crate::loops::eval_duty`]), so its episodes go to the others.
 pub(super) fn review_eval_duty(book: &mut ActorBook, session: &Session<'_>) {
-    let listed = evaluators(book);
+    let listed = evaluators(book, session);
     let owes = |id| {
         session
             .eval_work_left()
