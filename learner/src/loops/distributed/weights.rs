@@ -56,8 +56,9 @@ fn eligible(book: &ActorBook) -> Vec<u32> {
     book.heard_within(EVAL_WINDOW).filter(|&id| !book.eval_duty.is_benched(id)).take(MAX_EVAL_ACTORS).collect()
 }
 
-/// The evaluators the next weights message names: the eligible ones, except that an actor heard
-/// for the first time waits until no evaluation is open ([`crate::loops::eval_duty::Roster`]).
+/// The evaluators the next weights message names: the eligible ones, except that an actor not
+/// listed yet (new, or back after silence or a bench) waits until no evaluation is open
+/// ([`crate::loops::eval_duty::Roster`]).
 fn evaluators(book: &mut ActorBook, session: &Session<'_>) -> Vec<u32> {
     let eligible = eligible(book);
     book.roster.update(&eligible, session.evals_open() > 0).to_vec()
